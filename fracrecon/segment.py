@@ -1,0 +1,352 @@
+"""Slice images to inside/outside masks and to the phase field of the solver.
+
+A stack of images becomes a boolean mask (``True`` inside the shape) by one of three rules,
+described by a :class:`Segmentation`:
+
+- a fixed level: foreground is ``images > threshold`` (strictly greater);
+- Otsu's method: the same rule with the level from :func:`skimage.filters.threshold_otsu`
+  computed once over every pixel of the stack (one global level, so that the slices of one
+  series are cut at the same intensity). A 0/255 mask image is separated exactly;
+- a label map: foreground is ``images == label``, or ``images != 0`` for ``label='any'``.
+
+``invert`` flips the mask after thresholding or labelling (for dark objects on a bright
+background). The phase that the Cahn-Hilliard solver starts from is ``+1`` inside and ``-1``
+outside (:func:`to_phase`).
+
+References
+----------
+.. [1] N. Otsu, "A threshold selection method from gray-level histograms", IEEE Trans.
+   Systems, Man, and Cybernetics 9(1), 62-66 (1979).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import DTypeLike
+
+from .errors import ParameterError, SegmentationError
+
+__all__ = ["Segmentation", "SegmentResult", "segment", "label_values", "to_phase"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """How to turn slice images into inside/outside masks.
+
+    Parameters
+    ----------
+    threshold : float or {'otsu'}, default 'otsu'
+        Intensity level; a pixel is foreground when its value is strictly greater. ``'otsu'``
+        picks the level by Otsu's method over all pixels of the stack. Not used when
+        ``label`` is set.
+    invert : bool, default False
+        Flip the mask after thresholding or labelling (the object is dark).
+    label : int or {'any'} or None, default None
+        Select pixels of a label map instead of thresholding: an integer ``N`` selects
+        ``images == N``, ``'any'`` selects every non-zero label. ``None`` thresholds.
+
+    Raises
+    ------
+    ParameterError
+        If a field is outside its allowed values.
+    """
+
+    threshold: float | Literal["otsu"] = "otsu"
+    invert: bool = False
+    label: int | Literal["any"] | None = None
+
+    def __post_init__(self) -> None:
+        threshold = self.threshold
+        if isinstance(threshold, str):
+            if threshold != "otsu":
+                raise ParameterError(
+                    f"threshold must be a finite number or 'otsu', got {threshold!r}"
+                )
+        elif (
+            isinstance(threshold, (bool, np.bool_))
+            or not isinstance(threshold, numbers.Real)
+            or not math.isfinite(threshold)
+        ):
+            raise ParameterError(f"threshold must be a finite number or 'otsu', got {threshold!r}")
+        else:
+            object.__setattr__(self, "threshold", float(threshold))
+
+        if not isinstance(self.invert, (bool, np.bool_)):
+            raise ParameterError(f"invert must be True or False, got {self.invert!r}")
+        object.__setattr__(self, "invert", bool(self.invert))
+
+        label = self.label
+        if label is None or label == "any":
+            return
+        if isinstance(label, (bool, np.bool_)) or not isinstance(label, numbers.Integral):
+            raise ParameterError(
+                f"label must be a non-zero integer label value, 'any' or None, got {label!r}"
+            )
+        if label == 0:
+            raise ParameterError(
+                "label must be a non-zero integer label value, 'any' or None, got 0 "
+                "(0 is the background; use label='any' to take every non-zero label)"
+            )
+        object.__setattr__(self, "label", int(label))
+
+    @property
+    def mode(self) -> Literal["otsu", "value", "label"]:
+        """Which rule applies: ``'label'``, ``'otsu'`` or a fixed ``'value'``."""
+        if self.label is not None:
+            return "label"
+        return "otsu" if self.threshold == "otsu" else "value"
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    """The masks of a stack and how they were obtained.
+
+    Attributes
+    ----------
+    mask : (Z, Y, X) ndarray of bool
+        ``True`` inside the shape.
+    threshold_used : float or None
+        The intensity level applied (the Otsu level when ``threshold='otsu'``); ``None`` when
+        a label was selected.
+    label_used : int or {'any'} or None
+        The label selected, ``None`` when thresholding.
+    foreground_fraction : float
+        Fraction of all pixels of the stack that are foreground, in (0, 1).
+    empty_slices : tuple of int
+        Indices of slices without foreground (the shape ends there).
+    """
+
+    mask: np.ndarray
+    threshold_used: float | None
+    label_used: int | Literal["any"] | None
+    foreground_fraction: float
+    empty_slices: tuple[int, ...]
+
+
+def _as_stack(images: np.ndarray) -> np.ndarray:
+    """Check that ``images`` is a (Z, Y, X) real stack with finite pixels."""
+    images = np.asarray(images)
+    if images.ndim != 3 or images.size == 0:
+        raise SegmentationError(
+            f"segmentation needs a non-empty (Z, Y, X) stack of images, got shape {images.shape}"
+        )
+    if images.dtype == np.bool_:
+        images = images.astype(np.uint8)
+    if not np.issubdtype(images.dtype, np.number) or np.iscomplexobj(images):
+        raise SegmentationError(f"slice pixels must be real numbers, got dtype {images.dtype}")
+    if np.issubdtype(images.dtype, np.floating):
+        finite = np.isfinite(images)
+        if not finite.all():
+            bad = np.flatnonzero(~finite.all(axis=(1, 2)))
+            k = int(bad[0])
+            what = "NaN" if np.isnan(images[k]).any() else "infinite"
+            others = f" (and {bad.size - 1} more slices)" if bad.size > 1 else ""
+            raise SegmentationError(
+                f"slice {k} has {what} pixels{others}; fix or crop the input images "
+                "before segmenting"
+            )
+    return images
+
+
+def _is_integer_valued(images: np.ndarray) -> bool:
+    if np.issubdtype(images.dtype, np.integer):
+        return True
+    return bool(np.all(images == np.round(images)))
+
+
+def _otsu_level(images: np.ndarray) -> float:
+    from skimage.filters import threshold_otsu
+
+    lo, hi = images.min(), images.max()
+    if lo == hi:
+        raise SegmentationError(
+            f"the image is constant (every pixel is {lo.item()!r}), so Otsu's method cannot "
+            "pick a level; give a fixed level with --threshold"
+        )
+    # one level over every pixel of the stack (a flat view also avoids the RGB check)
+    return float(threshold_otsu(images.ravel()))
+
+
+def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResult:
+    """Segment a stack of slice images into inside/outside masks.
+
+    Parameters
+    ----------
+    images : (Z, Y, X) ndarray
+        Pixel values (any real dtype; bool is read as 0/1). Must not contain NaN or inf.
+    seg : Segmentation, optional
+        The rule; default ``Segmentation()`` (Otsu over the whole stack).
+
+    Returns
+    -------
+    SegmentResult
+        The boolean mask, the level or label used, the foreground fraction and the indices
+        of empty slices.
+
+    Raises
+    ------
+    SegmentationError
+        If a slice has NaN or infinite pixels, Otsu is asked for on a constant stack, a label
+        is selected in a map that is not integer valued, or the mask is empty or full in
+        every slice ("nothing to reconstruct").
+    ParameterError
+        If ``seg`` is not a :class:`Segmentation`.
+
+    Notes
+    -----
+    Foreground is strictly above the level, the convention of
+    :func:`skimage.filters.threshold_otsu`. Otsu's level is computed over all pixels of the
+    stack at once, not per slice. Slices with no foreground are allowed (the shape ends
+    there) and listed in ``empty_slices``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> images = np.zeros((2, 4, 4), dtype=np.uint8)
+    >>> images[:, 1:3, 1:3] = 255
+    >>> result = segment(images)
+    >>> int(result.mask.sum()), result.threshold_used
+    (8, 0.0)
+    """
+    if seg is None:
+        seg = Segmentation()
+    if not isinstance(seg, Segmentation):
+        raise ParameterError(f"seg must be a Segmentation, got {type(seg).__name__}")
+    images = _as_stack(images)
+
+    threshold_used: float | None = None
+    if seg.label is not None:
+        if not _is_integer_valued(images):
+            raise SegmentationError(
+                f"label={seg.label!r} needs an integer-valued label map, but the images have "
+                "fractional values; threshold them with --threshold instead of --label"
+            )
+        mask = images != 0 if seg.label == "any" else images == seg.label
+        rule = f"label {seg.label!r}"
+    else:
+        if seg.threshold == "otsu":
+            threshold_used = _otsu_level(images)
+            rule = f"Otsu threshold {threshold_used:g}"
+        else:
+            threshold_used = float(seg.threshold)
+            rule = f"threshold {threshold_used:g}"
+        mask = images > threshold_used
+    if seg.invert:
+        mask = ~mask
+        rule += ", inverted"
+
+    per_slice = mask.sum(axis=(1, 2))
+    empty = tuple(int(k) for k in np.flatnonzero(per_slice == 0))
+    n_fg = int(per_slice.sum())
+    if n_fg == 0:
+        raise SegmentationError(
+            f"nothing to reconstruct: no pixel is foreground in any slice with {rule}; "
+            f"{_hint(seg, images, too='few')}"
+        )
+    if n_fg == mask.size:
+        raise SegmentationError(
+            f"nothing to reconstruct: every pixel is foreground with {rule}; "
+            f"{_hint(seg, images, too='many')}"
+        )
+    full = np.flatnonzero(per_slice == mask[0].size)
+    if full.size:
+        logger.warning("slices %s are foreground in every pixel with %s", full.tolist(), rule)
+    if empty:
+        logger.info("slices %s have no foreground with %s", list(empty), rule)
+    fraction = n_fg / mask.size
+    logger.debug("segmented with %s: foreground fraction %.4f", rule, fraction)
+    return SegmentResult(
+        mask=mask,
+        threshold_used=threshold_used,
+        label_used=seg.label,
+        foreground_fraction=fraction,
+        empty_slices=empty,
+    )
+
+
+def _hint(seg: Segmentation, images: np.ndarray, *, too: Literal["few", "many"]) -> str:
+    """What the user can change when the mask is empty or full."""
+    if seg.label is not None:
+        present = label_values(images)
+        shown = ", ".join(str(v) for v in present[:20]) + (" ..." if len(present) > 20 else "")
+        return (
+            f"the images hold labels [{shown}]; choose one with --label, "
+            "or use --invert or --threshold"
+            if present
+            else "the label map has no non-zero label; use --threshold instead of --label"
+        )
+    lo, hi = images.min().item(), images.max().item()
+    # more foreground comes from a lower level, or from a higher one once inverted
+    direction = "lower" if (too == "few") != seg.invert else "higher"
+    return (
+        f"pixel values span [{lo:g}, {hi:g}]; try a {direction} --threshold, --invert, "
+        "or --label for a label map"
+    )
+
+
+def label_values(images: np.ndarray) -> list[int]:
+    """The non-zero label values present in a label map.
+
+    Parameters
+    ----------
+    images : ndarray
+        Label map of any shape, integer valued (an integer dtype, or floats that are all
+        whole numbers, as NIfTI label maps often are).
+
+    Returns
+    -------
+    list of int
+        Sorted distinct non-zero values.
+
+    Raises
+    ------
+    SegmentationError
+        If the images are not integer valued (or hold NaN or inf).
+    """
+    images = np.asarray(images)
+    if images.dtype == np.bool_:
+        images = images.astype(np.uint8)
+    if not np.issubdtype(images.dtype, np.number) or np.iscomplexobj(images):
+        raise SegmentationError(f"a label map must hold integers, got dtype {images.dtype}")
+    if not np.issubdtype(images.dtype, np.integer):
+        if not np.isfinite(images).all() or not _is_integer_valued(images):
+            raise SegmentationError(
+                "the images are not a label map (they hold non-integer values); "
+                "--label each needs integer labels, threshold the images with --threshold"
+            )
+    values = np.unique(images)
+    return [int(v) for v in values if v != 0]
+
+
+def to_phase(mask: np.ndarray, *, dtype: DTypeLike = np.float64) -> np.ndarray:
+    """The phase field of a mask: +1 inside, -1 outside.
+
+    Parameters
+    ----------
+    mask : ndarray of bool
+        ``True`` inside, any shape.
+    dtype : dtype, default float64
+        Data type of the result.
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``mask``, values +1 and -1.
+
+    Raises
+    ------
+    ParameterError
+        If ``mask`` is not boolean.
+    """
+    mask = np.asarray(mask)
+    if mask.dtype != np.bool_:
+        raise ParameterError(f"to_phase needs a boolean mask, got dtype {mask.dtype}")
+    return np.where(mask, 1, -1).astype(dtype)
