@@ -1,0 +1,135 @@
+"""SliceStack: the slices of one series, with their physical geometry.
+
+Geometry convention
+-------------------
+A stack holds ``Z`` slices of ``Y`` rows by ``X`` columns. Pixel ``(row y, column x)``
+of the slice at stacking position ``p`` (mm along the stacking axis) sits in world
+coordinates at::
+
+    world = origin + axes[:, 0] * dx * x + axes[:, 1] * dy * y + axes[:, 2] * p
+
+``axes`` holds unit vectors as columns (+column direction, +row direction, stacking
+axis); they need not be orthogonal (a sheared NIfTI affine is kept exactly).
+``frame`` names the world convention: ``'LPS'`` for DICOM patient coordinates,
+``'RAS'`` for NIfTI world coordinates (and for plain images, which have no world
+information and get the identity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["SliceStack"]
+
+FRAMES = ("LPS", "RAS")
+
+
+@dataclass(frozen=True)
+class SliceStack:
+    """Slices sorted by position, with their geometry.
+
+    Parameters
+    ----------
+    images : (Z, Y, X) ndarray
+        Pixel values in image units (HU for CT after the modality LUT, label values for
+        label maps). Any real numeric dtype.
+    positions : (Z,) ndarray of float
+        Position of each slice along the stacking axis, in mm, strictly increasing.
+    spacing : (dy, dx) tuple of float
+        In-plane pixel spacing in mm: distance between rows, distance between columns.
+    origin : (3,) ndarray of float
+        World coordinate (mm) of pixel (row 0, column 0) at stacking position 0.
+    axes : (3, 3) ndarray of float
+        Unit vectors, as columns: +column (x), +row (y), stacking axis.
+    frame : {'LPS', 'RAS'}
+        World convention of ``origin`` and ``axes``.
+    sources : tuple of str
+        One label per slice for messages (file name, or ``file[k]`` for volumes).
+    """
+
+    images: np.ndarray
+    positions: np.ndarray
+    spacing: tuple[float, float] = (1.0, 1.0)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    axes: np.ndarray = field(default_factory=lambda: np.eye(3))
+    frame: str = "RAS"
+    sources: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        images = np.asarray(self.images)
+        if images.ndim != 3:
+            raise InputError(f"a slice stack needs (Z, Y, X) images, got shape {images.shape}")
+        if not np.issubdtype(images.dtype, np.number) or np.iscomplexobj(images):
+            raise InputError(f"slice pixels must be real numbers, got dtype {images.dtype}")
+        positions = np.asarray(self.positions, dtype=np.float64).reshape(-1)
+        if positions.shape[0] != images.shape[0]:
+            raise InputError(
+                f"{images.shape[0]} slices but {positions.shape[0]} slice positions"
+            )
+        if positions.size > 1 and not np.all(np.diff(positions) > 0):
+            raise InputError("slice positions must be strictly increasing; sort the slices first")
+        spacing = tuple(float(v) for v in self.spacing)
+        if len(spacing) != 2 or not all(np.isfinite(v) and v > 0 for v in spacing):
+            raise InputError(f"pixel spacing must be two positive numbers (dy, dx), got {spacing}")
+        origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
+        axes = np.asarray(self.axes, dtype=np.float64).reshape(3, 3)
+        if abs(np.linalg.det(axes)) < 1e-6:
+            raise InputError("slice axes are degenerate (the image orientation is invalid)")
+        if self.frame not in FRAMES:
+            raise InputError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        sources = tuple(self.sources) or tuple(f"slice {k}" for k in range(images.shape[0]))
+        if len(sources) != images.shape[0]:
+            raise InputError(f"{images.shape[0]} slices but {len(sources)} source labels")
+        object.__setattr__(self, "images", images)
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "spacing", spacing)
+        object.__setattr__(self, "origin", origin)
+        object.__setattr__(self, "axes", axes)
+        object.__setattr__(self, "sources", sources)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(Z, Y, X)."""
+        return tuple(self.images.shape)  # type: ignore[return-value]
+
+    def __len__(self) -> int:
+        return int(self.images.shape[0])
+
+    @property
+    def slice_spacings(self) -> np.ndarray:
+        """(Z-1,) distance in mm between consecutive slices."""
+        return np.diff(self.positions)
+
+    def world_matrix(self) -> np.ndarray:
+        """4x4 matrix mapping ``(x, y, p, 1)`` (column, row, position in mm) to world mm."""
+        dy, dx = self.spacing
+        m = np.eye(4)
+        m[:3, 0] = self.axes[:, 0] * dx
+        m[:3, 1] = self.axes[:, 1] * dy
+        m[:3, 2] = self.axes[:, 2]
+        m[:3, 3] = self.origin
+        return m
+
+    def to_world(self, xyp: np.ndarray) -> np.ndarray:
+        """Map ``(N, 3)`` points given as (column, row, position mm) to world mm."""
+        xyp = np.asarray(xyp, dtype=np.float64)
+        m = self.world_matrix()
+        return xyp @ m[:3, :3].T + m[:3, 3]
+
+    def replace_images(self, images: np.ndarray) -> SliceStack:
+        """The same geometry with other images of the same (Z, Y, X) shape."""
+        if np.shape(images) != self.images.shape:
+            raise InputError(f"new images have shape {np.shape(images)}, expected {self.shape}")
+        return SliceStack(
+            images=images,
+            positions=self.positions,
+            spacing=self.spacing,
+            origin=self.origin,
+            axes=self.axes,
+            frame=self.frame,
+            sources=self.sources,
+        )
