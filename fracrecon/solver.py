@@ -1,0 +1,414 @@
+r"""Fractional Cahn–Hilliard solver for the gap between two slices.
+
+The model (Choi & Lee, see ``docs/method.md``) is
+
+.. math::
+
+    \partial_t \phi = \Delta\big(F'(\phi) + \varepsilon^2 (-\Delta)^s \phi\big),
+    \qquad F'(\phi) = \phi^3 - \phi,\quad 0 < s \le 1,
+
+discretised by linear convex splitting in time and the Fourier spectral method in
+space on a periodic box of ``nz x ny x nx`` cubic cells of side ``h``:
+
+.. math::
+
+    \hat\phi^{n+1} = \frac{\hat\phi^n - \Delta t\,K^2\,
+        \mathcal{F}[(\phi^n)^3 - 3\phi^n]}
+        {1 + \Delta t\,K^2\,(2 + \varepsilon^2 K^{2s})},
+    \qquad K^2 = \Big(\tfrac{2\pi p}{L_x}\Big)^2 + \Big(\tfrac{2\pi q}{L_y}\Big)^2
+        + \Big(\tfrac{2\pi r}{L_z}\Big)^2 ,
+
+with ``L = n h`` the box lengths, dummy space included. The cube is taken in real
+space. The two slices are boundary data, not a fidelity term: the bottom slice sits
+on plane ``kb``, the top one on ``kt = kb + nh``; the start is the linear blend of
+the two +1/-1 phases; after every step the slice planes are reset by the weighted
+average
+
+.. math::
+
+    \phi_{k_t} = \alpha\,\phi^0_{k_t} + (1-\alpha)(2\phi_{k_t-1} - \phi_{k_t-2}),\qquad
+    \phi_{k_b} = \alpha\,\phi^0_{k_b} + (1-\alpha)(2\phi_{k_b+1} - \phi_{k_b+2}),
+
+and every plane above ``kt`` (below ``kb``) is set to the top (bottom) slice plane,
+so the periodic transform does not couple the two slices directly. The iteration
+stops when ``| ||phi^{n+1}-phi^n||_inf - ||phi^n-phi^{n-1}||_inf | < tol`` (the
+paper's test) or after ``max_iter`` steps.
+
+This module is pure numpy + scipy.fft: no I/O, no printing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.fft
+
+from .errors import ParameterError
+
+__all__ = [
+    "PAPER_CELL",
+    "paper_eps",
+    "SolverParameters",
+    "GapReport",
+    "GapSolution",
+    "SpectralCH",
+    "wavenumbers_squared",
+    "fractional_laplacian",
+    "free_energy",
+    "initial_phase",
+    "solve_gap",
+    "box_planes",
+]
+
+#: The paper's cell: the unit square with 64 cells a side.
+PAPER_CELL = 1.0 / 64.0
+
+
+def paper_eps(cell: float = PAPER_CELL) -> float:
+    """The paper's interface parameter ``eps = 4h / (2 sqrt(2) atanh(0.9))``.
+
+    With this ``eps`` the tanh profile of the classic equation goes from -0.9 to 0.9
+    over four cells.
+    """
+    return 4.0 * cell / (2.0 * math.sqrt(2.0) * math.atanh(0.9))
+
+
+def box_planes(nh: int) -> int:
+    """Default z size of the periodic box for a gap of ``nh`` steps.
+
+    The slab (``nh + 1`` planes) plus dummy space of ``nh + 1`` planes, rounded up to a
+    size scipy.fft transforms fast. See docs/method.md for the measurements behind it.
+    """
+    return scipy.fft.next_fast_len(2 * (nh + 1), real=True)
+
+
+@dataclass(frozen=True)
+class SolverParameters:
+    """Parameters of one gap solve, defaults from Section 4 of the paper.
+
+    Parameters
+    ----------
+    s : float
+        Fractional order, ``0 < s <= 1``; ``s = 1`` is the classic Cahn–Hilliard equation.
+    eps : float or None
+        Interface parameter in units of the box (the paper's unit square is 64 cells);
+        None gives :func:`paper_eps` of ``cell``.
+    dt : float
+        Time step, ``> 0``.
+    alpha : float
+        Weight of the slice data in the slice-plane reset, ``0 <= alpha <= 1``.
+    nh : int
+        Grid steps between the two slices (``nh - 1`` solved planes), ``>= 2``.
+    nz : int or None
+        Planes in the periodic z box, slab plus dummy space, ``>= nh + 3``. None gives
+        :func:`box_planes` of ``nh``; 64 is the paper's box.
+    tol : float
+        Tolerance of the paper's stopping test, ``>= 0``.
+    max_iter : int
+        Iteration cap, ``>= 1``.
+    cell : float
+        Side of a grid cell in box units, ``> 0``; the paper's ``1/64``.
+    dtype : {'float64', 'float32'}
+        Floating point type of the solve.
+    """
+
+    s: float = 1.0
+    eps: float | None = None
+    dt: float = 0.1
+    alpha: float = 0.5
+    nh: int = 10
+    nz: int | None = None
+    tol: float = 1e-12
+    max_iter: int = 20000
+    cell: float = PAPER_CELL
+    dtype: str = "float64"
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, rule: str, value: object) -> None:
+            if not ok:
+                raise ParameterError(f"{name} must be {rule}, got {value!r}")
+
+        def finite(v: object) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        need(finite(self.s) and 0 < self.s <= 1, "s", "in (0, 1]", self.s)
+        need(finite(self.dt) and self.dt > 0, "dt", "> 0", self.dt)
+        need(finite(self.alpha) and 0 <= self.alpha <= 1, "alpha", "in [0, 1]", self.alpha)
+        need(finite(self.cell) and self.cell > 0, "cell", "> 0", self.cell)
+        need(isinstance(self.nh, int) and self.nh >= 2, "nh", "an integer >= 2", self.nh)
+        need(finite(self.tol) and self.tol >= 0, "tol", ">= 0", self.tol)
+        need(
+            isinstance(self.max_iter, int) and self.max_iter >= 1,
+            "max_iter",
+            "an integer >= 1",
+            self.max_iter,
+        )
+        need(self.dtype in ("float64", "float32"), "dtype", "'float64' or 'float32'", self.dtype)
+        if self.eps is None:
+            object.__setattr__(self, "eps", paper_eps(self.cell))
+        need(finite(self.eps) and self.eps > 0, "eps", "> 0", self.eps)
+        if self.nz is None:
+            object.__setattr__(self, "nz", box_planes(self.nh))
+        need(
+            isinstance(self.nz, int) and self.nz >= self.nh + 3,
+            "nz",
+            f"an integer >= nh + 3 = {self.nh + 3} (slab of nh + 1 planes and a dummy plane "
+            "on each side)",
+            self.nz,
+        )
+
+    def to_dict(self) -> dict:
+        """Plain dict, for reports."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class GapReport:
+    """What one gap solve did.
+
+    Attributes
+    ----------
+    iterations : int
+        Steps taken.
+    stopped_by : {'tol', 'max_iter'}
+        Which test ended the loop: the paper's tolerance test or the iteration cap.
+    final_update : float
+        ``||phi^{n+1} - phi^n||_inf`` of the last step.
+    final_update_change : float
+        The quantity the paper's test compares with ``tol`` at the last step.
+    wall_time : float
+        Seconds spent in the solve.
+    box_shape : tuple of int
+        ``(nz, ny, nx)`` of the periodic box.
+    min_cross_section : int
+        Fewest inside cells (phi > 0) on any plane of the slab: 0 means the
+        reconstruction is cut somewhere between the slices.
+    """
+
+    iterations: int
+    stopped_by: str
+    final_update: float
+    final_update_change: float
+    wall_time: float
+    box_shape: tuple[int, int, int]
+    min_cross_section: int
+
+    @property
+    def converged(self) -> bool:
+        return self.stopped_by == "tol"
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["box_shape"] = list(self.box_shape)
+        d["converged"] = self.converged
+        return d
+
+
+@dataclass(frozen=True)
+class GapSolution:
+    """Phase field of one gap.
+
+    Attributes
+    ----------
+    phase : (nh + 1, Y, X) ndarray
+        Planes from the bottom slice (index 0) to the top slice (index nh), as the
+        solver left them (slice planes after the weighted-average reset).
+    report : GapReport
+    """
+
+    phase: np.ndarray
+    report: GapReport = field(repr=False)
+
+
+def wavenumbers_squared(shape: tuple[int, ...], cell: float, dtype=np.float64) -> np.ndarray:
+    """``K2 = sum (2 pi p_i / L_i)^2`` on the ``rfftn`` layout of a grid of ``shape``.
+
+    ``L_i = shape[i] * cell``; the last axis is the half spectrum of a real transform.
+    """
+    k2 = np.zeros([*shape[:-1], shape[-1] // 2 + 1], dtype=dtype)
+    ndim = len(shape)
+    for axis, n in enumerate(shape):
+        if axis == ndim - 1:
+            k = 2.0 * np.pi * scipy.fft.rfftfreq(n, d=cell)
+        else:
+            k = 2.0 * np.pi * scipy.fft.fftfreq(n, d=cell)
+        view = [1] * ndim
+        view[axis] = k.size
+        k2 = k2 + (k.astype(dtype) ** 2).reshape(view)
+    return k2
+
+
+def fractional_laplacian(phi: np.ndarray, s: float, cell: float) -> np.ndarray:
+    """Spectral ``(-Lap)^s phi`` on the periodic box, symbol ``K2^s``."""
+    phi = np.asarray(phi)
+    k2 = wavenumbers_squared(phi.shape, cell, dtype=np.float64)
+    return scipy.fft.irfftn(k2**s * scipy.fft.rfftn(phi), s=phi.shape, axes=range(phi.ndim))
+
+
+def free_energy(phi: np.ndarray, params: SolverParameters) -> float:
+    """Discrete Ginzburg–Landau energy per unit volume on the periodic box.
+
+    ``mean(F(phi)) + eps^2/2 * mean(phi (-Lap)^s phi)``, ``F = (phi^2 - 1)^2 / 4``.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    k2 = wavenumbers_squared(phi.shape, params.cell)
+    phi_hat = scipy.fft.rfftn(phi)
+    weight = np.full(k2.shape, 2.0)  # half spectrum: count conjugate pairs twice
+    weight[..., 0] = 1.0
+    if phi.shape[-1] % 2 == 0:
+        weight[..., -1] = 1.0
+    gradient = float(np.sum(weight * k2**params.s * np.abs(phi_hat) ** 2)) / phi.size**2
+    bulk = float(np.mean((phi**2 - 1.0) ** 2 / 4.0))
+    return bulk + 0.5 * params.eps**2 * gradient
+
+
+class SpectralCH:
+    """Symbols of the scheme for one box shape, computed once; :meth:`step` advances.
+
+    Parameters
+    ----------
+    shape : (nz, ny, nx) tuple of int
+    params : SolverParameters
+    workers : int or None
+        Threads for scipy.fft (None: scipy's default, -1: all cores).
+    """
+
+    def __init__(
+        self, shape: tuple[int, int, int], params: SolverParameters, *, workers: int | None = None
+    ) -> None:
+        self.shape = tuple(int(n) for n in shape)
+        self.params = params
+        self.workers = workers
+        self.dtype = np.dtype(params.dtype)
+        k2 = wavenumbers_squared(self.shape, params.cell, dtype=np.float64)
+        denom = 1.0 + params.dt * k2 * (2.0 + params.eps**2 * k2**params.s)
+        # hat(phi^{n+1}) = keep * hat(phi^n) + push * hat(phi^3 - 3 phi)
+        self.keep = (1.0 / denom).astype(self.dtype)
+        self.push = (-params.dt * k2 / denom).astype(self.dtype)
+        self._nonlinear = np.empty(self.shape, dtype=self.dtype)
+
+    def step(self, phi: np.ndarray) -> np.ndarray:
+        """One step of the scheme on the periodic box; returns a new array."""
+        nl = self._nonlinear
+        np.multiply(phi, phi, out=nl)
+        nl -= 3.0
+        nl *= phi  # phi^3 - 3 phi
+        phi_hat = scipy.fft.rfftn(phi, workers=self.workers)
+        nl_hat = scipy.fft.rfftn(nl, workers=self.workers, overwrite_x=True)
+        phi_hat *= self.keep
+        nl_hat *= self.push
+        phi_hat += nl_hat
+        return scipy.fft.irfftn(phi_hat, s=self.shape, workers=self.workers, overwrite_x=True)
+
+
+def initial_phase(bottom: np.ndarray, top: np.ndarray, nh: int) -> np.ndarray:
+    """Linear interpolation of the two slice phases over the gap: ``(nh + 1, Y, X)``."""
+    theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
+    return (1.0 - theta) * bottom[None] + theta * top[None]
+
+
+def _check_slice_pair(bottom: np.ndarray, top: np.ndarray) -> None:
+    if bottom.ndim != 2 or bottom.shape != top.shape:
+        raise ParameterError(
+            f"the two slices must be 2D arrays of one shape, got {bottom.shape} and {top.shape}"
+        )
+    if min(bottom.shape) < 2:
+        raise ParameterError(f"slices must be at least 2x2 pixels, got {bottom.shape}")
+    for name, a in (("bottom", bottom), ("top", top)):
+        if not np.all(np.isfinite(a)):
+            raise ParameterError(f"the {name} slice phase holds NaN or inf values")
+
+
+def solve_gap(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    params: SolverParameters | None = None,
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, float], None] | None = None,
+    progress_every: int = 50,
+) -> GapSolution:
+    """Reconstruct the gap between two slice phases.
+
+    Parameters
+    ----------
+    bottom, top : (Y, X) ndarray
+        Phases of the lower and upper slice, +1 inside and -1 outside (values between
+        are allowed).
+    params : SolverParameters, optional
+    workers : int, optional
+        Threads for scipy.fft.
+    progress : callable, optional
+        Called as ``progress(iteration, update)`` every ``progress_every`` steps and at
+        the end; it must not raise.
+
+    Returns
+    -------
+    GapSolution
+        The slab of ``nh + 1`` planes and the report.
+    """
+    params = params or SolverParameters()
+    bottom = np.asarray(bottom, dtype=np.float64)
+    top = np.asarray(top, dtype=np.float64)
+    _check_slice_pair(bottom, top)
+    started = time.perf_counter()
+    dtype = np.dtype(params.dtype)
+    nh, nz = params.nh, int(params.nz)  # type: ignore[arg-type]
+    kb = (nz - (nh + 1)) // 2
+    kt = kb + nh
+    shape = (nz, *bottom.shape)
+    ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
+
+    phi = np.empty(shape, dtype=dtype)
+    phi[kb : kt + 1] = initial_phase(bottom, top, nh)
+    phi[:kb] = phi[kb]
+    phi[kt + 1 :] = phi[kt]
+    data_bottom = (params.alpha * bottom).astype(dtype)
+    data_top = (params.alpha * top).astype(dtype)
+    beta = dtype.type(1.0 - params.alpha)
+    diff = np.empty(shape, dtype=dtype)
+
+    update_prev = math.nan
+    update = math.nan
+    change = math.nan
+    stopped_by = "max_iter"
+    iterations = 0
+    for n in range(1, params.max_iter + 1):
+        new = ch.step(phi)
+        # slice planes: weighted average of the data and the linear extrapolation
+        new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
+        new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom
+        # dummy space: copies of the slice planes
+        new[kt + 1 :] = new[kt]
+        new[:kb] = new[kb]
+        np.subtract(new, phi, out=diff)
+        np.abs(diff, out=diff)
+        update = float(diff.max())
+        phi = new
+        iterations = n
+        if n > 1:
+            change = abs(update - update_prev)
+            if change < params.tol:
+                stopped_by = "tol"
+                break
+        update_prev = update
+        if progress is not None and n % progress_every == 0:
+            progress(n, update)
+    if progress is not None:
+        progress(iterations, update)
+
+    slab = np.ascontiguousarray(phi[kb : kt + 1], dtype=np.float64)
+    report = GapReport(
+        iterations=iterations,
+        stopped_by=stopped_by,
+        final_update=update,
+        final_update_change=change,
+        wall_time=time.perf_counter() - started,
+        box_shape=shape,  # type: ignore[arg-type]
+        min_cross_section=int((slab > 0).sum(axis=(1, 2)).min()),
+    )
+    return GapSolution(phase=slab, report=report)

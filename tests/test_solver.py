@@ -1,0 +1,253 @@
+"""The solver against exact truths: Fourier symbols, amplification factors, invariants."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from fracrecon.errors import ParameterError
+from fracrecon.solver import (
+    PAPER_CELL,
+    SolverParameters,
+    SpectralCH,
+    box_planes,
+    fractional_laplacian,
+    free_energy,
+    initial_phase,
+    paper_eps,
+    solve_gap,
+    wavenumbers_squared,
+)
+
+
+def test_paper_eps_is_four_cells_of_tanh_profile():
+    # the tanh profile tanh(x / (sqrt(2) eps)) goes from -0.9 to 0.9 over 4 cells
+    eps = paper_eps()
+    width = 2 * math.sqrt(2) * eps * math.atanh(0.9)
+    assert width == pytest.approx(4 * PAPER_CELL, rel=1e-14)
+    assert SolverParameters().eps == pytest.approx(eps, rel=0)
+
+
+def test_wavenumbers_squared_matches_explicit_sum():
+    shape, cell = (4, 6, 7), 0.1
+    k2 = wavenumbers_squared(shape, cell)
+    assert k2.shape == (4, 6, 4)
+
+    def k(p, n):
+        p = p if p <= n // 2 else p - n
+        return 2 * math.pi * p / (n * cell)
+
+    for r in range(4):
+        for q in range(6):
+            for p in range(4):
+                expected = k(r, 4) ** 2 + k(q, 6) ** 2 + k(p, 7) ** 2
+                assert k2[r, q, p] == pytest.approx(expected, rel=1e-13)
+
+
+@pytest.mark.parametrize("s", [0.25, 0.5, 1.0])
+def test_fractional_laplacian_symbol_on_a_plane_wave(s):
+    shape, cell = (8, 10, 12), PAPER_CELL
+    z, y, x = np.meshgrid(*(np.arange(n) * cell for n in shape), indexing="ij")
+    lz, ly, lx = (n * cell for n in shape)
+    kvec = (2 * math.pi * 1 / lz, 2 * math.pi * 2 / ly, 2 * math.pi * 3 / lx)
+    phi = np.cos(kvec[0] * z + kvec[1] * y + kvec[2] * x)
+    kk = sum(v**2 for v in kvec)
+    np.testing.assert_allclose(fractional_laplacian(phi, s, cell), kk**s * phi, atol=1e-9 * kk**s)
+
+
+@pytest.mark.parametrize("s", [0.25, 0.5, 1.0])
+def test_single_mode_step_matches_exact_amplification(s):
+    # phi0 = A cos(theta): phi0^3 - 3 phi0 = (3A^3/4 - 3A) cos(theta) + (A^3/4) cos(3 theta)
+    params = SolverParameters(s=s, dt=0.05)
+    shape = (4, 4, 16)
+    m, amp = 2, 0.3
+    x = np.arange(shape[2]) * params.cell
+    lx = shape[2] * params.cell
+    theta = 2 * math.pi * m * x / lx
+    phi0 = np.broadcast_to(amp * np.cos(theta), shape).copy()
+    k1 = (2 * math.pi * m / lx) ** 2
+    k3 = 9 * k1
+
+    def denom(k):
+        return 1 + params.dt * k * (2 + params.eps**2 * k**s)
+
+    a1 = (amp - params.dt * k1 * (0.75 * amp**3 - 3 * amp)) / denom(k1)
+    a3 = (-params.dt * k3 * 0.25 * amp**3) / denom(k3)
+    expected = a1 * np.cos(theta) + a3 * np.cos(3 * theta)
+    out = SpectralCH(shape, params).step(phi0)
+    np.testing.assert_allclose(out, np.broadcast_to(expected, shape), atol=1e-13)
+
+
+def _dense_laplacian_1d(n, length):
+    """Spectral second derivative as a dense matrix, from an explicit DFT matrix."""
+    j = np.arange(n)
+    dft = np.exp(-2j * np.pi * np.outer(j, j) / n)
+    p = np.where(j <= n // 2, j, j - n)
+    k2 = (2 * np.pi * p / length) ** 2
+    return np.real(np.linalg.inv(dft) @ np.diag(-k2) @ dft)
+
+
+def test_s1_step_equals_classic_cahn_hilliard_step_with_dense_operator():
+    params = SolverParameters(s=1.0, dt=0.1)
+    shape = (4, 6, 8)
+    rng = np.random.default_rng(3)
+    phi = 0.2 * rng.standard_normal(shape)
+    lap = np.zeros((phi.size, phi.size))
+    eyes = [np.eye(n) for n in shape]
+    for axis, n in enumerate(shape):
+        factors = list(eyes)
+        factors[axis] = _dense_laplacian_1d(n, n * params.cell)
+        lap += np.kron(np.kron(factors[0], factors[1]), factors[2])
+    eye = np.eye(phi.size)
+    v = phi.reshape(-1)
+    # (x - phi)/dt = Lap(phi^3 - 3 phi + 2 x - eps^2 Lap x)
+    lhs = eye - params.dt * lap @ (2 * eye - params.eps**2 * lap)
+    rhs = v + params.dt * lap @ (v**3 - 3 * v)
+    expected = np.linalg.solve(lhs, rhs).reshape(shape)
+    np.testing.assert_allclose(SpectralCH(shape, params).step(phi), expected, atol=1e-10)
+
+
+@pytest.mark.parametrize("s", [0.5, 1.0])
+def test_mass_is_conserved_on_the_periodic_box(s):
+    params = SolverParameters(s=s)
+    rng = np.random.default_rng(0)
+    phi = -0.3 + 0.4 * rng.standard_normal((12, 16, 16))
+    mass0 = phi.mean()
+    ch = SpectralCH(phi.shape, params)
+    for _ in range(300):
+        phi = ch.step(phi)
+    assert abs(phi.mean() - mass0) < 1e-12
+    assert phi.std() > 0.05  # it did evolve: phases separated, not flattened
+
+
+@pytest.mark.parametrize("s", [0.25, 0.5, 1.0])
+def test_discrete_energy_does_not_increase(s):
+    params = SolverParameters(s=s)
+    rng = np.random.default_rng(1)
+    phi = 0.1 * rng.standard_normal((8, 24, 24))
+    ch = SpectralCH(phi.shape, params)
+    energies = [free_energy(phi, params)]
+    for _ in range(200):
+        phi = ch.step(phi)
+        energies.append(free_energy(phi, params))
+    steps = np.diff(energies)
+    assert np.all(steps <= 1e-14 * abs(energies[0]))
+    assert energies[-1] < energies[0] - 1e-3  # and it really decreased
+
+
+def test_free_energy_of_constant_and_plane_wave():
+    params = SolverParameters(s=0.5)
+    assert free_energy(np.ones((4, 4, 4)), params) == pytest.approx(0.0, abs=1e-15)
+    shape = (4, 4, 16)
+    x = np.arange(16) * params.cell
+    k = 2 * math.pi / (16 * params.cell)
+    a = 0.5
+    phi = np.broadcast_to(a * np.cos(k * x), shape)
+    # mean F = mean((a^2 cos^2 - 1)^2)/4 = (1 - a^2 + 3 a^4 / 8) / 4 ; gradient term eps^2/2 k^{2s} a^2/2
+    expected = (1 - a**2 + 3 * a**4 / 8) / 4 + 0.5 * params.eps**2 * k ** (2 * params.s) * a**2 / 2
+    assert free_energy(phi, params) == pytest.approx(expected, rel=1e-12)
+
+
+def _disk(n, x0, y0, r):
+    c = (np.arange(n) + 0.5) / n
+    x, y = np.meshgrid(c, c)
+    return np.where((x - x0) ** 2 + (y - y0) ** 2 < r**2, 1.0, -1.0)
+
+
+def test_first_step_applies_slice_reset_and_dummy_space_exactly():
+    params = SolverParameters(s=0.5, nh=4, nz=11, max_iter=1, alpha=0.3)
+    bottom, top = _disk(16, 0.4, 0.5, 0.25), _disk(16, 0.6, 0.5, 0.25)
+    kb = (11 - 5) // 2
+    kt = kb + 4
+    phi = np.empty((11, 16, 16))
+    phi[kb : kt + 1] = [(1 - t) * bottom + t * top for t in np.linspace(0, 1, 5)]
+    phi[:kb] = bottom
+    phi[kt + 1 :] = top
+    new = SpectralCH(phi.shape, params).step(phi)
+    new[kt] = 0.3 * top + 0.7 * (2 * new[kt - 1] - new[kt - 2])
+    new[kb] = 0.3 * bottom + 0.7 * (2 * new[kb + 1] - new[kb + 2])
+    sol = solve_gap(bottom, top, params)
+    np.testing.assert_allclose(sol.phase, new[kb : kt + 1], atol=1e-13)
+    assert sol.report.iterations == 1 and sol.report.stopped_by == "max_iter"
+    assert sol.report.final_update == pytest.approx(np.abs(new[kb : kt + 1] - phi[kb : kt + 1]).max())
+
+
+def test_initial_phase_is_linear_blend():
+    bottom, top = -np.ones((2, 3)), np.ones((2, 3))
+    phase = initial_phase(bottom, top, 4)
+    np.testing.assert_allclose(phase[:, 0, 0], [-1, -0.5, 0, 0.5, 1])
+
+
+def test_straight_cylinder_stays_a_cylinder():
+    # the paper's Figure 4 case at s = 1: one body, every plane a centred disk. The classic
+    # equation thins the middle (the slices pin only the ends), so the area is bounded, not equal.
+    disk = _disk(64, 0.5, 0.5, 0.2)
+    sol = solve_gap(disk, disk, SolverParameters(s=1.0, nh=10), workers=1)
+    assert sol.report.stopped_by == "tol"
+    assert ndimage.label(sol.phase > 0)[1] == 1
+    area0 = (disk > 0).sum()
+    for plane in sol.phase:
+        inside = plane > 0
+        area = inside.sum()
+        assert 0.75 * area0 <= area <= area0
+        rows, cols = np.nonzero(inside)
+        assert abs(rows.mean() - 31.5) < 0.25 and abs(cols.mean() - 31.5) < 0.25
+        # a disk: its bounding box is as tall as wide and its area fills pi/4 of it
+        height, width = np.ptp(rows) + 1, np.ptp(cols) + 1
+        assert height == width
+        assert area == pytest.approx(np.pi / 4 * height * width, rel=0.1)
+
+
+def test_stopping_test_fires_on_constant_update_and_cap_is_reported():
+    disk = _disk(16, 0.5, 0.5, 0.3)
+    loose = solve_gap(disk, disk, SolverParameters(nh=4, tol=10.0))
+    assert loose.report.iterations == 2 and loose.report.stopped_by == "tol"
+    capped = solve_gap(disk, -disk, SolverParameters(nh=4, tol=0.0, max_iter=7))
+    assert capped.report.iterations == 7 and not capped.report.converged
+
+
+def test_float32_solve_tracks_float64():
+    bottom, top = _disk(24, 0.45, 0.5, 0.25), _disk(24, 0.55, 0.5, 0.25)
+    p64 = SolverParameters(nh=6, max_iter=300, tol=0.0)
+    p32 = SolverParameters(nh=6, max_iter=300, tol=0.0, dtype="float32")
+    a, b = solve_gap(bottom, top, p64), solve_gap(bottom, top, p32)
+    assert np.abs(a.phase - b.phase).max() < 1e-4
+
+
+def test_default_box_is_fft_friendly_and_holds_slab_and_dummy():
+    for nh in range(2, 40):
+        nz = box_planes(nh)
+        assert nz >= 2 * (nh + 1)
+        assert SolverParameters(nh=nh).nz == nz
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"s": 0}, "s"),
+        ({"s": 1.5}, "s"),
+        ({"s": float("nan")}, "s"),
+        ({"alpha": 2}, "alpha"),
+        ({"dt": -1}, "dt"),
+        ({"nh": 1}, "nh"),
+        ({"nh": 2.5}, "nh"),
+        ({"tol": -1e-3}, "tol"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"eps": 0}, "eps"),
+        ({"nz": 12, "nh": 10}, "nz"),
+        ({"dtype": "float16"}, "dtype"),
+    ],
+)
+def test_parameters_are_validated_with_the_name_and_range(kwargs, name):
+    with pytest.raises(ParameterError, match=rf"^{name} must be"):
+        SolverParameters(**kwargs)
+
+
+def test_mismatched_slices_are_rejected():
+    with pytest.raises(ParameterError, match="one shape"):
+        solve_gap(np.ones((4, 4)), np.ones((4, 5)))
+    bad = np.ones((4, 4))
+    bad[0, 0] = np.nan
+    with pytest.raises(ParameterError, match="NaN"):
+        solve_gap(bad, np.ones((4, 4)))
