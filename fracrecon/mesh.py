@@ -1,0 +1,149 @@
+"""Zero level set of a stitched phase volume -> closed triangle mesh in world coordinates.
+
+The surface is ``skimage.measure.marching_cubes`` at level 0 of the phase, computed in
+index space and then placed: in-plane indices through the pixel spacing and the slice
+axes, plane indices through the true (possibly uneven) stacking positions, which is
+exact because marching cubes interpolates linearly along each cell edge. The volume is
+padded with -1 on every side so the surface is closed: in-plane one pixel out (the
+contour of a shape touching the image border closes half a pixel beyond it, like every
+other contour), and along the stacking axis by a plane ``cap_offset`` of a plane
+spacing beyond the first and last slice, so the caps lie on the end slices.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import trimesh
+from skimage.measure import marching_cubes
+
+from .errors import OutputError, SolverError
+from .io.atomic import atomic_output, full_suffix
+from .stack import SliceStack
+
+__all__ = ["MESH_SUFFIXES", "MeshSummary", "phase_to_mesh", "summarize", "write_mesh"]
+
+logger = logging.getLogger(__name__)
+
+#: Output mesh formats by suffix, with trimesh's file type.
+MESH_SUFFIXES = {".stl": "stl", ".obj": "obj", ".ply": "ply"}
+
+
+@dataclass(frozen=True)
+class MeshSummary:
+    """Figures of a mesh, in the world units (mm) of the input.
+
+    Attributes
+    ----------
+    vertices, faces : int
+    watertight : bool
+        Every edge is shared by exactly two faces.
+    volume : float
+        Enclosed volume, mm^3 (positive: faces wind outward).
+    area : float
+        Surface area, mm^2.
+    bodies : int
+        Connected pieces.
+    bounds : (2, 3) list of float
+        World bounding box (min corner, max corner).
+    """
+
+    vertices: int
+    faces: int
+    watertight: bool
+    volume: float
+    area: float
+    bodies: int
+    bounds: list
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def phase_to_mesh(
+    phase: np.ndarray,
+    plane_positions: np.ndarray,
+    geometry: SliceStack,
+    *,
+    level: float = 0.0,
+    cap_offset: float = 1e-3,
+) -> trimesh.Trimesh:
+    """Closed surface ``phase == level`` placed in the world frame of ``geometry``.
+
+    Parameters
+    ----------
+    phase : (P, Y, X) ndarray
+        Phase field, > level inside.
+    plane_positions : (P,) ndarray
+        Stacking position (mm) of every plane, strictly increasing.
+    geometry : SliceStack
+        Supplies pixel spacing, origin and axes (its images are not used).
+    level : float
+        Iso-value of the surface.
+    cap_offset : float
+        Distance of the closing pad planes beyond the end slices, as a fraction of the
+        adjacent plane spacing; the caps sit at half of it. Must be in (0, 1].
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Outward-wound, watertight mesh in world mm.
+    """
+    phase = np.asarray(phase, dtype=np.float64)
+    positions = np.asarray(plane_positions, dtype=np.float64)
+    if phase.ndim != 3 or phase.shape[0] < 2:
+        raise SolverError(f"a phase volume of at least two planes is needed, got {phase.shape}")
+    if positions.shape != (phase.shape[0],) or not np.all(np.diff(positions) > 0):
+        raise SolverError("plane positions must be one strictly increasing value per plane")
+    if not 0 < cap_offset <= 1:
+        raise SolverError(f"cap_offset must be in (0, 1], got {cap_offset}")
+    if not np.any(phase > level):
+        raise SolverError("the reconstructed phase has no inside anywhere: nothing to mesh")
+    padded = np.pad(phase, 1, mode="constant", constant_values=min(-1.0, level - 1.0))
+    ends = cap_offset * (positions[1] - positions[0]), cap_offset * (positions[-1] - positions[-2])
+    padded_positions = np.concatenate([[positions[0] - ends[0]], positions, [positions[-1] + ends[1]]])
+    verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
+    z = np.interp(verts[:, 0], np.arange(padded_positions.size), padded_positions)
+    xyp = np.column_stack([verts[:, 2] - 1.0, verts[:, 1] - 1.0, z])
+    mesh = trimesh.Trimesh(vertices=geometry.to_world(xyp), faces=faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
+    """Vertices, faces, watertightness, volume, area and number of bodies of ``mesh``."""
+    return MeshSummary(
+        vertices=int(len(mesh.vertices)),
+        faces=int(len(mesh.faces)),
+        watertight=bool(mesh.is_watertight),
+        volume=float(mesh.volume),
+        area=float(mesh.area),
+        bodies=int(mesh.body_count),
+        bounds=np.asarray(mesh.bounds, dtype=float).tolist(),
+    )
+
+
+def check_mesh_path(path: str | os.PathLike) -> str:
+    """The trimesh file type for ``path``, or an OutputError listing the formats."""
+    suffix = full_suffix(path)
+    if suffix not in MESH_SUFFIXES:
+        raise OutputError(
+            f"cannot write a mesh as {str(path)!r}: unknown suffix {suffix or '(none)'!r}; "
+            f"use one of {', '.join(MESH_SUFFIXES)}"
+        )
+    return MESH_SUFFIXES[suffix]
+
+
+def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
+    """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``), atomically."""
+    file_type = check_mesh_path(path)
+    with atomic_output(path) as tmp:
+        try:
+            mesh.export(str(tmp), file_type=file_type)
+        except OSError as exc:
+            raise OutputError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from exc
+    logger.info("wrote %s (%d faces)", path, len(mesh.faces))

@@ -1,0 +1,124 @@
+"""Meshes against analytic volumes, areas and placements."""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from fracrecon.errors import OutputError, SolverError
+from fracrecon.mesh import phase_to_mesh, summarize, write_mesh
+from fracrecon.stack import SliceStack
+
+
+def _geometry(shape, spacing=(1.0, 1.0), origin=(0, 0, 0), axes=np.eye(3), frame="RAS"):
+    return SliceStack(
+        images=np.zeros((2, *shape)),
+        positions=[0.0, 1.0],
+        spacing=spacing,
+        origin=origin,
+        axes=axes,
+        frame=frame,
+    )
+
+
+def _cylinder_phase(positions, shape, spacing, centre, radius, width=1.0):
+    dy, dx = spacing
+    y = (np.arange(shape[0]) * dy)[:, None]
+    x = (np.arange(shape[1]) * dx)[None, :]
+    rho = np.hypot(x - centre[0], y - centre[1])
+    plane = np.tanh((radius - rho) / width)
+    return np.broadcast_to(plane, (len(positions), *shape)).copy()
+
+
+@pytest.mark.parametrize(
+    "positions",
+    [np.linspace(0.0, 30.0, 11), np.array([0.0, 2.0, 3.0, 7.5, 12.0, 20.0, 30.0])],
+    ids=["even", "uneven"],
+)
+def test_straight_cylinder_volume_and_area(positions):
+    spacing = (0.5, 0.5)
+    radius = 8.0
+    phase = _cylinder_phase(positions, (48, 48), spacing, (12.0, 12.0), radius)
+    mesh = phase_to_mesh(phase, positions, _geometry((48, 48), spacing))
+    summary = summarize(mesh)
+    length = positions[-1] - positions[0]
+    assert summary.watertight and summary.bodies == 1
+    assert summary.volume == pytest.approx(math.pi * radius**2 * length, rel=0.03)
+    lateral = 2 * math.pi * radius * length
+    caps = 2 * math.pi * radius**2
+    assert summary.area == pytest.approx(lateral + caps, rel=0.03)
+    # the caps lie on the end slices
+    assert summary.bounds[0][2] == pytest.approx(positions[0], abs=1e-2)
+    assert summary.bounds[1][2] == pytest.approx(positions[-1], abs=1e-2)
+
+
+def test_sphere_at_anisotropic_spacing():
+    spacing, dz = (0.8, 0.6), 1.1
+    radius = 9.0
+    positions = np.arange(25) * dz
+    y = (np.arange(40) * spacing[0])[None, :, None]
+    x = (np.arange(40) * spacing[1])[None, None, :]
+    z = positions[:, None, None]
+    dist = np.sqrt((x - 15.0) ** 2 + (y - 16.0) ** 2 + (z - 13.0) ** 2)
+    phase = np.tanh((radius - dist) / 1.0)
+    summary = summarize(phase_to_mesh(phase, positions, _geometry((40, 40), spacing)))
+    assert summary.watertight and summary.bodies == 1
+    assert summary.volume == pytest.approx(4 / 3 * math.pi * radius**3, rel=0.02)
+    assert summary.area == pytest.approx(4 * math.pi * radius**2, rel=0.03)
+
+
+def test_mesh_is_placed_through_origin_spacing_and_axes():
+    # a box of inside pixels; rotated axes (det -1 too) must map corners exactly
+    angle = math.radians(30)
+    rot = np.array(
+        [[1, 0, 0], [0, math.cos(angle), -math.sin(angle)], [0, math.sin(angle), math.cos(angle)]]
+    )
+    flip = np.diag([1.0, -1.0, 1.0])
+    for axes in (rot, rot @ flip):
+        geometry = _geometry((10, 12), spacing=(0.7, 0.4), origin=(5.0, -3.0, 2.0), axes=axes)
+        positions = np.array([0.0, 2.0, 4.0, 6.0])
+        phase = -np.ones((4, 10, 12))
+        phase[:, 3:7, 2:9] = 1.0  # rows 3..6, columns 2..8
+        mesh = phase_to_mesh(phase, positions, geometry)
+        assert mesh.is_watertight and mesh.volume > 0
+        # in-plane contour halfway between inside and outside pixels: columns 1.5..8.5, rows
+        # 2.5..6.5, a 7 x 4 pixel rectangle whose four corners marching cubes cuts by
+        # right triangles of legs 0.5 (area 1/8 pixel each)
+        expected_volume = (7 * 4 - 4 / 8) * (0.4 * 0.7) * 6.0
+        assert mesh.volume == pytest.approx(expected_volume, rel=1e-3)
+        local = np.linalg.solve(geometry.world_matrix()[:3, :3], (mesh.vertices - geometry.origin).T).T
+        np.testing.assert_allclose(local.min(axis=0), [1.5, 2.5, 0.0], atol=1e-2)
+        np.testing.assert_allclose(local.max(axis=0), [8.5, 6.5, 6.0], atol=1e-2)
+
+
+def test_two_bodies_are_counted():
+    phase = -np.ones((3, 20, 20))
+    phase[:, 3:8, 3:8] = 1
+    phase[:, 12:17, 12:17] = 1
+    summary = summarize(phase_to_mesh(phase, np.arange(3.0), _geometry((20, 20))))
+    assert summary.bodies == 2 and summary.watertight
+
+
+@pytest.mark.parametrize("suffix", [".stl", ".obj", ".ply"])
+def test_written_mesh_reads_back_with_the_same_volume(tmp_path, suffix):
+    positions = np.linspace(0.0, 10.0, 6)
+    phase = _cylinder_phase(positions, (24, 24), (1.0, 1.0), (12.0, 12.0), 6.0)
+    mesh = phase_to_mesh(phase, positions, _geometry((24, 24)))
+    path = tmp_path / f"out{suffix}"
+    write_mesh(mesh, path)
+    back = trimesh.load(path, force="mesh")
+    assert back.volume == pytest.approx(mesh.volume, rel=1e-5)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+    if suffix == ".stl":
+        assert not path.read_bytes().startswith(b"solid")  # binary STL
+
+
+def test_bad_outputs_are_refused(tmp_path):
+    mesh = trimesh.creation.box()
+    with pytest.raises(OutputError, match=r"\.stl, \.obj, \.ply"):
+        write_mesh(mesh, tmp_path / "out.vtk")
+    with pytest.raises(OutputError, match="does not exist"):
+        write_mesh(mesh, tmp_path / "missing" / "out.stl")
+    with pytest.raises(SolverError, match="nothing to mesh"):
+        phase_to_mesh(-np.ones((2, 4, 4)), np.arange(2.0), _geometry((4, 4)))
