@@ -1,0 +1,373 @@
+"""DICOM series (single-frame files) -> SliceStack in LPS patient coordinates.
+
+Geometry
+--------
+ImageOrientationPatient holds the row direction cosine ``r`` (the direction in which
+the column index grows, our ``axes[:, 0]``) and the column direction cosine ``c``
+(row index grows, ``axes[:, 1]``); the slice normal is ``n = r x c`` (``axes[:, 2]``).
+A slice's stacking position is ``p = ImagePositionPatient . n`` and the slices are
+sorted by ``p``, never by file name. PixelSpacing is ``[dy, dx]`` (row spacing,
+column spacing). The origin is ``IPP_0 - p_0 n`` for the first sorted slice, so that
+``origin + n p_k`` is ImagePositionPatient of every slice ``k``.
+
+Without ImagePositionPatient/ImageOrientationPatient the position falls back to
+SliceLocation, then to InstanceNumber times SpacingBetweenSlices (or SliceThickness,
+or 1 mm); the axes are then the identity unless every slice has an orientation.
+
+Pixel values go through the modality LUT (RescaleSlope/RescaleIntercept or a Modality
+LUT Sequence), so CT slices are in Hounsfield units, as float64.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..stack import SliceStack
+from .atomic import full_suffix
+
+__all__ = ["SUFFIXES", "is_dicom_file", "read_series"]
+
+logger = logging.getLogger(__name__)
+
+SUFFIXES = (".dcm", ".dicom")
+
+_PIXEL_KEYWORDS = ("PixelData", "FloatPixelData", "DoubleFloatPixelData")
+_POSITION_TOL = 1e-3  # mm; slices closer than this are at the same position
+_ORIENTATION_TOL = 1e-4
+_UNEVEN_REL = 0.01  # relative deviation from the median gap that is reported
+
+
+def is_dicom_file(path: str | os.PathLike) -> bool:
+    """True when ``path`` has the DICM marker at byte offset 128 (DICOM Part 10)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(128)
+            return fh.read(4) == b"DICM"
+    except OSError:
+        return False
+
+
+@dataclass
+class _Slice:
+    path: Path
+    ds: object  # pydicom Dataset
+
+
+def _read_header(path: Path, *, strict: bool) -> _Slice | None:
+    """Read a file's header (pixel data deferred); ``None`` when skipped in a folder."""
+    import pydicom
+
+    try:
+        ds = pydicom.dcmread(path, defer_size="1 KB", force=True)
+    except Exception as exc:  # pydicom raises many types on garbage input
+        if strict:
+            raise InputError(f"cannot read {str(path)!r} as DICOM: {exc}") from exc
+        logger.info("skipping %s: not a DICOM file (%s)", path.name, exc)
+        return None
+    if not any(keyword in ds for keyword in _PIXEL_KEYWORDS):
+        marker = "" if is_dicom_file(path) else " and no DICM marker"
+        if strict:
+            raise InputError(f"{str(path)!r} is not a DICOM image: it has no pixel data{marker}")
+        logger.info("skipping %s: no pixel data%s", path.name, marker)
+        return None
+    return _Slice(path, ds)
+
+
+def _folder_candidates(folder: Path) -> list[Path]:
+    """The folder's own files that may be DICOM: .dcm/.dicom, no suffix, or DICM marker."""
+    candidates = []
+    for path in sorted(folder.iterdir()):
+        if path.name.startswith("."):
+            logger.info("skipping hidden file %s", path.name)
+        elif not path.is_file():
+            logger.info("skipping %s: not a file (sub-folders are not searched)", path.name)
+        elif full_suffix(path) in SUFFIXES or not path.suffix or is_dicom_file(path):
+            candidates.append(path)
+        else:
+            logger.info("skipping %s: not a DICOM file", path.name)
+    return candidates
+
+
+def _floats(s: _Slice, keyword: str, count: int) -> np.ndarray | None:
+    """A numeric multi-valued element as a float array, ``None`` when absent or empty."""
+    value = s.ds.get(keyword)
+    if value is None or value == "":
+        return None
+    try:
+        values = np.array([float(v) for v in (value if count > 1 else [value])])
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{s.path.name!r} has an invalid {keyword} {value!r}") from exc
+    if values.shape != (count,) or not np.all(np.isfinite(values)):
+        raise InputError(
+            f"{s.path.name!r} has an invalid {keyword} {value!r}; expected {count} numbers"
+        )
+    return values
+
+
+def _check_same(slices: list[_Slice], what: str, values: list, same) -> None:
+    for s, v in zip(slices[1:], values[1:], strict=True):
+        if not same(values[0], v):
+            raise InputError(
+                f"{slices[0].path.name!r} and {s.path.name!r} differ in {what}: "
+                f"{_show(values[0])} vs {_show(v)}; give the files of one series only"
+            )
+
+
+def _show(value) -> str:
+    if isinstance(value, np.ndarray):
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+    return repr(value)
+
+
+def _check_single_frame_gray(s: _Slice) -> None:
+    frames = s.ds.get("NumberOfFrames")
+    try:
+        n_frames = int(frames) if frames not in (None, "") else 1
+    except (TypeError, ValueError):
+        n_frames = 1
+    if n_frames > 1:
+        raise InputError(
+            f"{s.path.name!r} is a multi-frame DICOM ({n_frames} frames); only single-frame "
+            "files (one slice per file) are supported"
+        )
+    samples = int(s.ds.get("SamplesPerPixel", 1) or 1)
+    if samples != 1:
+        raise InputError(
+            f"{s.path.name!r} has {samples} samples per pixel "
+            f"({s.ds.get('PhotometricInterpretation', '?')}); only grayscale DICOM is supported"
+        )
+
+
+def _check_consistent(slices: list[_Slice]) -> None:
+    for s in slices:
+        _check_single_frame_gray(s)
+    _check_same(
+        slices,
+        "SeriesInstanceUID",
+        [s.ds.get("SeriesInstanceUID") for s in slices],
+        lambda a, b: a == b,
+    )
+    _check_same(
+        slices,
+        "Rows x Columns",
+        [(int(s.ds.get("Rows", 0)), int(s.ds.get("Columns", 0))) for s in slices],
+        lambda a, b: a == b,
+    )
+    _check_same(
+        slices,
+        "PixelSpacing",
+        [_pixel_spacing(s) for s in slices],
+        lambda a, b: (
+            (a is None and b is None)
+            or (a is not None and b is not None and np.allclose(a, b, rtol=1e-5, atol=1e-6))
+        ),
+    )
+    _check_same(
+        slices,
+        "ImageOrientationPatient",
+        [_floats(s, "ImageOrientationPatient", 6) for s in slices],
+        lambda a, b: (
+            (a is None and b is None)
+            or (a is not None and b is not None and np.allclose(a, b, atol=_ORIENTATION_TOL))
+        ),
+    )
+
+
+def _pixel_spacing(s: _Slice) -> np.ndarray | None:
+    spacing = _floats(s, "PixelSpacing", 2)
+    if spacing is None:
+        spacing = _floats(s, "ImagerPixelSpacing", 2)
+    if spacing is not None and not np.all(spacing > 0):
+        raise InputError(f"{s.path.name!r} has a non-positive PixelSpacing {_show(spacing)}")
+    return spacing
+
+
+def _axes(s: _Slice) -> np.ndarray:
+    iop = _floats(s, "ImageOrientationPatient", 6)
+    if iop is None:
+        return np.eye(3)
+    r, c = iop[:3], iop[3:]
+    n = np.cross(r, c)
+    if np.linalg.norm(r) < 1e-6 or np.linalg.norm(c) < 1e-6 or np.linalg.norm(n) < 1e-6:
+        raise InputError(f"{s.path.name!r} has a degenerate ImageOrientationPatient {_show(iop)}")
+    r = r / np.linalg.norm(r)
+    c = c / np.linalg.norm(c)
+    n = np.cross(r, c)
+    return np.column_stack([r, c, n / np.linalg.norm(n)])
+
+
+def _positions(slices: list[_Slice], normal: np.ndarray) -> tuple[np.ndarray, str]:
+    """Stacking position of each slice and the rule that gave it."""
+    ipps = [_floats(s, "ImagePositionPatient", 3) for s in slices]
+    iops = [_floats(s, "ImageOrientationPatient", 6) for s in slices]
+    if all(p is not None for p in ipps) and all(o is not None for o in iops):
+        return np.array([float(p @ normal) for p in ipps]), "ImagePositionPatient"
+    if len(slices) == 1:
+        return np.zeros(1), "single slice"
+    locations = [_floats(s, "SliceLocation", 1) for s in slices]
+    if all(v is not None for v in locations):
+        return np.array([float(v[0]) for v in locations]), "SliceLocation"
+    numbers = [_floats(s, "InstanceNumber", 1) for s in slices]
+    if all(v is not None for v in numbers):
+        step = 1.0
+        for keyword in ("SpacingBetweenSlices", "SliceThickness"):
+            value = _floats(slices[0], keyword, 1)
+            if value is not None and value[0] > 0:
+                step = float(value[0])
+                break
+        return np.array([float(v[0]) * step for v in numbers]), "InstanceNumber"
+    raise InputError(
+        f"cannot order {len(slices)} DICOM slices (e.g. {slices[0].path.name!r}): they lack "
+        "ImagePositionPatient/ImageOrientationPatient, SliceLocation and InstanceNumber"
+    )
+
+
+def _pixels(s: _Slice) -> np.ndarray:
+    from pydicom.pixels import apply_modality_lut
+
+    try:
+        raw = s.ds.pixel_array
+    except Exception as exc:  # missing decoder plugin, corrupt or truncated pixel data
+        syntax = getattr(getattr(s.ds, "file_meta", None), "TransferSyntaxUID", None)
+        syntax = getattr(syntax, "name", syntax) or "unknown"
+        raise InputError(
+            f"cannot decode the pixel data of {str(s.path)!r} (transfer syntax {syntax}): {exc}"
+        ) from exc
+    try:
+        values = apply_modality_lut(raw, s.ds)
+    except Exception as exc:
+        raise InputError(f"cannot apply the modality LUT of {str(s.path)!r}: {exc}") from exc
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 2:
+        raise InputError(f"{str(s.path)!r} holds pixel data of shape {values.shape}, not 2D")
+    return values
+
+
+def _report_gaps(positions: np.ndarray, names: list[str]) -> None:
+    gaps = np.diff(positions)
+    if gaps.size < 2:
+        return
+    median = float(np.median(gaps))
+    uneven = np.flatnonzero(np.abs(gaps - median) > max(_POSITION_TOL, _UNEVEN_REL * median))
+    for k in uneven[:3]:
+        logger.warning(
+            "uneven slice spacing: %.4g mm between %s and %s (median gap %.4g mm)",
+            gaps[k],
+            names[k],
+            names[k + 1],
+            median,
+        )
+    if uneven.size > 3:
+        logger.warning("uneven slice spacing: %d more uneven gaps", uneven.size - 3)
+
+
+def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> SliceStack:
+    """Read a DICOM series into a SliceStack sorted by slice position.
+
+    Parameters
+    ----------
+    inputs : path-like or sequence of path-like
+        A folder (its own files are read; sub-folders are not searched; files that are
+        not DICOM or hold no pixel data, such as DICOMDIR or README.txt, are skipped)
+        or a list of DICOM files (each must be a DICOM image).
+
+    Returns
+    -------
+    SliceStack
+        ``images`` (Z, Y, X) float64 after the modality LUT (HU for CT), ``positions``
+        along the slice normal in mm, ``spacing`` from PixelSpacing, ``origin`` and
+        ``axes`` in LPS patient coordinates, ``frame='LPS'``, ``sources`` the file names.
+
+    Raises
+    ------
+    InputError
+        No readable slice; two slices at the same position; files of different series,
+        orientation, size or pixel spacing; multi-frame or colour files; undecodable
+        pixel data.
+    """
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    paths = [Path(p) for p in inputs]
+    if len(paths) == 1 and paths[0].is_dir():
+        folder = paths[0]
+        slices = [s for p in _folder_candidates(folder) if (s := _read_header(p, strict=False))]
+        if not slices:
+            raise InputError(
+                f"folder {str(folder)!r} holds no readable DICOM slice; give a folder of "
+                "DICOM files, or pass image files (PNG, TIFF, ...) one by one in order"
+            )
+    else:
+        if not paths:
+            raise InputError("no DICOM files given")
+        for p in paths:
+            if not p.is_file():
+                raise InputError(f"DICOM file {str(p)!r} does not exist")
+        slices = [_read_header(p, strict=True) for p in paths]
+
+    _check_consistent(slices)
+    axes = _axes(slices[0])
+    positions, rule = _positions(slices, axes[:, 2])
+    order = np.argsort(positions, kind="stable")
+    slices = [slices[k] for k in order]
+    positions = positions[order]
+    names = [s.path.name for s in slices]
+    duplicates = np.flatnonzero(np.diff(positions) < _POSITION_TOL)
+    if duplicates.size:
+        k = int(duplicates[0])
+        raise InputError(
+            f"{names[k]!r} and {names[k + 1]!r} lie at the same position "
+            f"{positions[k]:.6g} mm ({rule}); remove the duplicate slice"
+        )
+    if rule != "ImagePositionPatient" and len(slices) > 1:
+        logger.warning("DICOM slices ordered by %s (ImagePositionPatient missing)", rule)
+    _report_gaps(positions, names)
+
+    spacing = _pixel_spacing(slices[0])
+    if spacing is None:
+        logger.warning("%s has no PixelSpacing; assuming 1 mm pixels", names[0])
+        spacing = np.ones(2)
+    normal = axes[:, 2]
+    ipp0 = _floats(slices[0], "ImagePositionPatient", 3)
+    origin = np.zeros(3) if ipp0 is None else ipp0 - positions[0] * normal
+    if rule == "ImagePositionPatient":
+        _check_in_plane_offsets(slices, origin, positions, normal, float(spacing.min()))
+
+    images = np.stack([_pixels(s) for s in slices])
+    return SliceStack(
+        images=images,
+        positions=positions,
+        spacing=(float(spacing[0]), float(spacing[1])),
+        origin=origin,
+        axes=axes,
+        frame="LPS",
+        sources=tuple(names),
+    )
+
+
+def _check_in_plane_offsets(
+    slices: list[_Slice],
+    origin: np.ndarray,
+    positions: np.ndarray,
+    normal: np.ndarray,
+    pixel: float,
+) -> None:
+    """Slices must lie on one line along the normal (no gantry tilt or in-plane shift)."""
+    for s, p in zip(slices, positions, strict=True):
+        ipp = _floats(s, "ImagePositionPatient", 3)
+        offset = float(np.linalg.norm(ipp - origin - p * normal))
+        if offset > 0.5 * pixel:
+            raise InputError(
+                f"{s.path.name!r} is shifted {offset:.3g} mm in-plane from the first slice "
+                "(gantry tilt or a moved field of view); such series are not supported"
+            )
+        if offset > 1e-2:
+            logger.warning(
+                "%s is shifted %.3g mm in-plane from the first slice", s.path.name, offset
+            )

@@ -1,0 +1,174 @@
+"""Plain image files (PNG, TIFF, JPEG, BMP) -> 2D arrays -> SliceStack.
+
+Plain images carry no geometry: a stack of them gets the identity orientation,
+``frame='RAS'``, pixel spacing 1 mm (or the user's) and the files are stacked in the
+order given.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..stack import SliceStack
+from ._common import check_slice_spacing, check_spacing
+from .atomic import full_suffix
+
+__all__ = ["SUFFIXES", "read_image", "read_images", "image_format"]
+
+SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
+
+_FORMAT_BY_SUFFIX = {
+    ".png": "PNG",
+    ".tif": "TIFF",
+    ".tiff": "TIFF",
+    ".jpg": "JPEG",
+    ".jpeg": "JPEG",
+    ".bmp": "BMP",
+}
+
+_MAGIC = (
+    (b"\x89PNG\r\n\x1a\n", "PNG"),
+    (b"II*\x00", "TIFF"),
+    (b"MM\x00*", "TIFF"),
+    (b"\xff\xd8\xff", "JPEG"),
+    (b"BM", "BMP"),
+)
+
+
+def image_format(path: str | os.PathLike) -> str | None:
+    """Name of the image format of ``path`` from its suffix, else its magic bytes.
+
+    Returns ``None`` when the file is not recognised as one of :data:`SUFFIXES`.
+    """
+    name = _FORMAT_BY_SUFFIX.get(full_suffix(path))
+    if name is not None:
+        return name
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError:
+        return None
+    for magic, fmt in _MAGIC:
+        if head.startswith(magic):
+            return fmt
+    return None
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read one image file as a 2D array of gray values.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A PNG, TIFF, JPEG or BMP file.
+
+    Returns
+    -------
+    image : (Y, X) ndarray
+        Gray values in the file's own scale: 8-bit and 16-bit gray images keep their
+        dtype and values; RGB (and palette) images become float64 luminance
+        ``0.2125 R + 0.7154 G + 0.0721 B`` (:func:`skimage.color.rgb2gray`) in the same
+        scale as the channels (0..255 for 8-bit); an alpha channel is dropped; a 1-bit
+        image becomes uint8 with values 0 and 1.
+
+    Raises
+    ------
+    InputError
+        The file is missing, unreadable, truncated, or holds more than one 2D image.
+
+    Notes
+    -----
+    Decoding goes through ``imageio.v3.imread`` (Pillow, or tifffile for TIFF), the
+    backend of :func:`skimage.io.imread`, called directly so that skimage's
+    channel-axis guess (which turns a gray+alpha image with 3 or 4 rows on its side)
+    does not apply.
+    """
+    import imageio.v3 as iio
+    from skimage.color import rgb2gray
+
+    path = Path(path)
+    fmt = image_format(path) or "image"
+    # name the plugin: imageio's fallback search would try legacy readers (even DICOM)
+    plugin = "tifffile" if fmt == "TIFF" else "pillow"
+    try:
+        image = np.asarray(iio.imread(path, plugin=plugin))
+    except Exception as exc:  # decoders raise OSError, ValueError, SyntaxError, ...
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"cannot read {str(path)!r} as a {fmt} file: {reason}") from exc
+    if image.ndim == 3 and image.shape[-1] in (2, 3, 4):
+        channels = image.shape[-1]
+        if channels in (2, 4):  # gray+alpha, RGB+alpha: drop alpha
+            image = image[..., :-1]
+        if channels >= 3:
+            image = rgb2gray(image.astype(np.float64))
+        else:
+            image = image[..., 0]
+    if image.ndim != 2:
+        raise InputError(
+            f"{str(path)!r} holds an array of shape {image.shape}, not one 2D image; "
+            "give one file per slice"
+        )
+    if image.dtype == bool:
+        image = image.astype(np.uint8)
+    if not np.issubdtype(image.dtype, np.number) or np.iscomplexobj(image):
+        raise InputError(f"{str(path)!r} has pixels of type {image.dtype}, not real numbers")
+    return image
+
+
+def read_images(
+    paths: Sequence[str | os.PathLike],
+    *,
+    spacing: Sequence[float] | None = None,
+    default_slice_spacing: float = 1.0,
+) -> SliceStack:
+    """Stack image files, in the order given, into a SliceStack.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        Image files, one per slice; the ``k``-th file is slice ``k``.
+    spacing : (dx, dy, dz) tuple of float, optional
+        Column spacing, row spacing and slice spacing in mm.
+    default_slice_spacing : float
+        Slice spacing in mm when ``spacing`` is not given (pixels are then 1 mm).
+
+    Returns
+    -------
+    SliceStack
+        Slice ``k`` at position ``k * dz``, identity axes, origin 0, ``frame='RAS'``,
+        sources the file names.
+
+    Raises
+    ------
+    InputError
+        A file cannot be read, or the images do not all have the same shape.
+    """
+    user_spacing = check_spacing(spacing)
+    if user_spacing is None:
+        dx, dy, dz = 1.0, 1.0, check_slice_spacing(default_slice_spacing)
+    else:
+        dx, dy, dz = user_spacing
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise InputError("no image files given")
+    images = []
+    for path in paths:
+        image = read_image(path)
+        if images and image.shape != images[0].shape:
+            raise InputError(
+                f"{path.name!r} has shape {image.shape} but {paths[0].name!r} has shape "
+                f"{images[0].shape}; all slices must have the same size"
+            )
+        images.append(image)
+    return SliceStack(
+        images=np.stack(images),
+        positions=np.arange(len(images), dtype=np.float64) * dz,
+        spacing=(dy, dx),
+        frame="RAS",
+        sources=tuple(p.name for p in paths),
+    )

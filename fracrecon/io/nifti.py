@@ -1,0 +1,269 @@
+"""NIfTI volumes -> SliceStack (RAS world), and the reconstructed volume -> NIfTI.
+
+Geometry
+--------
+With the image affine ``A`` (voxel index -> RAS mm) and slices taken along voxel axis
+``a``, the two other voxel axes, in increasing order, are the slice columns ``x``
+(axis ``ax_x``) and rows ``y`` (axis ``ax_y``)::
+
+    dx = |A[:3, ax_x]|            axes[:, 0] = A[:3, ax_x] / dx
+    dy = |A[:3, ax_y]|            axes[:, 1] = A[:3, ax_y] / dy
+    dz = |A[:3, a]|               axes[:, 2] = A[:3, a] / dz
+    positions = k * dz            origin = A[:3, 3]
+
+so ``SliceStack.to_world`` reproduces ``A`` exactly, shear included.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, OutputError, ParameterError
+from ..stack import SliceStack
+from .atomic import atomic_output, full_suffix
+
+__all__ = ["SUFFIXES", "read_nifti", "write_volume"]
+
+logger = logging.getLogger(__name__)
+
+SUFFIXES = (".nii", ".nii.gz")
+
+#: NIfTI xform code written by :func:`write_volume`: 1 = scanner-based anatomical
+#: coordinates, i.e. the world coordinates of the input (DICOM patient space turned
+#: into RAS, or the input NIfTI's world space).
+XFORM_CODE = 1
+
+_LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+_UNIFORM_REL = 1e-6
+
+
+def _load(path: Path, volume_index: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Data (3D at most) and affine of a NIfTI file; every failure is an InputError."""
+    import nibabel as nib
+
+    try:
+        img = nib.load(path)
+        shape = tuple(int(n) for n in img.shape)
+        # drop trailing singleton dimensions beyond the third (e.g. (X, Y, Z, 1))
+        while len(shape) > 3 and shape[-1] == 1:
+            shape = shape[:-1]
+        if len(shape) > 4:
+            raise InputError(
+                f"{str(path)!r} has {len(shape)} dimensions {shape}; "
+                "only 2D, 3D and 4D NIfTI files are supported"
+            )
+        volumes = shape[3] if len(shape) == 4 else 1
+        if len(shape) == 4 and volume_index is None:
+            raise InputError(
+                f"{str(path)!r} is 4D with {volumes} volumes (shape {shape}); choose one with "
+                f"volume_index (0..{volumes - 1})"
+            )
+        if volume_index is not None and not 0 <= volume_index < volumes:
+            raise InputError(
+                f"volume_index {volume_index} is out of range for {str(path)!r}, which holds "
+                f"{volumes} volume(s); use 0..{volumes - 1}"
+            )
+        proxy = img.dataobj
+        slope = float(getattr(proxy, "slope", 1.0))
+        inter = float(getattr(proxy, "inter", 0.0))
+        scaled = not (slope == 1.0 and inter == 0.0)
+        if len(shape) == 4:
+            data = np.asanyarray(proxy[(slice(None),) * 3 + (volume_index,)])
+            data = data.astype(np.float64) if scaled else data
+        else:
+            data = img.get_fdata() if scaled else np.asanyarray(proxy)
+        data = np.asarray(data).reshape(shape[:3])
+        affine = np.asarray(img.affine, dtype=np.float64)
+    except InputError:
+        raise
+    except Exception as exc:  # nibabel, gzip, zlib, mmap and numpy all raise their own types
+        raise InputError(f"cannot read {str(path)!r} as NIfTI: {exc}") from exc
+    return data, affine
+
+
+def read_nifti(
+    path: str | os.PathLike, *, axis: int = 2, volume_index: int | None = None
+) -> SliceStack:
+    """Read a NIfTI volume as slices along one voxel axis.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``.nii`` or ``.nii.gz`` file (2D, 3D, or 4D with ``volume_index``).
+    axis : {0, 1, 2}
+        Voxel axis the slices are taken along. The other two voxel axes, in
+        increasing order, become the columns (x) and rows (y) of each slice; for
+        ``axis=2``, ``images[k] = data[:, :, k].T``. A 2D file is one slice (axis 2).
+    volume_index : int, optional
+        Which volume of a 4D file to read; required for 4D files.
+
+    Returns
+    -------
+    SliceStack
+        ``images`` (Z, Y, X) in the file's dtype (integer label maps stay integer;
+        float64 when the header sets a scaling), geometry from the affine in RAS mm
+        (see the module docstring), ``frame='RAS'``, ``sources`` ``"name[k]"``.
+
+    Raises
+    ------
+    InputError
+        The file is missing, corrupt or truncated; it is 4D without ``volume_index``;
+        its affine is degenerate.
+    ParameterError
+        ``axis`` is not 0, 1 or 2.
+    """
+    if axis not in (0, 1, 2):
+        raise ParameterError(
+            f"axis must be 0, 1 or 2 (the voxel axis to slice along), got {axis!r}"
+        )
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"NIfTI file {str(path)!r} does not exist")
+    data, affine = _load(path, volume_index)
+    if data.ndim < 2:
+        raise InputError(f"{str(path)!r} has shape {data.shape}; a slice needs two dimensions")
+    if data.ndim == 2:
+        if axis != 2:
+            logger.info("%s is 2D: read as one slice, axis=%d ignored", path.name, axis)
+        data = data[:, :, np.newaxis]
+        axis = 2
+    if not np.issubdtype(data.dtype, np.number) or np.iscomplexobj(data):
+        raise InputError(f"{str(path)!r} holds {data.dtype} voxels, not real numbers")
+    ax_x, ax_y = (a for a in range(3) if a != axis)
+    columns = affine[:3, [ax_x, ax_y, axis]]
+    lengths = np.linalg.norm(columns, axis=0)
+    if not np.all(np.isfinite(affine)) or np.any(lengths < 1e-12):
+        raise InputError(f"{str(path)!r} has a degenerate affine:\n{affine}")
+    images = np.ascontiguousarray(np.moveaxis(data, axis, 0).transpose(0, 2, 1))
+    n = images.shape[0]
+    return SliceStack(
+        images=images,
+        positions=np.arange(n, dtype=np.float64) * lengths[2],
+        spacing=(float(lengths[1]), float(lengths[0])),
+        origin=affine[:3, 3],
+        axes=columns / lengths,
+        frame="RAS",
+        sources=tuple(f"{path.name}[{k}]" for k in range(n)),
+    )
+
+
+def _resample_uniform(volume: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear resampling along axis 0 onto an even grid from the first to the last plane.
+
+    The grid step is the smallest plane spacing, shrunk just enough that the grid ends
+    exactly on the last plane.
+    """
+    span = positions[-1] - positions[0]
+    step = float(np.diff(positions).min())
+    count = int(np.ceil(span / step - 1e-9)) + 1
+    grid = np.linspace(positions[0], positions[-1], count)
+    lower = np.clip(np.searchsorted(positions, grid, side="right") - 1, 0, len(positions) - 2)
+    t = (grid - positions[lower]) / (positions[lower + 1] - positions[lower])
+    t = t.astype(volume.dtype)[:, None, None]
+    resampled = (1 - t) * volume[lower] + t * volume[lower + 1]
+    return resampled.astype(np.float32), grid
+
+
+def write_volume(
+    path: str | os.PathLike,
+    volume: np.ndarray,
+    plane_positions: np.ndarray,
+    stack: SliceStack,
+) -> Path:
+    """Write a (Z, Y, X) volume as a NIfTI file in the world frame of ``stack``.
+
+    Parameters
+    ----------
+    path : path-like
+        Target ``.nii`` or ``.nii.gz``; written atomically (temporary file, rename).
+    volume : (Z, Y, X) ndarray
+        Values on planes with the in-plane grid of ``stack``; stored as float32.
+    plane_positions : (Z,) array of float
+        Stacking position (mm, as ``stack.positions``) of each plane, strictly
+        increasing. Uneven planes are resampled linearly onto an even grid from the
+        first to the last position with (about) the smallest plane spacing.
+    stack : SliceStack
+        Supplies spacing, origin, axes and frame.
+
+    Returns
+    -------
+    Path
+        The written file. Its data is indexed ``data[x, y, k]`` and its affine maps
+        voxel ``(x, y, k)`` to RAS mm: columns ``axes[:, 0] dx``, ``axes[:, 1] dy``,
+        ``axes[:, 2] dz``, translation ``origin + axes[:, 2] plane_positions[0]``
+        (an LPS stack is turned into RAS by ``diag(-1, -1, 1, 1)``). sform and qform
+        carry code :data:`XFORM_CODE` (1, scanner), units mm; a sheared affine cannot
+        be a qform, so then only the sform is set (qform code 0). The affine is stored
+        in float32, as NIfTI-1 requires (about 1e-5 mm at 100 mm from the origin).
+
+    Raises
+    ------
+    ParameterError
+        The volume and positions do not fit each other or the stack.
+    OutputError
+        The suffix is not .nii/.nii.gz or the file cannot be written.
+    """
+    import nibabel as nib
+
+    path = Path(path)
+    if full_suffix(path) not in SUFFIXES:
+        raise OutputError(f"cannot write {str(path)!r}: a volume is written as .nii or .nii.gz")
+    volume = np.asarray(volume)
+    if volume.ndim != 3 or volume.shape[1:] != stack.shape[1:]:
+        raise ParameterError(
+            f"volume must have shape (Z, {stack.shape[1]}, {stack.shape[2]}) to match the "
+            f"stack's slices, got {volume.shape}"
+        )
+    positions = np.asarray(plane_positions, dtype=np.float64).reshape(-1)
+    if positions.shape[0] != volume.shape[0]:
+        raise ParameterError(f"{volume.shape[0]} planes but {positions.shape[0]} plane positions")
+    if not np.all(np.isfinite(positions)) or not np.all(np.diff(positions) > 0):
+        raise ParameterError("plane positions must be finite and strictly increasing")
+    volume = volume.astype(np.float32, copy=False)
+
+    if positions.size > 1:
+        gaps = np.diff(positions)
+        if (gaps.max() - gaps.min()) > _UNIFORM_REL * gaps.mean():
+            volume, positions = _resample_uniform(volume, positions)
+            logger.info(
+                "planes unevenly spaced (%.4g..%.4g mm): resampled to %d planes %.4g mm apart",
+                gaps.min(),
+                gaps.max(),
+                positions.size,
+                positions[1] - positions[0],
+            )
+        dz = float(positions[-1] - positions[0]) / (positions.size - 1)
+    else:
+        dz = float(stack.slice_spacings.min()) if len(stack) > 1 else 1.0
+
+    dy, dx = stack.spacing
+    affine = np.eye(4)
+    affine[:3, 0] = stack.axes[:, 0] * dx
+    affine[:3, 1] = stack.axes[:, 1] * dy
+    affine[:3, 2] = stack.axes[:, 2] * dz
+    affine[:3, 3] = stack.origin + stack.axes[:, 2] * positions[0]
+    if stack.frame == "LPS":
+        affine = _LPS_TO_RAS @ affine
+
+    data = np.ascontiguousarray(volume.transpose(2, 1, 0))
+    img = nib.Nifti1Image(data, affine)
+    img.set_sform(affine, code=XFORM_CODE)
+    directions = affine[:3, :3] / np.linalg.norm(affine[:3, :3], axis=0)
+    if np.allclose(directions.T @ directions, np.eye(3), atol=1e-6):
+        img.set_qform(affine, code=XFORM_CODE)
+    else:
+        logger.info("%s: sheared affine, written as sform only (qform code 0)", path.name)
+        img.set_qform(affine, code=0)
+    img.header.set_xyzt_units(xyz="mm")
+    try:
+        with atomic_output(path) as tmp:
+            nib.save(img, tmp)
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise OutputError(f"cannot write {str(path)!r}: {exc}") from exc
+    return path
