@@ -341,7 +341,8 @@ def solve_gap(
         are allowed).
     params : SolverParameters, optional
     workers : int, optional
-        Threads for scipy.fft.
+        Threads for scipy.fft; None picks 1 for boxes under 2**20 cells (threads cost
+        more than they give there) and every core above.
     progress : callable, optional
         Called as ``progress(iteration, update)`` every ``progress_every`` steps and at
         the end; it must not raise.
@@ -361,6 +362,8 @@ def solve_gap(
     kb = (nz - (nh + 1)) // 2
     kt = kb + nh
     shape = (nz, *bottom.shape)
+    if workers is None:
+        workers = 1 if math.prod(shape) < 2**20 else -1
     ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
 
     phi = np.empty(shape, dtype=dtype)

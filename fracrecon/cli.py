@@ -1,0 +1,333 @@
+"""The ``fracrecon`` command line: a thin click layer over the library.
+
+It parses options, builds the parameter objects (so bad values stop with exit code 2
+before any work), calls the library, writes outputs and reports. A FracreconError
+becomes one line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import FracreconError, OutputError, ParameterError
+from .io import read_stack, write_volume
+from .io.atomic import atomic_output, full_suffix
+from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
+from .pipeline import Reconstruction, reconstruct
+from .segment import Segmentation, label_values
+from .solver import PAPER_CELL, SolverParameters
+
+logger = logging.getLogger("fracrecon")
+
+VOLUME_SUFFIXES = (".nii", ".nii.gz")
+
+# solver field -> command-line option, for messages
+_OPTION_OF = {
+    "s": "--s",
+    "eps": "--eps",
+    "dt": "--dt",
+    "alpha": "--alpha",
+    "nh": "--nh",
+    "nz": "--nz",
+    "tol": "--tol",
+    "max_iter": "--max-iter",
+    "cell": "--cell-size",
+    "dtype": "--dtype",
+    "threshold": "--threshold",
+    "label": "--label",
+    "invert": "--invert",
+}
+
+
+class _ProgressLine:
+    """A one-line progress display on stderr over gaps and iterations."""
+
+    def __init__(self, enabled: bool, max_iter: int) -> None:
+        self.enabled = enabled
+        self.max_iter = max_iter
+        self.label = ""
+
+    def __call__(self, gap: int, count: int, iteration: int, update: float) -> None:
+        if not self.enabled:
+            return
+        width = 24
+        done = int(width * (gap + min(iteration / self.max_iter, 1.0)) / count)
+        bar = "#" * done + "-" * (width - done)
+        click.echo(
+            f"\r{self.label}gap {gap + 1}/{count} [{bar}] iteration {iteration} "
+            f"update {update:.2e}   ",
+            err=True,
+            nl=False,
+        )
+
+    def close(self) -> None:
+        if self.enabled:
+            click.echo("\r" + " " * 79 + "\r", err=True, nl=False)
+
+
+def _parse_threshold(value: str) -> float | str:
+    if value.lower() == "otsu":
+        return "otsu"
+    try:
+        number = float(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not a number or 'otsu'", param_hint="'--threshold'"
+        ) from None
+    if not math.isfinite(number):
+        raise click.BadParameter(f"{value!r} is not a finite number", param_hint="'--threshold'")
+    return number
+
+
+def _parse_label(value: str | None) -> int | str | None:
+    if value is None or value in ("any", "each"):
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not an integer, 'any' or 'each'", param_hint="'--label'"
+        ) from None
+
+
+def _usage_error(exc: ParameterError) -> click.BadParameter:
+    field = str(exc).split(" ", 1)[0]
+    return click.BadParameter(str(exc), param_hint=f"'{_OPTION_OF.get(field, field)}'")
+
+
+def _labelled(path: Path, label: int | None) -> Path:
+    if label is None:
+        return path
+    suffix = full_suffix(path)
+    stem = path.name[: len(path.name) - len(suffix)] if suffix else path.name
+    return path.with_name(f"{stem}_label-{label}{suffix}")
+
+
+@dataclass
+class _Job:
+    label: int | None
+    mesh_path: Path
+    volume_path: Path | None
+
+
+def _check_outputs(jobs: list[_Job], json_path: str | None, force: bool) -> None:
+    """Every output writable and not in the way, before any work."""
+    paths = []
+    for job in jobs:
+        check_mesh_path(job.mesh_path)
+        paths.append(job.mesh_path)
+        if job.volume_path is not None:
+            if full_suffix(job.volume_path) not in VOLUME_SUFFIXES:
+                raise OutputError(
+                    f"--volume {str(job.volume_path)!r}: use a .nii or .nii.gz file name"
+                )
+            paths.append(job.volume_path)
+    if json_path not in (None, "-"):
+        paths.append(Path(json_path))
+    for path in paths:
+        folder = path.parent
+        if not folder.is_dir():
+            raise OutputError(f"output folder {str(folder)!r} of {str(path)!r} does not exist")
+        if path.exists() and not force:
+            raise OutputError(f"{str(path)!r} exists; pass --force to replace it")
+
+
+def _gap_line(record: dict) -> str:
+    state = "converged" if record["converged"] else "hit the iteration cap"
+    return (
+        f"gap {record['gap']} ({record['bottom']} -> {record['top']}): "
+        f"{record['iterations']} iterations, {state} (stopped by {record['stopped_by']}), "
+        f"last update {record['final_update']:.2e}, thinnest plane {record['min_cross_section']} "
+        f"cells, {record['wall_time']:.2f} s"
+    )
+
+
+def _mesh_line(path: Path, m: dict) -> str:
+    body = "body" if m["bodies"] == 1 else "bodies"
+    return (
+        f"mesh {path}: {m['vertices']} vertices, {m['faces']} faces, "
+        f"{'watertight' if m['watertight'] else 'NOT watertight'}, volume {m['volume']:.6g} mm^3, "
+        f"area {m['area']:.6g} mm^2, {m['bodies']} {body}"
+    )
+
+
+def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine) -> dict:
+    progress.label = "" if job.label is None else f"label {job.label}: "
+    try:
+        rec: Reconstruction = reconstruct(stack, params, segmentation=seg, progress=progress)
+    finally:
+        progress.close()
+    mesh = phase_to_mesh(rec.phase, rec.plane_positions, stack)
+    write_mesh(mesh, job.mesh_path)
+    if job.volume_path is not None:
+        write_volume(job.volume_path, rec.phase.astype("float32"), rec.plane_positions, stack)
+    return {
+        "label": job.label,
+        "output": str(job.mesh_path),
+        "volume": None if job.volume_path is None else str(job.volume_path),
+        "segmentation": {
+            "threshold_used": rec.segmentation.threshold_used,
+            "label_used": rec.segmentation.label_used,
+            "invert": seg.invert,
+            "foreground_fraction": rec.segmentation.foreground_fraction,
+            "empty_slices": list(rec.segmentation.empty_slices),
+        },
+        "converged": rec.converged,
+        "wall_time": rec.wall_time,
+        "gaps": rec.gap_records(),
+        "mesh": summarize(mesh).to_dict(),
+    }
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="fracrecon")
+@click.option("--debug", is_flag=True, help="Show the Python traceback of an error.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """Rebuild 3D surfaces from slice stacks with a fractional Cahn-Hilliard equation."""
+    ctx.obj = {"debug": debug}
+
+
+@main.command(
+    epilog="""\b
+Examples:
+  fracrecon run sample_slices/oblique_bottom.png sample_slices/oblique_top.png --s 0.5 -o out.stl
+  fracrecon run ct_series_dir/ --threshold 200 -o bone.stl --volume bone.nii.gz
+  fracrecon run mask.nii.gz --label 1 -o liver.obj --json report.json
+"""
+)
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Mesh to write: .stl (binary), .obj or .ply.")
+@click.option("--volume", "volume", type=click.Path(path_type=Path), default=None,
+              help="Also write the phase field (float32) as NIfTI (.nii or .nii.gz).")
+@click.option("--json", "json_path", default=None, metavar="PATH|-",
+              help="Write the report as JSON to PATH, or to stdout with '-'.")
+@click.option("--s", "s", type=float, default=1.0, show_default=True,
+              help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard).")
+@click.option("--nh", type=int, default=10, show_default=True,
+              help="Grid steps between two slices (nh - 1 solved planes per gap).")
+@click.option("--nz", type=int, default=None,
+              help="Planes in the periodic z box, slab and dummy space "
+                   "[default: 2 (nh + 1) rounded to a fast FFT size; 64 is the paper's box].")
+@click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
+@click.option("--alpha", type=float, default=0.5, show_default=True,
+              help="Weight of the slice data in the slice-plane reset, in [0, 1].")
+@click.option("--eps", type=float, default=None,
+              help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].")
+@click.option("--tol", type=float, default=1e-12, show_default=True,
+              help="Tolerance of the paper's stopping test.")
+@click.option("--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap.")
+@click.option("--cell-size", type=float, default=PAPER_CELL, show_default="1/64",
+              help="Side of a grid cell in box units (the paper's unit square has 64).")
+@click.option("--dtype", type=click.Choice(["float64", "float32"]), default="float64",
+              show_default=True, help="Floating point type of the solve.")
+@click.option("--threshold", default="otsu", show_default=True, metavar="VALUE|otsu",
+              help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.")
+@click.option("--invert", is_flag=True, help="The object is dark: swap inside and outside.")
+@click.option("--label", default=None, metavar="N|any|each",
+              help="Label map: voxels equal to N, any non-zero label, or each label separately "
+                   "(one mesh per label, NAME_label-N.EXT).")
+@click.option("--axis", type=click.IntRange(0, 2), default=2, show_default=True,
+              help="NIfTI voxel axis the slices are taken along.")
+@click.option("--volume-index", type=click.IntRange(min=0), default=None,
+              help="Volume of a 4D NIfTI to use.")
+@click.option("--spacing", type=float, nargs=3, default=None, metavar="DX DY DZ",
+              help="Pixel and slice spacing in mm; overrides the header. Image files default to "
+                   "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).")
+@click.option("--force", is_flag=True, help="Replace existing output files.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
+@click.pass_context
+def run(ctx: click.Context, inputs, output, volume, json_path, s, nh, nz, dt, alpha, eps, tol,
+        max_iter, cell_size, dtype, threshold, invert, label, axis, volume_index, spacing, force,
+        quiet, verbose) -> None:
+    """Reconstruct a closed surface from INPUTS and write it to --output.
+
+    INPUTS is two or more image files (PNG, TIFF, JPEG, BMP, DICOM), stacked in the order
+    given (first file lowest), one DICOM series folder (ordered by slice position), or one
+    NIfTI volume (.nii, .nii.gz) sliced along --axis.
+    """
+    _configure_logging(quiet, verbose)
+    threshold_value = _parse_threshold(threshold)
+    label_value = _parse_label(label)
+    if label_value is not None and threshold != "otsu":
+        raise click.UsageError("--label and --threshold exclude each other; give one")
+    try:
+        params = SolverParameters(s=s, eps=eps, dt=dt, alpha=alpha, nh=nh, nz=nz, tol=tol,
+                                  max_iter=max_iter, cell=cell_size, dtype=dtype)
+        seg_label = None if label_value == "each" else label_value
+        seg = Segmentation(threshold=threshold_value, invert=invert, label=seg_label)
+    except ParameterError as exc:
+        raise _usage_error(exc) from None
+
+    def body() -> None:
+        stack = read_stack(inputs, axis=axis, spacing=spacing, default_slice_spacing=float(nh),
+                           volume_index=volume_index)
+        labels = label_values(stack.images) if label_value == "each" else [None]
+        jobs = [_Job(lab, _labelled(output, lab), volume and _labelled(volume, lab)) for lab in labels]
+        _check_outputs(jobs, json_path, force)
+        show = not quiet and sys.stderr.isatty()
+        results = []
+        for job in jobs:
+            job_seg = seg if job.label is None else Segmentation(label=job.label, invert=invert)
+            results.append(_run_one(stack, params, job_seg, job, _ProgressLine(show, max_iter)))
+        report = {
+            "fracrecon": __version__,
+            "inputs": [str(p) for p in inputs],
+            "slices": len(stack),
+            "slice_positions": stack.positions.tolist(),
+            "frame": stack.frame,
+            "parameters": params.to_dict(),
+            "converged": all(r["converged"] for r in results),
+            "results": results,
+        }
+        if not quiet:
+            to_stderr = json_path == "-"
+            for r in results:
+                for record in r["gaps"]:
+                    click.echo(_gap_line(record), err=to_stderr)
+                click.echo(_mesh_line(Path(r["output"]), r["mesh"]), err=to_stderr)
+        if json_path == "-":
+            click.echo(json.dumps(report, indent=2))
+        elif json_path is not None:
+            with atomic_output(json_path) as tmp:
+                tmp.write_text(json.dumps(report, indent=2) + "\n")
+
+    _guard(ctx, body)
+
+
+def _configure_logging(quiet: bool, verbose: bool) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    root = logging.getLogger("fracrecon")
+    root.handlers[:] = [handler]
+    root.propagate = False
+    root.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+
+
+def _guard(ctx: click.Context, body) -> None:
+    """Run ``body``; a FracreconError is one line and exit 1, Ctrl-C exit 130."""
+    try:
+        body()
+    except FracreconError as exc:
+        if ctx.obj and ctx.obj.get("debug"):
+            traceback.print_exc()
+        click.echo(f"error: {exc}", err=True)
+        ctx.exit(1)
+    except KeyboardInterrupt:
+        click.echo("\ninterrupted: no output was written for the unfinished step", err=True)
+        ctx.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
