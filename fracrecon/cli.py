@@ -7,11 +7,13 @@ becomes one line on stderr and exit code 1.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import sys
 import traceback
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,75 +208,191 @@ Examples:
 """
 )
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="Mesh to write: .stl (binary), .obj or .ply.")
-@click.option("--volume", "volume", type=click.Path(path_type=Path), default=None,
-              help="Also write the phase field (float32) as NIfTI (.nii or .nii.gz).")
-@click.option("--json", "json_path", default=None, metavar="PATH|-",
-              help="Write the report as JSON to PATH, or to stdout with '-'.")
-@click.option("--s", "s", type=float, default=1.0, show_default=True,
-              help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard).")
-@click.option("--nh", type=int, default=10, show_default=True,
-              help="Grid steps between two slices (nh - 1 solved planes per gap).")
-@click.option("--nz", type=int, default=None,
-              help="Planes in the periodic z box, slab and dummy space "
-                   "[default: 2 (nh + 1) rounded to a fast FFT size; 64 is the paper's box].")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Mesh to write: .stl (binary), .obj or .ply.",
+)
+@click.option(
+    "--volume",
+    "volume",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Also write the phase field (float32) as NIfTI (.nii or .nii.gz).",
+)
+@click.option(
+    "--json",
+    "json_path",
+    default=None,
+    metavar="PATH|-",
+    help="Write the report as JSON to PATH, or to stdout with '-'.",
+)
+@click.option(
+    "--s",
+    "s",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard).",
+)
+@click.option(
+    "--nh",
+    type=int,
+    default=10,
+    show_default=True,
+    help="Grid steps between two slices (nh - 1 solved planes per gap).",
+)
+@click.option(
+    "--nz",
+    type=int,
+    default=None,
+    help="Planes in the periodic z box, slab and dummy space "
+    "[default: 2 (nh + 1) rounded to a fast FFT size; 64 is the paper's box].",
+)
 @click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
-@click.option("--alpha", type=float, default=0.5, show_default=True,
-              help="Weight of the slice data in the slice-plane reset, in [0, 1].")
-@click.option("--eps", type=float, default=None,
-              help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].")
-@click.option("--tol", type=float, default=1e-12, show_default=True,
-              help="Tolerance of the paper's stopping test.")
-@click.option("--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap.")
-@click.option("--cell-size", type=float, default=PAPER_CELL, show_default="1/64",
-              help="Side of a grid cell in box units (the paper's unit square has 64).")
-@click.option("--dtype", type=click.Choice(["float64", "float32"]), default="float64",
-              show_default=True, help="Floating point type of the solve.")
-@click.option("--threshold", default="otsu", show_default=True, metavar="VALUE|otsu",
-              help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.")
+@click.option(
+    "--alpha",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Weight of the slice data in the slice-plane reset, in [0, 1].",
+)
+@click.option(
+    "--eps",
+    type=float,
+    default=None,
+    help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].",
+)
+@click.option(
+    "--tol",
+    type=float,
+    default=1e-12,
+    show_default=True,
+    help="Tolerance of the paper's stopping test.",
+)
+@click.option(
+    "--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap."
+)
+@click.option(
+    "--cell-size",
+    type=float,
+    default=PAPER_CELL,
+    show_default="1/64",
+    help="Side of a grid cell in box units (the paper's unit square has 64).",
+)
+@click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Floating point type of the solve.",
+)
+@click.option(
+    "--threshold",
+    default="otsu",
+    show_default=True,
+    metavar="VALUE|otsu",
+    help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.",
+)
 @click.option("--invert", is_flag=True, help="The object is dark: swap inside and outside.")
-@click.option("--label", default=None, metavar="N|any|each",
-              help="Label map: voxels equal to N, any non-zero label, or each label separately "
-                   "(one mesh per label, NAME_label-N.EXT).")
-@click.option("--axis", type=click.IntRange(0, 2), default=2, show_default=True,
-              help="NIfTI voxel axis the slices are taken along.")
-@click.option("--volume-index", type=click.IntRange(min=0), default=None,
-              help="Volume of a 4D NIfTI to use.")
-@click.option("--spacing", type=float, nargs=3, default=None, metavar="DX DY DZ",
-              help="Pixel and slice spacing in mm; overrides the header. Image files default to "
-                   "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).")
+@click.option(
+    "--label",
+    default=None,
+    metavar="N|any|each",
+    help="Label map: voxels equal to N, any non-zero label, or each label separately "
+    "(one mesh per label, NAME_label-N.EXT).",
+)
+@click.option(
+    "--axis",
+    type=click.IntRange(0, 2),
+    default=2,
+    show_default=True,
+    help="NIfTI voxel axis the slices are taken along.",
+)
+@click.option(
+    "--volume-index", type=click.IntRange(min=0), default=None, help="Volume of a 4D NIfTI to use."
+)
+@click.option(
+    "--spacing",
+    type=float,
+    nargs=3,
+    default=None,
+    metavar="DX DY DZ",
+    help="Pixel and slice spacing in mm; overrides the header. Image files default to "
+    "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).",
+)
 @click.option("--force", is_flag=True, help="Replace existing output files.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
 @click.pass_context
-def run(ctx: click.Context, inputs, output, volume, json_path, s, nh, nz, dt, alpha, eps, tol,
-        max_iter, cell_size, dtype, threshold, invert, label, axis, volume_index, spacing, force,
-        quiet, verbose) -> None:
+def run(
+    ctx: click.Context,
+    inputs,
+    output,
+    volume,
+    json_path,
+    s,
+    nh,
+    nz,
+    dt,
+    alpha,
+    eps,
+    tol,
+    max_iter,
+    cell_size,
+    dtype,
+    threshold,
+    invert,
+    label,
+    axis,
+    volume_index,
+    spacing,
+    force,
+    quiet,
+    verbose,
+) -> None:
     """Reconstruct a closed surface from INPUTS and write it to --output.
 
     INPUTS is two or more image files (PNG, TIFF, JPEG, BMP, DICOM), stacked in the order
     given (first file lowest), one DICOM series folder (ordered by slice position), or one
     NIfTI volume (.nii, .nii.gz) sliced along --axis.
     """
-    _configure_logging(quiet, verbose)
     threshold_value = _parse_threshold(threshold)
     label_value = _parse_label(label)
     if label_value is not None and threshold != "otsu":
         raise click.UsageError("--label and --threshold exclude each other; give one")
     try:
-        params = SolverParameters(s=s, eps=eps, dt=dt, alpha=alpha, nh=nh, nz=nz, tol=tol,
-                                  max_iter=max_iter, cell=cell_size, dtype=dtype)
+        params = SolverParameters(
+            s=s,
+            eps=eps,
+            dt=dt,
+            alpha=alpha,
+            nh=nh,
+            nz=nz,
+            tol=tol,
+            max_iter=max_iter,
+            cell=cell_size,
+            dtype=dtype,
+        )
         seg_label = None if label_value == "each" else label_value
         seg = Segmentation(threshold=threshold_value, invert=invert, label=seg_label)
     except ParameterError as exc:
         raise _usage_error(exc) from None
 
     def body() -> None:
-        stack = read_stack(inputs, axis=axis, spacing=spacing, default_slice_spacing=float(nh),
-                           volume_index=volume_index)
+        stack = read_stack(
+            inputs,
+            axis=axis,
+            spacing=spacing,
+            default_slice_spacing=float(nh),
+            volume_index=volume_index,
+        )
         labels = label_values(stack.images) if label_value == "each" else [None]
-        jobs = [_Job(lab, _labelled(output, lab), volume and _labelled(volume, lab)) for lab in labels]
+        jobs = [
+            _Job(lab, _labelled(output, lab), volume and _labelled(volume, lab)) for lab in labels
+        ]
         _check_outputs(jobs, json_path, force)
         show = not quiet and sys.stderr.isatty()
         results = []
@@ -303,22 +421,38 @@ def run(ctx: click.Context, inputs, output, volume, json_path, s, nh, nz, dt, al
             with atomic_output(json_path) as tmp:
                 tmp.write_text(json.dumps(report, indent=2) + "\n")
 
-    _guard(ctx, body)
+    _guard(ctx, body, quiet=quiet, verbose=verbose)
 
 
-def _configure_logging(quiet: bool, verbose: bool) -> None:
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
-    root = logging.getLogger("fracrecon")
-    root.handlers[:] = [handler]
-    root.propagate = False
-    root.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+class _EchoHandler(logging.Handler):
+    """Log records as ``level: message`` lines on the current stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            click.echo(f"{record.levelname.lower()}: {record.getMessage()}", err=True)
+        except Exception:  # pragma: no cover - logging must never raise
+            self.handleError(record)
 
 
-def _guard(ctx: click.Context, body) -> None:
+@contextlib.contextmanager
+def _log_to_stderr(quiet: bool, verbose: bool) -> Iterator[None]:
+    """Route the library's log records to stderr for one command, then restore."""
+    handler = _EchoHandler()
+    old_level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+
+
+def _guard(ctx: click.Context, body, *, quiet: bool, verbose: bool) -> None:
     """Run ``body``; a FracreconError is one line and exit 1, Ctrl-C exit 130."""
     try:
-        body()
+        with _log_to_stderr(quiet, verbose):
+            body()
     except FracreconError as exc:
         if ctx.obj and ctx.obj.get("debug"):
             traceback.print_exc()

@@ -104,7 +104,9 @@ def phase_to_mesh(
         raise SolverError("the reconstructed phase has no inside anywhere: nothing to mesh")
     padded = np.pad(phase, 1, mode="constant", constant_values=min(-1.0, level - 1.0))
     ends = cap_offset * (positions[1] - positions[0]), cap_offset * (positions[-1] - positions[-2])
-    padded_positions = np.concatenate([[positions[0] - ends[0]], positions, [positions[-1] + ends[1]]])
+    padded_positions = np.concatenate(
+        [[positions[0] - ends[0]], positions, [positions[-1] + ends[1]]]
+    )
     verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
     z = np.interp(verts[:, 0], np.arange(padded_positions.size), padded_positions)
     xyp = np.column_stack([verts[:, 2] - 1.0, verts[:, 1] - 1.0, z])

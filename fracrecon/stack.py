@@ -67,9 +67,7 @@ class SliceStack:
             raise InputError(f"slice pixels must be real numbers, got dtype {images.dtype}")
         positions = np.asarray(self.positions, dtype=np.float64).reshape(-1)
         if positions.shape[0] != images.shape[0]:
-            raise InputError(
-                f"{images.shape[0]} slices but {positions.shape[0]} slice positions"
-            )
+            raise InputError(f"{images.shape[0]} slices but {positions.shape[0]} slice positions")
         if positions.size > 1 and not np.all(np.diff(positions) > 0):
             raise InputError("slice positions must be strictly increasing; sort the slices first")
         spacing = tuple(float(v) for v in self.spacing)

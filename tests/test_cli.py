@@ -41,8 +41,18 @@ def test_help_shows_an_example():
 
 def test_png_pair_to_watertight_stl_with_json_on_stdout(tmp_path):
     out = tmp_path / "cyl.stl"
-    result = _run("run", *_pair("cylinder"), "--nh", "4", "-o", out, "--json", "-", "--volume",
-                  tmp_path / "phi.nii.gz")
+    result = _run(
+        "run",
+        *_pair("cylinder"),
+        "--nh",
+        "4",
+        "-o",
+        out,
+        "--json",
+        "-",
+        "--volume",
+        tmp_path / "phi.nii.gz",
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     (res,) = report["results"]
@@ -62,8 +72,20 @@ def test_png_pair_to_watertight_stl_with_json_on_stdout(tmp_path):
 @pytest.mark.parametrize(("nh", "bodies"), [(10, 1), (14, 2)])
 def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(tmp_path, nh, bodies):
     out = tmp_path / "obl.stl"
-    result = _run("run", *_pair("oblique"), "--s", "1", "--nz", "64", "--nh", nh, "-o", out,
-                  "--json", tmp_path / "r.json")
+    result = _run(
+        "run",
+        *_pair("oblique"),
+        "--s",
+        "1",
+        "--nz",
+        "64",
+        "--nh",
+        nh,
+        "-o",
+        out,
+        "--json",
+        tmp_path / "r.json",
+    )
     assert result.exit_code == 0, result.output
     res = json.loads((tmp_path / "r.json").read_text())["results"][0]
     assert res["mesh"]["watertight"] and res["mesh"]["bodies"] == bodies
@@ -72,16 +94,34 @@ def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(tmp_path
 
 @pytest.mark.parametrize(("s", "bodies"), [("1", 1), ("0.5", 2)])
 def test_figure5_two_cylinders_merge_only_at_s1(tmp_path, s, bodies):
-    result = _run("run", *_pair("two_cylinders"), "--s", s, "--nz", "64", "-o",
-                  tmp_path / "two.stl", "--json", "-")
+    result = _run(
+        "run",
+        *_pair("two_cylinders"),
+        "--s",
+        s,
+        "--nz",
+        "64",
+        "-o",
+        tmp_path / "two.stl",
+        "--json",
+        "-",
+    )
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["results"][0]["mesh"]["bodies"] == bodies
 
 
 @pytest.mark.parametrize(
     ("option", "value"),
-    [("--s", "0"), ("--s", "1.5"), ("--alpha", "2"), ("--nh", "1"), ("--dt", "-1"),
-     ("--max-iter", "0"), ("--threshold", "abc"), ("--label", "x")],
+    [
+        ("--s", "0"),
+        ("--s", "1.5"),
+        ("--alpha", "2"),
+        ("--nh", "1"),
+        ("--dt", "-1"),
+        ("--max-iter", "0"),
+        ("--threshold", "abc"),
+        ("--label", "x"),
+    ],
 )
 def test_out_of_range_options_exit_2_naming_the_option(tmp_path, option, value):
     result = _run("run", *_pair("cylinder"), option, value, "-o", tmp_path / "x.stl")
@@ -114,6 +154,7 @@ def test_unknown_mesh_suffix_is_refused_before_work(tmp_path):
 
 
 # ---------------------------------------------------------------- real-geometry inputs
+
 
 def _ellipsoid_mask(shape, centre, radii):
     idx = np.indices(shape, dtype=float)
@@ -154,7 +195,9 @@ def _write_dicom_series(folder, mask, *, spacing, slice_gap, iop, origin):
         ds.save_as(folder / f"img{file_no:03d}.dcm")
     zz, yy, xx = np.nonzero(mask)
     for z, y, x in zip(zz, yy, xx, strict=True):
-        centres.append(origin + x * spacing[1] * row + y * spacing[0] * col + z * slice_gap * normal)
+        centres.append(
+            origin + x * spacing[1] * row + y * spacing[0] * col + z * slice_gap * normal
+        )
     return np.asarray(centres)
 
 
@@ -166,11 +209,24 @@ def test_dicom_series_mesh_matches_foreground_world_bbox(tmp_path):
     c, s = math.cos(math.radians(20)), math.sin(math.radians(20))
     iop = [1.0, 0.0, 0.0, 0.0, c, s]  # tilted gantry
     spacing, gap = (0.8, 0.7), 3.0
-    centres = _write_dicom_series(folder, mask, spacing=spacing, slice_gap=gap, iop=iop,
-                                  origin=np.array([-20.0, 35.0, 110.0]))
+    centres = _write_dicom_series(
+        folder, mask, spacing=spacing, slice_gap=gap, iop=iop, origin=np.array([-20.0, 35.0, 110.0])
+    )
     out = tmp_path / "bone.stl"
-    result = _run("run", folder, "--threshold", "200", "--nh", "4", "-o", out, "--json", "-",
-                  "--volume", tmp_path / "bone.nii.gz")
+    result = _run(
+        "run",
+        folder,
+        "--threshold",
+        "200",
+        "--nh",
+        "4",
+        "-o",
+        out,
+        "--json",
+        "-",
+        "--volume",
+        tmp_path / "bone.nii.gz",
+    )
     assert result.exit_code == 0, result.output
     res = json.loads(result.stdout)["results"][0]
     assert res["mesh"]["watertight"] and res["mesh"]["bodies"] == 1
@@ -188,16 +244,18 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path)
     labels[organ] = 1
     labels[4:9, 3:8, 2:7] = 2
     angle = math.radians(25)
-    rot = np.array([[math.cos(angle), -math.sin(angle), 0], [math.sin(angle), math.cos(angle), 0],
-                    [0, 0, 1]])
+    rot = np.array(
+        [[math.cos(angle), -math.sin(angle), 0], [math.sin(angle), math.cos(angle), 0], [0, 0, 1]]
+    )
     affine = np.eye(4)
     affine[:3, :3] = rot @ np.diag([0.9, 1.1, 2.5])
     affine[:3, 3] = [12.0, -40.0, 7.0]
     path = tmp_path / "mask.nii.gz"
     nib.save(nib.Nifti1Image(labels, affine), path)
     out = tmp_path / "liver.obj"
-    result = _run("run", path, "--label", "1", "--nh", "4", "-o", out, "--json",
-                  tmp_path / "r.json")
+    result = _run(
+        "run", path, "--label", "1", "--nh", "4", "-o", out, "--json", tmp_path / "r.json"
+    )
     assert result.exit_code == 0, result.output
     mesh = trimesh.load(out, force="mesh")
     assert mesh.is_watertight and mesh.body_count == 1

@@ -11,13 +11,13 @@ from fracrecon.mesh import phase_to_mesh, summarize, write_mesh
 from fracrecon.stack import SliceStack
 
 
-def _geometry(shape, spacing=(1.0, 1.0), origin=(0, 0, 0), axes=np.eye(3), frame="RAS"):
+def _geometry(shape, spacing=(1.0, 1.0), origin=(0, 0, 0), axes=None, frame="RAS"):
     return SliceStack(
         images=np.zeros((2, *shape)),
         positions=[0.0, 1.0],
         spacing=spacing,
         origin=origin,
-        axes=axes,
+        axes=np.eye(3) if axes is None else axes,
         frame=frame,
     )
 
@@ -87,7 +87,9 @@ def test_mesh_is_placed_through_origin_spacing_and_axes():
         # right triangles of legs 0.5 (area 1/8 pixel each)
         expected_volume = (7 * 4 - 4 / 8) * (0.4 * 0.7) * 6.0
         assert mesh.volume == pytest.approx(expected_volume, rel=1e-3)
-        local = np.linalg.solve(geometry.world_matrix()[:3, :3], (mesh.vertices - geometry.origin).T).T
+        local = np.linalg.solve(
+            geometry.world_matrix()[:3, :3], (mesh.vertices - geometry.origin).T
+        ).T
         np.testing.assert_allclose(local.min(axis=0), [1.5, 2.5, 0.0], atol=1e-2)
         np.testing.assert_allclose(local.max(axis=0), [8.5, 6.5, 6.0], atol=1e-2)
 

@@ -144,7 +144,8 @@ def test_free_energy_of_constant_and_plane_wave():
     k = 2 * math.pi / (16 * params.cell)
     a = 0.5
     phi = np.broadcast_to(a * np.cos(k * x), shape)
-    # mean F = mean((a^2 cos^2 - 1)^2)/4 = (1 - a^2 + 3 a^4 / 8) / 4 ; gradient term eps^2/2 k^{2s} a^2/2
+    # mean F = mean((a^2 cos^2 - 1)^2)/4 = (1 - a^2 + 3 a^4 / 8) / 4
+    # gradient term: eps^2/2 k^{2s} a^2/2
     expected = (1 - a**2 + 3 * a**4 / 8) / 4 + 0.5 * params.eps**2 * k ** (2 * params.s) * a**2 / 2
     assert free_energy(phi, params) == pytest.approx(expected, rel=1e-12)
 
@@ -170,7 +171,9 @@ def test_first_step_applies_slice_reset_and_dummy_space_exactly():
     sol = solve_gap(bottom, top, params)
     np.testing.assert_allclose(sol.phase, new[kb : kt + 1], atol=1e-13)
     assert sol.report.iterations == 1 and sol.report.stopped_by == "max_iter"
-    assert sol.report.final_update == pytest.approx(np.abs(new[kb : kt + 1] - phi[kb : kt + 1]).max())
+    assert sol.report.final_update == pytest.approx(
+        np.abs(new[kb : kt + 1] - phi[kb : kt + 1]).max()
+    )
 
 
 def test_initial_phase_is_linear_blend():

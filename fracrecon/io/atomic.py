@@ -41,7 +41,9 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
     suffix = full_suffix(target)
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{suffix}", dir=folder)
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=f".tmp{suffix}", dir=folder
+        )
     except OSError as exc:
         raise OutputError(f"cannot write in {str(folder)!r}: {exc.strerror}") from exc
     os.close(fd)
