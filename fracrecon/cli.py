@@ -24,9 +24,9 @@ from .errors import FracreconError, OutputError, ParameterError
 from .io import read_stack, write_volume
 from .io.atomic import atomic_output, full_suffix
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
-from .pipeline import Reconstruction, reconstruct
+from .pipeline import METHODS, Reconstruction, reconstruct
 from .segment import Segmentation, label_values
-from .solver import PAPER_CELL, SolverParameters
+from .solver import INITS, PAPER_CELL, SolverParameters
 
 logger = logging.getLogger("fracrecon")
 
@@ -44,6 +44,7 @@ _OPTION_OF = {
     "max_iter": "--max-iter",
     "cell": "--cell-size",
     "dtype": "--dtype",
+    "init": "--init",
     "threshold": "--threshold",
     "label": "--label",
     "invert": "--invert",
@@ -144,6 +145,12 @@ def _check_outputs(jobs: list[_Job], json_path: str | None, force: bool) -> None
 
 
 def _gap_line(record: dict) -> str:
+    if record["stopped_by"] in ("direct", "constant"):
+        how = "filled directly" if record["stopped_by"] == "direct" else "constant, not solved"
+        return (
+            f"gap {record['gap']} ({record['bottom']} -> {record['top']}): {how}, thinnest "
+            f"plane {record['min_cross_section']} cells, {record['wall_time']:.2f} s"
+        )
     state = "converged" if record["converged"] else "hit the iteration cap"
     return (
         f"gap {record['gap']} ({record['bottom']} -> {record['top']}): "
@@ -162,10 +169,12 @@ def _mesh_line(path: Path, m: dict) -> str:
     )
 
 
-def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine) -> dict:
+def _run_one(stack, params, seg, method: str, job: _Job, progress: _ProgressLine) -> dict:
     progress.label = "" if job.label is None else f"label {job.label}: "
     try:
-        rec: Reconstruction = reconstruct(stack, params, segmentation=seg, progress=progress)
+        rec: Reconstruction = reconstruct(
+            stack, params, segmentation=seg, method=method, progress=progress
+        )
     finally:
         progress.close()
     mesh = phase_to_mesh(rec.phase, rec.plane_positions, stack)
@@ -174,6 +183,7 @@ def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine) -> dict:
         write_volume(job.volume_path, rec.phase.astype("float32"), rec.plane_positions, stack)
     return {
         "label": job.label,
+        "method": rec.method,
         "output": str(job.mesh_path),
         "volume": None if job.volume_path is None else str(job.volume_path),
         "segmentation": {
@@ -228,6 +238,22 @@ Examples:
     default=None,
     metavar="PATH|-",
     help="Write the report as JSON to PATH, or to stdout with '-'.",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="fch",
+    show_default=True,
+    help="How to fill the gaps: the fractional Cahn-Hilliard solve, or the nearest-slice and "
+    "signed-distance (shape-based) baselines.",
+)
+@click.option(
+    "--init",
+    type=click.Choice(INITS),
+    default="linear",
+    show_default=True,
+    help="Start of the fch iteration: the paper's linear blend of the slices, or the blend of "
+    "their signed distance maps.",
 )
 @click.option(
     "--s",
@@ -333,6 +359,8 @@ def run(
     output,
     volume,
     json_path,
+    method,
+    init,
     s,
     nh,
     nz,
@@ -375,6 +403,7 @@ def run(
             max_iter=max_iter,
             cell=cell_size,
             dtype=dtype,
+            init=init,
         )
         seg_label = None if label_value == "each" else label_value
         seg = Segmentation(threshold=threshold_value, invert=invert, label=seg_label)
@@ -398,7 +427,8 @@ def run(
         results = []
         for job in jobs:
             job_seg = seg if job.label is None else Segmentation(label=job.label, invert=invert)
-            results.append(_run_one(stack, params, job_seg, job, _ProgressLine(show, max_iter)))
+            progress = _ProgressLine(show, max_iter)
+            results.append(_run_one(stack, params, job_seg, method, job, progress))
         report = {
             "fracrecon": __version__,
             "inputs": [str(p) for p in inputs],

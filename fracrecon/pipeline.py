@@ -16,12 +16,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
+from .baselines import BASELINES, interpolate_gap
+from .errors import InputError, ParameterError
 from .segment import Segmentation, SegmentResult, segment, to_phase
 from .solver import GapReport, SolverParameters, solve_gap
 from .stack import SliceStack
 
-__all__ = ["Reconstruction", "reconstruct", "stitch_positions"]
+__all__ = ["METHODS", "Reconstruction", "reconstruct", "solve_one_gap", "stitch_positions"]
+
+#: Ways to fill a gap: the fractional Cahn–Hilliard solve and the baselines.
+METHODS = ("fch", *BASELINES)
 
 logger = logging.getLogger(__name__)
 
@@ -47,6 +51,8 @@ class Reconstruction:
         One per consecutive slice pair, bottom to top.
     wall_time : float
         Seconds for segmentation, solves and stitching.
+    method : str
+        How the gaps were filled (see :data:`METHODS`).
     """
 
     phase: np.ndarray
@@ -56,6 +62,7 @@ class Reconstruction:
     segmentation: SegmentResult = field(repr=False)
     gaps: tuple[GapReport, ...]
     wall_time: float
+    method: str = "fch"
 
     @property
     def converged(self) -> bool:
@@ -86,19 +93,49 @@ def stitch_positions(slice_positions: np.ndarray, nh: int) -> np.ndarray:
     return np.concatenate([inner.reshape(-1), slice_positions[-1:]])
 
 
-def _trivial_gap(bottom: np.ndarray, top: np.ndarray, params: SolverParameters) -> GapReport | None:
-    """Report for a gap whose two slices are the same constant phase (nothing to solve)."""
-    if bottom[0, 0] == top[0, 0] and np.all(bottom == bottom[0, 0]) and np.all(top == top[0, 0]):
-        return GapReport(
-            iterations=0,
-            stopped_by="tol",
-            final_update=0.0,
-            final_update_change=0.0,
-            wall_time=0.0,
-            box_shape=(int(params.nz), *bottom.shape),  # type: ignore[arg-type]
-            min_cross_section=int((bottom > 0).sum()),
-        )
-    return None
+def _direct_report(planes: np.ndarray, stopped_by: str, wall_time: float) -> GapReport:
+    """Report of a gap filled without iterating (a constant gap or a baseline method)."""
+    return GapReport(
+        iterations=0,
+        stopped_by=stopped_by,
+        final_update=0.0,
+        final_update_change=0.0,
+        wall_time=wall_time,
+        box_shape=tuple(int(n) for n in planes.shape),  # type: ignore[arg-type]
+        min_cross_section=int((planes > 0).sum(axis=(1, 2)).min()),
+    )
+
+
+def _is_constant_gap(bottom: np.ndarray, top: np.ndarray) -> bool:
+    """Both slices the same constant phase: the solution is that constant."""
+    value = bottom.flat[0]
+    return bool(np.all(bottom == value) and np.all(top == value))
+
+
+def solve_one_gap(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    params: SolverParameters,
+    *,
+    method: str = "fch",
+    spacing: tuple[float, float] = (1.0, 1.0),
+    workers: int | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[np.ndarray, GapReport]:
+    """Planes ``(nh + 1, Y, X)`` and report of one gap, by ``method``.
+
+    ``bottom`` and ``top`` are +1/-1 phases; ``spacing`` (dy, dx) in mm is used by the
+    distance-based baselines.
+    """
+    started = time.perf_counter()
+    if _is_constant_gap(bottom, top):
+        planes = np.broadcast_to(bottom, (params.nh + 1, *bottom.shape))
+        return planes, _direct_report(planes, "constant", time.perf_counter() - started)
+    if method == "fch":
+        solution = solve_gap(bottom, top, params, workers=workers, progress=progress)
+        return solution.phase, solution.report
+    planes = interpolate_gap(bottom > 0, top > 0, params.nh, method=method, spacing=spacing)
+    return planes, _direct_report(planes, "direct", time.perf_counter() - started)
 
 
 def reconstruct(
@@ -106,6 +143,7 @@ def reconstruct(
     params: SolverParameters | None = None,
     *,
     segmentation: Segmentation | None = None,
+    method: str = "fch",
     workers: int | None = None,
     progress: Progress | None = None,
 ) -> Reconstruction:
@@ -118,6 +156,9 @@ def reconstruct(
     params : SolverParameters, optional
     segmentation : Segmentation, optional
         How to turn images into masks (default: Otsu).
+    method : {'fch', 'nearest', 'sdf'}
+        ``'fch'``: the fractional Cahn–Hilliard solve (its start is ``params.init``);
+        the others are the baselines of :mod:`fracrecon.baselines`.
     workers : int, optional
         Threads for scipy.fft.
     progress : callable, optional
@@ -129,6 +170,8 @@ def reconstruct(
     """
     params = params or SolverParameters()
     segmentation = segmentation or Segmentation()
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if len(stack) < 2:
         raise InputError(
             f"need at least two slices to reconstruct between, got {len(stack)} "
@@ -142,17 +185,19 @@ def reconstruct(
     volume = np.empty(((len(stack) - 1) * nh + 1, *stack.shape[1:]), dtype=np.float64)
     reports = []
     for i in range(count):
-        bottom, top = phase_slices[i], phase_slices[i + 1]
-        report = _trivial_gap(bottom, top, params)
-        if report is None:
-            callback = None
-            if progress is not None:
-                callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
-            solution = solve_gap(bottom, top, params, workers=workers, progress=callback)
-            volume[i * nh + 1 : (i + 1) * nh] = solution.phase[1:-1]
-            report = solution.report
-        else:
-            volume[i * nh + 1 : (i + 1) * nh] = bottom
+        callback = None
+        if progress is not None:
+            callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
+        planes, report = solve_one_gap(
+            phase_slices[i],
+            phase_slices[i + 1],
+            params,
+            method=method,
+            spacing=stack.spacing,
+            workers=workers,
+            progress=callback,
+        )
+        volume[i * nh + 1 : (i + 1) * nh] = planes[1:-1]
         if not report.converged:
             logger.warning(
                 "gap %d (%s -> %s) stopped at the iteration cap %d before the paper's test "
@@ -172,4 +217,5 @@ def reconstruct(
         segmentation=seg,
         gaps=tuple(reports),
         wall_time=time.perf_counter() - started,
+        method=method,
     )

@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import scipy.fft
 
+from .baselines import sdf_blend
 from .errors import ParameterError
 
 __all__ = [
@@ -66,6 +67,9 @@ __all__ = [
 
 #: The paper's cell: the unit square with 64 cells a side.
 PAPER_CELL = 1.0 / 64.0
+
+#: Starts of the iteration.
+INITS = ("linear", "sdf")
 
 
 def paper_eps(cell: float = PAPER_CELL) -> float:
@@ -114,6 +118,10 @@ class SolverParameters:
         Side of a grid cell in box units, ``> 0``; the paper's ``1/64``.
     dtype : {'float64', 'float32'}
         Floating point type of the solve.
+    init : {'linear', 'sdf'}
+        Start of the iteration: the paper's linear blend of the two +1/-1 phases, or the
+        linear blend of the two slices' signed distance maps (in cells) mapped to the
+        equilibrium profile ``tanh(d h / (sqrt(2) eps))`` of the interface.
     """
 
     s: float = 1.0
@@ -126,6 +134,7 @@ class SolverParameters:
     max_iter: int = 20000
     cell: float = PAPER_CELL
     dtype: str = "float64"
+    init: str = "linear"
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -148,6 +157,7 @@ class SolverParameters:
             self.max_iter,
         )
         need(self.dtype in ("float64", "float32"), "dtype", "'float64' or 'float32'", self.dtype)
+        need(self.init in INITS, "init", " or ".join(repr(i) for i in INITS), self.init)
         if self.eps is None:
             object.__setattr__(self, "eps", paper_eps(self.cell))
         need(finite(self.eps) and self.eps > 0, "eps", "> 0", self.eps)
@@ -174,8 +184,10 @@ class GapReport:
     ----------
     iterations : int
         Steps taken.
-    stopped_by : {'tol', 'max_iter'}
-        Which test ended the loop: the paper's tolerance test or the iteration cap.
+    stopped_by : {'tol', 'max_iter', 'constant', 'direct'}
+        Which test ended the loop: the paper's tolerance test or the iteration cap;
+        ``'constant'`` for a gap between two equal constant slices (nothing to solve),
+        ``'direct'`` for a non-iterative baseline method.
     final_update : float
         ``||phi^{n+1} - phi^n||_inf`` of the last step.
     final_update_change : float
@@ -199,7 +211,7 @@ class GapReport:
 
     @property
     def converged(self) -> bool:
-        return self.stopped_by == "tol"
+        return self.stopped_by != "max_iter"
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -305,10 +317,20 @@ class SpectralCH:
         return scipy.fft.irfftn(phi_hat, s=self.shape, workers=self.workers, overwrite_x=True)
 
 
-def initial_phase(bottom: np.ndarray, top: np.ndarray, nh: int) -> np.ndarray:
-    """Linear interpolation of the two slice phases over the gap: ``(nh + 1, Y, X)``."""
+def initial_phase(
+    bottom: np.ndarray, top: np.ndarray, nh: int, params: SolverParameters | None = None
+) -> np.ndarray:
+    """Start of the iteration over the gap, ``(nh + 1, Y, X)``.
+
+    ``init='linear'`` (the paper): ``(1 - theta) bottom + theta top``. ``init='sdf'``:
+    the same blend of the slices' signed distances ``d`` (in cells), mapped to the
+    interface profile ``tanh(d h / (sqrt(2) eps))``.
+    """
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
-    return (1.0 - theta) * bottom[None] + theta * top[None]
+    if params is None or params.init == "linear":
+        return (1.0 - theta) * bottom[None] + theta * top[None]
+    distance = sdf_blend(bottom > 0, top > 0, nh)
+    return np.tanh(distance * params.cell / (math.sqrt(2.0) * params.eps))
 
 
 def _check_slice_pair(bottom: np.ndarray, top: np.ndarray) -> None:
@@ -367,7 +389,7 @@ def solve_gap(
     ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
 
     phi = np.empty(shape, dtype=dtype)
-    phi[kb : kt + 1] = initial_phase(bottom, top, nh)
+    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params)
     phi[:kb] = phi[kb]
     phi[kt + 1 :] = phi[kt]
     data_bottom = (params.alpha * bottom).astype(dtype)

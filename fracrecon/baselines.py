@@ -1,0 +1,104 @@
+"""Shape-based baselines for filling a gap between two slice masks.
+
+- ``nearest``: every plane copies the closer of the two slices (the lower one at a tie).
+- ``sdf``: shape-based interpolation (Raya & Udupa 1990): the linear blend of the two
+  slices' signed distance maps, computed with scipy's exact Euclidean distance transform
+  at the physical pixel spacing; the surface is the blend's zero level set.
+
+Both return a phase-like array, > 0 inside, whose zero level set is the surface, so they
+stitch and mesh exactly like the Cahn–Hilliard solution.
+
+References
+----------
+.. [1] S. P. Raya and J. K. Udupa, "Shape-based interpolation of multidimensional
+   objects", IEEE Trans. Med. Imaging 9(1), 32-42 (1990).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import ParameterError
+
+__all__ = ["BASELINES", "signed_distance", "interpolate_gap"]
+
+#: Methods this module fills a gap with.
+BASELINES = ("nearest", "sdf")
+
+
+def signed_distance(mask: np.ndarray, spacing: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """Signed Euclidean distance of a 2D mask, positive inside, in the units of ``spacing``.
+
+    ``d = edt(mask) - edt(~mask)``: an inside pixel holds its distance to the nearest
+    outside pixel centre, an outside pixel minus its distance to the nearest inside one,
+    so the zero level set runs halfway between the boundary pixels. An empty mask is
+    ``-D`` everywhere and a full one ``+D``, with ``D`` the image diagonal.
+
+    Parameters
+    ----------
+    mask : (Y, X) bool ndarray
+    spacing : (dy, dx)
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ParameterError(f"signed_distance needs a 2D mask, got shape {mask.shape}")
+    if not mask.any() or mask.all():
+        diagonal = float(np.hypot(mask.shape[0] * spacing[0], mask.shape[1] * spacing[1]))
+        return np.full(mask.shape, diagonal if mask.all() else -diagonal)
+    inside = ndimage.distance_transform_edt(mask, sampling=spacing)
+    outside = ndimage.distance_transform_edt(~mask, sampling=spacing)
+    return inside - outside
+
+
+def sdf_blend(
+    bottom: np.ndarray, top: np.ndarray, nh: int, spacing: tuple[float, float] = (1.0, 1.0)
+) -> np.ndarray:
+    """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap."""
+    d_bottom = signed_distance(bottom, spacing)
+    d_top = signed_distance(top, spacing)
+    theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
+    return (1.0 - theta) * d_bottom[None] + theta * d_top[None]
+
+
+def interpolate_gap(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    *,
+    method: str,
+    spacing: tuple[float, float] = (1.0, 1.0),
+) -> np.ndarray:
+    """Fill the gap between two masks with a baseline method.
+
+    Parameters
+    ----------
+    bottom, top : (Y, X) bool ndarray
+        Masks of the lower and upper slice.
+    nh : int
+        Grid steps between them.
+    method : {'nearest', 'sdf'}
+    spacing : (dy, dx)
+        Pixel spacing in mm, for the distance transform.
+
+    Returns
+    -------
+    (nh + 1, Y, X) ndarray
+        Phase-like planes from the lower slice to the upper one, > 0 inside, in
+        [-1, 1]; for ``sdf`` the signed distance in pixels, clipped to [-1, 1], so the
+        zero level set keeps its sub-pixel position.
+    """
+    bottom = np.asarray(bottom, dtype=bool)
+    top = np.asarray(top, dtype=bool)
+    if bottom.shape != top.shape or bottom.ndim != 2:
+        raise ParameterError(f"two 2D masks of one shape needed, got {bottom.shape}, {top.shape}")
+    if nh < 1:
+        raise ParameterError(f"nh must be >= 1, got {nh}")
+    if method == "nearest":
+        theta = np.arange(nh + 1) / nh
+        planes = np.where((theta <= 0.5)[:, None, None], bottom[None], top[None])
+        return np.where(planes, 1.0, -1.0)
+    if method == "sdf":
+        pixel = min(spacing)
+        return np.clip(sdf_blend(bottom, top, nh, spacing) / pixel, -1.0, 1.0)
+    raise ParameterError(f"method must be one of {', '.join(BASELINES)}, got {method!r}")

@@ -1,0 +1,100 @@
+"""Baselines and the signed-distance start against hand-computed truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fracrecon.baselines import interpolate_gap, sdf_blend, signed_distance
+from fracrecon.errors import ParameterError
+from fracrecon.pipeline import reconstruct
+from fracrecon.segment import Segmentation
+from fracrecon.solver import SolverParameters, initial_phase
+from fracrecon.stack import SliceStack
+
+
+def _disk(n, centre, radius):
+    y, x = np.indices((n, n), dtype=float)
+    return np.hypot(x - centre[0], y - centre[1]) < radius
+
+
+def test_signed_distance_of_a_half_plane_is_exact():
+    mask = np.zeros((6, 10), dtype=bool)
+    mask[:, :5] = True  # columns 0..4 inside
+    d = signed_distance(mask, spacing=(2.0, 0.5))
+    # inside column j: 0.5 mm per column to column 5; outside: minus the distance to column 4
+    expected = np.where(np.arange(10) <= 4, (5 - np.arange(10)) * 0.5, (4 - np.arange(10)) * 0.5)
+    np.testing.assert_allclose(d, np.broadcast_to(expected, d.shape))
+
+
+def test_signed_distance_of_a_disk_is_radial_within_a_pixel():
+    mask = _disk(64, (31.5, 31.5), 20.0)
+    d = signed_distance(mask)
+    y, x = np.indices(mask.shape)
+    exact = 20.0 - np.hypot(x - 31.5, y - 31.5)
+    assert np.abs(d - exact).max() < 1.0
+
+
+def test_empty_and_full_masks_have_constant_distance():
+    assert np.all(signed_distance(np.zeros((4, 3), bool)) == -5.0)
+    assert np.all(signed_distance(np.ones((4, 3), bool), spacing=(1.0, 1.0)) == 5.0)
+
+
+def test_sdf_blend_of_concentric_disks_has_the_mean_radius():
+    # the signed distances of concentric disks are r - rho: their blend is a disk of the mean
+    small, large = _disk(80, (39.5, 39.5), 10.0), _disk(80, (39.5, 39.5), 30.0)
+    planes = interpolate_gap(small, large, 4, method="sdf")
+    for k, radius in enumerate([10.0, 15.0, 20.0, 25.0, 30.0]):
+        area = (planes[k] > 0).sum()
+        assert area == pytest.approx(math.pi * radius**2, rel=0.04)
+    assert planes.min() >= -1.0 and planes.max() <= 1.0
+
+
+def test_nearest_copies_the_closer_slice_lower_at_a_tie():
+    bottom, top = _disk(16, (5, 5), 3), _disk(16, (10, 10), 3)
+    planes = interpolate_gap(bottom, top, 4, method="nearest")
+    for k in range(5):
+        expected = bottom if k <= 2 else top
+        np.testing.assert_array_equal(planes[k], np.where(expected, 1.0, -1.0))
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ParameterError, match="nearest, sdf"):
+        interpolate_gap(np.ones((3, 3), bool), np.ones((3, 3), bool), 2, method="spline")
+
+
+def test_sdf_start_is_the_tanh_profile_of_the_distance_blend():
+    params = SolverParameters(init="sdf")
+    bottom = np.where(_disk(32, (12, 16), 6), 1.0, -1.0)
+    top = np.where(_disk(32, (20, 16), 8), 1.0, -1.0)
+    start = initial_phase(bottom, top, 4, params)
+    distance = sdf_blend(bottom > 0, top > 0, 4)
+    np.testing.assert_allclose(start, np.tanh(distance * params.cell / (math.sqrt(2) * params.eps)))
+    # the paper's eps makes the profile go from -0.9 to 0.9 over four cells
+    assert np.tanh(2 * params.cell / (math.sqrt(2) * params.eps)) == pytest.approx(0.9)
+    linear = initial_phase(bottom, top, 4)
+    np.testing.assert_allclose(linear[2], 0.5 * (bottom + top))
+
+
+def test_reconstruct_with_baselines_stitches_the_original_slices():
+    masks = np.stack([_disk(24, (8, 12), 5), _disk(24, (14, 12), 5), _disk(24, (16, 12), 4)])
+    stack = SliceStack(images=masks.astype(np.uint8), positions=[0.0, 3.0, 4.0])
+    params = SolverParameters(nh=4)
+    rec = reconstruct(stack, params, segmentation=Segmentation(label=1), method="nearest")
+    np.testing.assert_array_equal(rec.phase[::4], np.where(masks, 1.0, -1.0))
+    np.testing.assert_array_equal(rec.phase[1:3], np.where(masks[[0, 0]], 1.0, -1.0))
+    np.testing.assert_array_equal(rec.phase[3], np.where(masks[1], 1.0, -1.0))
+    np.testing.assert_allclose(rec.plane_positions, [0, 0.75, 1.5, 2.25, 3, 3.25, 3.5, 3.75, 4])
+    assert all(g.stopped_by == "direct" and g.converged for g in rec.gaps)
+    with pytest.raises(ParameterError, match="method"):
+        reconstruct(stack, params, segmentation=Segmentation(label=1), method="spline")
+
+
+def test_constant_gaps_are_not_solved():
+    masks = np.zeros((3, 16, 16), dtype=np.uint8)
+    masks[2, 4:10, 4:10] = 1
+    stack = SliceStack(images=masks, positions=[0.0, 1.0, 2.0])
+    rec = reconstruct(stack, SolverParameters(nh=3), segmentation=Segmentation(label=1))
+    assert rec.gaps[0].stopped_by == "constant" and rec.gaps[0].iterations == 0
+    assert np.all(rec.phase[:4] == -1.0)
+    assert rec.gaps[1].stopped_by == "tol" and rec.gaps[1].iterations > 1
