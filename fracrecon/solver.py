@@ -32,7 +32,8 @@ average
 and every plane above ``kt`` (below ``kb``) is set to the top (bottom) slice plane,
 so the periodic transform does not couple the two slices directly. The iteration
 stops when ``| ||phi^{n+1}-phi^n||_inf - ||phi^n-phi^{n-1}||_inf | < tol`` (the
-paper's test) or after ``max_iter`` steps.
+paper's test; in float32, when the update falls below the rounding floor) or after
+``max_iter`` steps.
 
 This module is pure numpy + scipy.fft: no I/O, no printing.
 """
@@ -70,6 +71,9 @@ PAPER_CELL = 1.0 / 64.0
 
 #: Starts of the iteration.
 INITS = ("linear", "sdf")
+
+#: float32 solves stop when ||phi^{n+1} - phi^n||_inf falls below this: 32 float32 epsilons.
+FLOAT32_FLOOR = 32 * float(np.finfo(np.float32).eps)
 
 
 def paper_eps(cell: float = PAPER_CELL) -> float:
@@ -111,7 +115,8 @@ class SolverParameters:
         Planes in the periodic z box, slab plus dummy space, ``>= nh + 3``. None gives
         :func:`box_planes` of ``nh``; 64 is the paper's box.
     tol : float
-        Tolerance of the paper's stopping test, ``>= 0``.
+        Tolerance of the paper's stopping test, ``>= 0`` (float64 solves; float32 solves
+        stop at the rounding floor :data:`FLOAT32_FLOOR` instead).
     max_iter : int
         Iteration cap, ``>= 1``.
     cell : float
@@ -184,8 +189,9 @@ class GapReport:
     ----------
     iterations : int
         Steps taken.
-    stopped_by : {'tol', 'max_iter', 'constant', 'direct'}
-        Which test ended the loop: the paper's tolerance test or the iteration cap;
+    stopped_by : {'tol', 'floor', 'max_iter', 'constant', 'direct'}
+        Which test ended the loop: the paper's tolerance test, the float32 rounding floor
+        (:data:`FLOAT32_FLOOR`, float32 solves only) or the iteration cap;
         ``'constant'`` for a gap between two equal constant slices (nothing to solve),
         ``'direct'`` for a non-iterative baseline method.
     final_update : float
@@ -395,8 +401,14 @@ def solve_gap(
     data_bottom = (params.alpha * bottom).astype(dtype)
     data_top = (params.alpha * top).astype(dtype)
     beta = dtype.type(1.0 - params.alpha)
-    diff = np.empty(shape, dtype=dtype)
+    # the dummy planes copy the slice planes, so the update's max over the slab is its max
+    # over the box: measure it on the slab only
+    diff = np.empty((nh + 1, *bottom.shape), dtype=dtype)
 
+    # float32: the update is quantised (float32 spacing near 1 is 6e-8), consecutive
+    # updates are often equal long before a steady state and the paper's test fires early;
+    # stop instead when the update is within the rounding floor
+    floor = FLOAT32_FLOOR if dtype == np.float32 else None
     update_prev = math.nan
     update = math.nan
     change = math.nan
@@ -410,14 +422,17 @@ def solve_gap(
         # dummy space: copies of the slice planes
         new[kt + 1 :] = new[kt]
         new[:kb] = new[kb]
-        np.subtract(new, phi, out=diff)
-        np.abs(diff, out=diff)
-        update = float(diff.max())
+        np.subtract(new[kb : kt + 1], phi[kb : kt + 1], out=diff)
+        update = float(max(diff.max(), -diff.min()))
         phi = new
         iterations = n
         if n > 1:
             change = abs(update - update_prev)
-            if change < params.tol:
+            if floor is not None:
+                if update < floor:
+                    stopped_by = "floor"
+                    break
+            elif change < params.tol:
                 stopped_by = "tol"
                 break
         update_prev = update

@@ -8,6 +8,7 @@ from scipy import ndimage
 
 from fracrecon.errors import ParameterError
 from fracrecon.solver import (
+    FLOAT32_FLOOR,
     PAPER_CELL,
     SolverParameters,
     SpectralCH,
@@ -210,12 +211,15 @@ def test_stopping_test_fires_on_constant_update_and_cap_is_reported():
     assert capped.report.iterations == 7 and not capped.report.converged
 
 
-def test_float32_solve_tracks_float64():
-    bottom, top = _disk(24, 0.45, 0.5, 0.25), _disk(24, 0.55, 0.5, 0.25)
-    p64 = SolverParameters(nh=6, max_iter=300, tol=0.0)
-    p32 = SolverParameters(nh=6, max_iter=300, tol=0.0, dtype="float32")
-    a, b = solve_gap(bottom, top, p64), solve_gap(bottom, top, p32)
-    assert np.abs(a.phase - b.phase).max() < 1e-4
+def test_float32_solve_stops_at_the_rounding_floor_and_tracks_float64():
+    # the paper's test fires early in float32 (updates are quantised); the floor test does not
+    bottom, top = _disk(64, 0.4, 0.5, 0.2), _disk(64, 0.6, 0.5, 0.2)
+    a = solve_gap(bottom, top, SolverParameters())
+    b = solve_gap(bottom, top, SolverParameters(dtype="float32"))
+    assert a.report.stopped_by == "tol" and b.report.stopped_by == "floor"
+    assert b.report.final_update < FLOAT32_FLOOR
+    assert np.abs(a.phase - b.phase).max() < 1e-3
+    assert np.array_equal(a.phase > 0, b.phase > 0)
 
 
 def test_default_box_is_fft_friendly_and_holds_slab_and_dummy():
