@@ -11,6 +11,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import sys
 import traceback
 from collections.abc import Iterator
@@ -24,7 +25,7 @@ from .errors import FracreconError, OutputError, ParameterError
 from .io import read_stack, write_volume
 from .io.atomic import atomic_output, full_suffix
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
-from .pipeline import METHODS, Reconstruction, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
 from .segment import Segmentation, label_values
 from .solver import INITS, PAPER_CELL, SolverParameters
 
@@ -169,21 +170,25 @@ def _mesh_line(path: Path, m: dict) -> str:
     )
 
 
-def _run_one(stack, params, seg, method: str, job: _Job, progress: _ProgressLine) -> dict:
+def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine, **options) -> dict:
+    """Reconstruct one job; ``options`` go to :func:`fracrecon.pipeline.reconstruct`."""
     progress.label = "" if job.label is None else f"label {job.label}: "
     try:
         rec: Reconstruction = reconstruct(
-            stack, params, segmentation=seg, method=method, progress=progress
+            stack, params, segmentation=seg, progress=progress, **options
         )
     finally:
         progress.close()
-    mesh = phase_to_mesh(rec.phase, rec.plane_positions, stack)
+    mesh = phase_to_mesh(
+        rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
+    )
     write_mesh(mesh, job.mesh_path)
     if job.volume_path is not None:
-        write_volume(job.volume_path, rec.phase.astype("float32"), rec.plane_positions, stack)
+        write_volume(job.volume_path, rec.full_phase("float32"), rec.plane_positions, stack)
     return {
         "label": job.label,
         "method": rec.method,
+        "window": list(rec.window),
         "output": str(job.mesh_path),
         "volume": None if job.volume_path is None else str(job.volume_path),
         "segmentation": {
@@ -349,6 +354,22 @@ Examples:
     help="Pixel and slice spacing in mm; overrides the header. Image files default to "
     "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).",
 )
+@click.option(
+    "--jobs",
+    "n_jobs",
+    type=click.IntRange(min=1),
+    default=os.cpu_count() or 1,
+    show_default="the number of cores",
+    help="Gaps solved at once, in worker processes (results do not depend on it).",
+)
+@click.option(
+    "--crop-margin",
+    type=click.FloatRange(min=0),
+    default=DEFAULT_CROP_MARGIN,
+    show_default=True,
+    help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
+)
+@click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice.")
 @click.option("--force", is_flag=True, help="Replace existing output files.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
@@ -377,6 +398,9 @@ def run(
     axis,
     volume_index,
     spacing,
+    n_jobs,
+    crop_margin,
+    no_crop,
     force,
     quiet,
     verbose,
@@ -428,7 +452,8 @@ def run(
         for job in jobs:
             job_seg = seg if job.label is None else Segmentation(label=job.label, invert=invert)
             progress = _ProgressLine(show, max_iter)
-            results.append(_run_one(stack, params, job_seg, method, job, progress))
+            options = {"method": method, "crop_margin": None if no_crop else crop_margin}
+            results.append(_run_one(stack, params, job_seg, job, progress, jobs=n_jobs, **options))
         report = {
             "fracrecon": __version__,
             "inputs": [str(p) for p in inputs],

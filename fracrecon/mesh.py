@@ -70,6 +70,7 @@ def phase_to_mesh(
     *,
     level: float = 0.0,
     cap_offset: float = 1e-3,
+    offset: tuple[int, int] = (0, 0),
 ) -> trimesh.Trimesh:
     """Closed surface ``phase == level`` placed in the world frame of ``geometry``.
 
@@ -86,6 +87,8 @@ def phase_to_mesh(
     cap_offset : float
         Distance of the closing pad planes beyond the end slices, as a fraction of the
         adjacent plane spacing; the caps sit at half of it. Must be in (0, 1].
+    offset : (row, column) tuple of int
+        Pixel of the slices that ``phase[:, 0, 0]`` is (when the phase covers a window).
 
     Returns
     -------
@@ -109,7 +112,9 @@ def phase_to_mesh(
     )
     verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
     z = np.interp(verts[:, 0], np.arange(padded_positions.size), padded_positions)
-    xyp = np.column_stack([verts[:, 2] - 1.0, verts[:, 1] - 1.0, z])
+    rows = verts[:, 1] - 1.0 + offset[0]
+    cols = verts[:, 2] - 1.0 + offset[1]
+    xyp = np.column_stack([cols, rows, z])
     mesh = trimesh.Trimesh(vertices=geometry.to_world(xyp), faces=faces, process=True)
     if mesh.volume < 0:
         mesh.invert()

@@ -9,25 +9,43 @@ that gap, so uneven slice spacing is kept.
 
 from __future__ import annotations
 
+import itertools
 import logging
+import math
+import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 
 from .baselines import BASELINES, interpolate_gap
 from .errors import InputError, ParameterError
-from .segment import Segmentation, SegmentResult, segment, to_phase
+from .segment import Segmentation, SegmentResult, segment
 from .solver import GapReport, SolverParameters, solve_gap
 from .stack import SliceStack
 
-__all__ = ["METHODS", "Reconstruction", "reconstruct", "solve_one_gap", "stitch_positions"]
+__all__ = [
+    "DEFAULT_CROP_MARGIN",
+    "METHODS",
+    "Reconstruction",
+    "crop_window",
+    "interface_width",
+    "reconstruct",
+    "solve_one_gap",
+    "stitch_positions",
+]
 
 #: Ways to fill a gap: the fractional Cahn–Hilliard solve and the baselines.
 METHODS = ("fch", *BASELINES)
 
 logger = logging.getLogger(__name__)
+
+#: Default crop margin around the foreground, in interface widths (16 cells with the
+#: paper's eps); see docs/performance.md for the measurements behind it.
+DEFAULT_CROP_MARGIN = 4.0
 
 #: progress(gap_index, gap_count, iteration, update)
 Progress = Callable[[int, int, int, float], None]
@@ -37,10 +55,16 @@ Progress = Callable[[int, int, int, float], None]
 class Reconstruction:
     """A stitched reconstruction of one series.
 
+    The phase is stored on the in-plane ``window`` that holds every slice's foreground
+    plus the crop margin; outside it the phase is -1 (background). :attr:`phase` gives
+    the full-size array.
+
     Attributes
     ----------
-    phase : (P, Y, X) ndarray of float64
-        Phase field, +1 inside; ``P = (Z - 1) * nh + 1`` planes.
+    window_phase : (P, wy, wx) ndarray of float64
+        Phase field on the window, +1 inside; ``P = (Z - 1) * nh + 1`` planes.
+    window : (y0, y1, x0, x1) tuple of int
+        Rows ``y0:y1`` and columns ``x0:x1`` of the slices the window covers.
     plane_positions : (P,) ndarray
         Stacking position (mm) of every plane; the original slices are at ``::nh``.
     stack : SliceStack
@@ -49,18 +73,22 @@ class Reconstruction:
     segmentation : SegmentResult
     gaps : tuple of GapReport
         One per consecutive slice pair, bottom to top.
+    gap_windows : tuple of (y0, y1, x0, x1) or None
+        The in-plane box each gap was solved on (None: nothing to solve).
     wall_time : float
         Seconds for segmentation, solves and stitching.
     method : str
         How the gaps were filled (see :data:`METHODS`).
     """
 
-    phase: np.ndarray
+    window_phase: np.ndarray
+    window: tuple[int, int, int, int]
     plane_positions: np.ndarray
     stack: SliceStack = field(repr=False)
     params: SolverParameters
     segmentation: SegmentResult = field(repr=False)
     gaps: tuple[GapReport, ...]
+    gap_windows: tuple[tuple[int, int, int, int] | None, ...]
     wall_time: float
     method: str = "fch"
 
@@ -68,10 +96,23 @@ class Reconstruction:
     def converged(self) -> bool:
         return all(g.converged for g in self.gaps)
 
+    @property
+    def phase(self) -> np.ndarray:
+        """(P, Y, X) full-size phase field (float64; allocated on every access)."""
+        return self.full_phase()
+
+    def full_phase(self, dtype=np.float64) -> np.ndarray:
+        """The phase on the whole slice area, -1 outside the window."""
+        y0, y1, x0, x1 = self.window
+        full = np.full((self.window_phase.shape[0], *self.stack.shape[1:]), -1.0, dtype=dtype)
+        full[:, y0:y1, x0:x1] = self.window_phase
+        return full
+
     def gap_records(self) -> list[dict]:
         """One dict per gap: the slices it joins, their positions and the solve report."""
         records = []
         for i, report in enumerate(self.gaps):
+            window = self.gap_windows[i]
             records.append(
                 {
                     "gap": i,
@@ -79,10 +120,56 @@ class Reconstruction:
                     "top": self.stack.sources[i + 1],
                     "bottom_position": float(self.stack.positions[i]),
                     "top_position": float(self.stack.positions[i + 1]),
+                    "window": None if window is None else list(window),
                     **report.to_dict(),
                 }
             )
         return records
+
+
+def interface_width(params: SolverParameters) -> float:
+    """Width in cells over which the equilibrium tanh profile goes from -0.9 to 0.9."""
+    return 2.0 * math.sqrt(2.0) * float(params.eps) * math.atanh(0.9) / params.cell
+
+
+def _bounding_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) of the True pixels of a (…, Y, X) mask, None if there are none."""
+    plane = mask.reshape(-1, *mask.shape[-2:]).any(axis=0)
+    rows = np.flatnonzero(plane.any(axis=1))
+    cols = np.flatnonzero(plane.any(axis=0))
+    if rows.size == 0:
+        return None
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _expand(lo: int, hi: int, margin: int, size: int, fast: bool) -> tuple[int, int]:
+    """``lo:hi`` grown by ``margin`` on each side (to a fast FFT length), inside ``0:size``."""
+    want = hi - lo + 2 * margin
+    n = scipy.fft.next_fast_len(want, real=True) if fast else want
+    if n >= size:
+        return 0, size
+    start = min(max(lo - margin - (n - want) // 2, 0), size - n)
+    return start, start + n
+
+
+def crop_window(
+    mask: np.ndarray, margin: int | None, *, fast: bool = True
+) -> tuple[int, int, int, int] | None:
+    """In-plane box holding the foreground of ``mask`` (…, Y, X) plus ``margin`` pixels.
+
+    ``fast`` rounds the sides up to fast FFT lengths. A side that would reach the slice
+    size becomes the whole slice. ``margin=None`` gives the whole slice; an empty mask
+    gives None.
+    """
+    size_y, size_x = mask.shape[-2:]
+    if margin is None:
+        return 0, size_y, 0, size_x
+    box = _bounding_box(mask)
+    if box is None:
+        return None
+    y0, y1 = _expand(box[0], box[1], margin, size_y, fast)
+    x0, x1 = _expand(box[2], box[3], margin, size_x, fast)
+    return y0, y1, x0, x1
 
 
 def stitch_positions(slice_positions: np.ndarray, nh: int) -> np.ndarray:
@@ -138,12 +225,51 @@ def solve_one_gap(
     return planes, _direct_report(planes, "direct", time.perf_counter() - started)
 
 
+def _solve_task(
+    index: int,
+    bottom: np.ndarray,
+    top: np.ndarray,
+    params: SolverParameters,
+    method: str,
+    spacing: tuple[float, float],
+) -> tuple[int, np.ndarray, GapReport]:
+    """One gap in a worker process, one FFT thread (module level so it pickles)."""
+    planes, report = solve_one_gap(bottom, top, params, method=method, spacing=spacing, workers=1)
+    return index, np.ascontiguousarray(planes), report
+
+
+def _pool_context():
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable) -> None:
+    """Run gap tasks on ``jobs`` processes, at most ``2 jobs`` in flight (bounded memory)."""
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
+        try:
+            pending = {pool.submit(_solve_task, *t) for t in itertools.islice(tasks, 2 * jobs)}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    on_result(*future.result())
+                    for task in itertools.islice(tasks, 1):
+                        pending.add(pool.submit(_solve_task, *task))
+        except BaseException:
+            # interrupted or failed: do not wait for running solves
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
+
+
 def reconstruct(
     stack: SliceStack,
     params: SolverParameters | None = None,
     *,
     segmentation: Segmentation | None = None,
     method: str = "fch",
+    crop_margin: float | None = DEFAULT_CROP_MARGIN,
+    jobs: int = 1,
     workers: int | None = None,
     progress: Progress | None = None,
 ) -> Reconstruction:
@@ -159,10 +285,18 @@ def reconstruct(
     method : {'fch', 'nearest', 'sdf'}
         ``'fch'``: the fractional Cahn–Hilliard solve (its start is ``params.init``);
         the others are the baselines of :mod:`fracrecon.baselines`.
+    crop_margin : float or None
+        Solve each gap on the bounding box of its two slices' foreground grown by this
+        many interface widths (:func:`interface_width`) and rounded up to fast FFT
+        sizes; None solves every gap on the whole slice.
+    jobs : int
+        Gaps solved at once, in worker processes with one FFT thread each (1: in this
+        process). Results do not depend on it.
     workers : int, optional
-        Threads for scipy.fft.
+        FFT threads when ``jobs == 1`` (None: see :func:`fracrecon.solver.solve_gap`).
     progress : callable, optional
-        ``progress(gap_index, gap_count, iteration, update)`` during the solves.
+        ``progress(gap_index, gap_count, iteration, update)``: during the solves when
+        ``jobs == 1``, once per finished gap otherwise.
 
     Returns
     -------
@@ -172,6 +306,10 @@ def reconstruct(
     segmentation = segmentation or Segmentation()
     if method not in METHODS:
         raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if crop_margin is not None and not (math.isfinite(crop_margin) and crop_margin >= 0):
+        raise ParameterError(f"crop_margin must be >= 0 interface widths, got {crop_margin}")
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ParameterError(f"jobs must be an integer >= 1, got {jobs!r}")
     if len(stack) < 2:
         raise InputError(
             f"need at least two slices to reconstruct between, got {len(stack)} "
@@ -179,43 +317,250 @@ def reconstruct(
         )
     started = time.perf_counter()
     seg = segment(stack.images, segmentation)
-    phase_slices = to_phase(seg.mask)
+    mask = seg.mask
     nh = params.nh
     count = len(stack) - 1
-    volume = np.empty(((len(stack) - 1) * nh + 1, *stack.shape[1:]), dtype=np.float64)
-    reports = []
-    for i in range(count):
-        callback = None
-        if progress is not None:
-            callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
-        planes, report = solve_one_gap(
-            phase_slices[i],
-            phase_slices[i + 1],
-            params,
-            method=method,
-            spacing=stack.spacing,
-            workers=workers,
-            progress=callback,
-        )
-        volume[i * nh + 1 : (i + 1) * nh] = planes[1:-1]
-        if not report.converged:
+    margin = None if crop_margin is None else math.ceil(crop_margin * interface_width(params))
+    window = crop_window(mask, margin, fast=False)
+    assert window is not None  # segment() refuses an empty stack
+    gy0, gy1, gx0, gx1 = window
+    volume = np.full(((len(stack) - 1) * nh + 1, gy1 - gy0, gx1 - gx0), -1.0)
+    gap_windows = [crop_window(mask[i : i + 2], margin) for i in range(count)]
+    reports: list[GapReport | None] = [None] * count
+
+    def paste(i: int, planes: np.ndarray, report: GapReport) -> None:
+        y0, y1, x0, x1 = gap_windows[i]  # type: ignore[misc]
+        ya, yb, xa, xb = max(y0, gy0), min(y1, gy1), max(x0, gx0), min(x1, gx1)
+        volume[i * nh + 1 : (i + 1) * nh, ya - gy0 : yb - gy0, xa - gx0 : xb - gx0] = planes[
+            1:-1, ya - y0 : yb - y0, xa - x0 : xb - x0
+        ]
+        reports[i] = report
+        if jobs > 1 and progress is not None:
+            progress(i, count, report.iterations, report.final_update)
+
+    def tasks() -> Iterator[tuple]:
+        for i in range(count):
+            if gap_windows[i] is None:  # both slices empty: the gap stays -1
+                reports[i] = _direct_report(-np.ones((nh + 1, 1, 1)), "constant", 0.0)
+                continue
+            y0, y1, x0, x1 = gap_windows[i]  # type: ignore[misc]
+            bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
+            top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
+            yield i, bottom, top, params, method, stack.spacing
+
+    if jobs > 1 and count > 1:
+        _run_in_pool(tasks(), jobs, paste)
+    else:
+        for i, bottom, top, *_ in tasks():
+            callback = None
+            if progress is not None:
+                callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
+            planes, report = solve_one_gap(
+                bottom,
+                top,
+                params,
+                method=method,
+                spacing=stack.spacing,
+                workers=workers,
+                progress=callback,
+            )
+            paste(i, planes, report)
+    for i, report in enumerate(reports):
+        if report is not None and not report.converged:
             logger.warning(
-                "gap %d (%s -> %s) stopped at the iteration cap %d before the paper's test "
+                "gap %d (%s -> %s) stopped at the iteration cap %d before the stopping test "
                 "held; raise --max-iter",
                 i,
                 stack.sources[i],
                 stack.sources[i + 1],
                 params.max_iter,
             )
-        reports.append(report)
-    volume[::nh] = phase_slices
+    volume[::nh] = np.where(mask[:, gy0:gy1, gx0:gx1], 1.0, -1.0)
     return Reconstruction(
-        phase=volume,
+        window_phase=volume,
+        window=window,
         plane_positions=stitch_positions(stack.positions, nh),
         stack=stack,
         params=params,
         segmentation=seg,
-        gaps=tuple(reports),
+        gaps=tuple(reports),  # type: ignore[arg-type]
+        gap_windows=tuple(gap_windows),
         wall_time=time.perf_counter() - started,
         method=method,
+    )
+
+
+# ---------------------------------------------------------------- memory estimate
+#
+# Calibrated with tracemalloc (which sees numpy's buffers) on real runs of reconstruct()
+# with crop_margin=None and jobs=1, then phase_to_mesh() and write_mesh(), for stacks of
+# 2..30 slices of 64x64..384x384 pixels, nh 6..20, nz 15..128, float64 and float32; RSS
+# growth (ru_maxrss) of three of them agreed within 5 %. See _MEMORY_CALIBRATION.
+#
+# - a gap solve holds 4 real boxes (phi, the new phi, the update, the nonlinear term) and
+#   2 complex half-spectra (hat phi, hat nonlinear term) of the (nz, Y, X) box in the
+#   solve dtype, plus the two real half-spectrum symbols (keep, push): 4 boxes + 3 half
+#   spectra measured, 1.02-1.1 times that for one gap on a small stack;
+# - the stitched volume, (Z - 1) nh + 1 planes of float64, lives from the first solve
+#   to the end; the masks and the +1/-1 slice phases cost about 3 float64 stacks;
+# - meshing pads the volume (1.05-1.1 volumes) and marching cubes, trimesh and the
+#   export cost about 520 bytes per triangle (measured 514-525 B): with the volume
+#   itself, 2.2 volumes + 520 B per face. The face count is guessed for one smooth body
+#   spanning the slices, 4 P (Y + X) + 4 Y X; a ragged, many-bodied surface has more.
+# - a worker process (jobs > 1) costs about 100 MiB before it solves anything (RSS of
+#   an interpreter with numpy, scipy.fft and fracrecon imported: 98 MB).
+_SOLVER_BOXES = 4  # real (nz, Y, X) arrays of the solve dtype
+_SOLVER_HALF_SPECTRA = 3  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
+_SLICE_COPIES = 3  # float64 (Z, Y, X) arrays for masks and slice phases
+_MESH_VOLUMES = 2.2  # the volume, its padded copy and marching cubes' scratch
+_MESH_BYTES_PER_FACE = 520
+_WORKER_BYTES = 100 * 2**20
+
+
+def estimate_memory(
+    stack_shape: tuple[int, int, int],
+    params: SolverParameters,
+    *,
+    jobs: int = 1,
+    window: tuple[int, int] | None = None,
+) -> int:
+    """Bytes a reconstruction of a stack of ``stack_shape`` needs at its peak, roughly.
+
+    Parameters
+    ----------
+    stack_shape : (Z, Y, X) tuple of int
+        Slices, rows and columns of the input stack.
+    params : SolverParameters
+        ``nh``, ``nz`` and ``dtype`` set the size of the gap solves and the volume.
+    jobs : int
+        Gaps solved at once (each in its own worker process when > 1).
+    window : (wy, wx) tuple of int, optional
+        In-plane size of the solve and volume window when it is known (the foreground
+        box after cropping); default the whole slice, an upper bound.
+
+    Returns
+    -------
+    int
+        The larger of the solve stage (stitched volume, slice masks and ``jobs`` gap
+        solves) and the meshing stage, in bytes; the input images already in memory are
+        not counted. See the calibration notes above the function.
+    """
+    z, y, x = (int(n) for n in stack_shape)
+    wy, wx = (y, x) if window is None else (int(window[0]), int(window[1]))
+    item = np.dtype(params.dtype).itemsize
+    nz = int(params.nz)  # type: ignore[arg-type]
+    box = nz * wy * wx * item
+    half_spectrum = nz * wy * (wx // 2 + 1) * 2 * item
+    gap = _SOLVER_BOXES * box + _SOLVER_HALF_SPECTRA * half_spectrum
+    planes = max(z - 1, 1) * params.nh + 1
+    volume = planes * wy * wx * 8
+    slices = _SLICE_COPIES * z * y * x * 8
+    parallel = max(1, min(int(jobs), z - 1))
+    workers = parallel * _WORKER_BYTES if parallel > 1 else 0
+    solve = volume + slices + parallel * gap + workers
+    faces = 4 * planes * (wy + wx) + 4 * wy * wx
+    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * faces
+    return int(max(solve, mesh))
+
+
+def available_memory() -> int | None:
+    """Bytes this process can still allocate: MemAvailable, capped by a cgroup limit.
+
+    ``None`` when the system does not say (no ``/proc/meminfo`` and no sysconf figure).
+    """
+    import os
+
+    available = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    available = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if available is None:
+        try:
+            available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, ValueError, OSError):
+            available = None
+    for limit_file, usage_file in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+    ):
+        try:
+            with open(limit_file) as fh:
+                limit_text = fh.read().strip()
+            with open(usage_file) as fh:
+                usage = int(fh.read().strip())
+        except (OSError, ValueError):
+            continue
+        if limit_text.isdigit() and int(limit_text) < 2**60:  # "max" or a huge number: none
+            room = max(int(limit_text) - usage, 0)
+            available = room if available is None else min(available, room)
+        break
+    return available
+
+
+def format_bytes(n: float) -> str:
+    """``1536`` -> ``'1.5 KiB'``: binary units, three significant figures."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def check_memory(
+    stack_shape: tuple[int, int, int],
+    params: SolverParameters,
+    *,
+    limit: int | None = None,
+    jobs: int = 1,
+) -> int:
+    """Refuse a run whose :func:`estimate_memory` exceeds ``limit`` or the free memory.
+
+    Parameters
+    ----------
+    stack_shape : (Z, Y, X) tuple of int
+    params : SolverParameters
+    limit : int, optional
+        Bytes the run may use (``--max-memory``); default :func:`available_memory`
+        (no check when that is unknown).
+    jobs : int
+        Gaps solved at once.
+
+    Returns
+    -------
+    int
+        The estimate, in bytes.
+
+    Raises
+    ------
+    ResourceError
+        The estimate exceeds the limit; the message gives both figures and the options
+        that reduce the need.
+    """
+    from .errors import ResourceError
+
+    need = estimate_memory(stack_shape, params, jobs=jobs)
+    source = "the --max-memory limit"
+    if limit is None:
+        limit = available_memory()
+        source = "the memory available now"
+    if limit is None or need <= limit:
+        logger.info("memory estimate %s (limit %s)", format_bytes(need), limit)
+        return need
+    z, y, x = stack_shape
+    cures = []
+    if params.dtype == "float64":
+        cures.append("--dtype float32 (halves the solver arrays)")
+    cures.append(f"a smaller --nz (now {params.nz}, at least nh + 3 = {params.nh + 3})")
+    cures.append(f"fewer --nh (now {params.nh}; the volume has (Z - 1) nh + 1 planes)")
+    if jobs > 1:
+        cures.append(f"fewer --jobs (now {jobs})")
+    raise ResourceError(
+        f"the run needs about {format_bytes(need)} for {z} slices of {y}x{x} pixels, more "
+        f"than {source} ({format_bytes(limit)}); reduce it with " + ", ".join(cures)
+        + ", or crop the images"
     )

@@ -1,0 +1,130 @@
+"""Stitching, foreground crop and parallel gaps against their uncropped, serial twins."""
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.spatial import cKDTree
+
+from fracrecon.cli import main
+from fracrecon.errors import ParameterError
+from fracrecon.mesh import phase_to_mesh
+from fracrecon.pipeline import crop_window, interface_width, reconstruct, stitch_positions
+from fracrecon.segment import Segmentation
+from fracrecon.solver import SolverParameters
+from fracrecon.stack import SliceStack
+
+
+def _disk(shape, centre, radius):
+    y, x = np.indices(shape, dtype=float)
+    return np.hypot(x - centre[0], y - centre[1]) < radius
+
+
+def test_crop_window_is_bounding_box_plus_margin_at_fast_sizes():
+    mask = np.zeros((2, 200, 300), dtype=bool)
+    mask[0, 50:61, 100:131] = True  # 11 rows, 31 columns
+    mask[1, 55:70, 120:140] = True  # rows 50..69, columns 100..139 together
+    y0, y1, x0, x1 = crop_window(mask, 10, fast=False)
+    assert (y0, y1, x0, x1) == (40, 80, 90, 150)
+    y0, y1, x0, x1 = crop_window(mask, 10)
+    assert y1 - y0 == 40 and x1 - x0 == 60  # 40 and 60 are fast lengths already
+    assert y0 <= 40 and y1 >= 80 and x0 <= 90 and x1 >= 150
+    # near the border the window shifts inside; wider than the slice it is the slice
+    edge = np.zeros((1, 50, 50), dtype=bool)
+    edge[0, 0:5, 45:50] = True
+    y0, y1, x0, x1 = crop_window(edge, 8)
+    assert y0 == 0 and x1 == 50 and y1 - y0 >= 13 and x1 - x0 >= 13
+    assert crop_window(edge, 40) == (0, 50, 0, 50)
+    assert crop_window(np.zeros((1, 5, 5), bool), 3) is None
+    assert crop_window(edge, None) == (0, 50, 0, 50)
+
+
+def test_interface_width_of_the_paper_eps_is_four_cells():
+    assert interface_width(SolverParameters()) == pytest.approx(4.0)
+
+
+def test_stitch_positions_divide_each_gap_evenly():
+    np.testing.assert_allclose(stitch_positions([0.0, 2.0, 5.0], 2), [0, 1, 2, 3.5, 5])
+
+
+def _scattered_stack(n=128):
+    masks = np.stack(
+        [
+            _disk((n, n), (50, 60), 12) | _disk((n, n), (75, 62), 8),
+            _disk((n, n), (60, 58), 14),
+            _disk((n, n), (66, 64), 10),
+        ]
+    )
+    return SliceStack(images=masks.astype(np.uint8), positions=[0.0, 10.0, 20.0])
+
+
+def _max_vertex_distance(a, b):
+    """Symmetric max distance between two meshes' vertex sets (>= surface distance)."""
+    da = cKDTree(b.vertices).query(a.vertices)[0].max()
+    db = cKDTree(a.vertices).query(b.vertices)[0].max()
+    return max(da, db)
+
+
+@pytest.mark.parametrize("s", [1.0, 0.5])
+def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
+    stack = _scattered_stack()
+    params = SolverParameters(s=s, nh=6)
+    seg = Segmentation(label=1)
+    cropped = reconstruct(stack, params, segmentation=seg)
+    whole = reconstruct(stack, params, segmentation=seg, crop_margin=None)
+    assert cropped.window != whole.window == (0, 128, 0, 128)
+    assert all(w[1] - w[0] < 128 for w in cropped.gap_windows)
+    a = phase_to_mesh(
+        cropped.window_phase,
+        cropped.plane_positions,
+        stack,
+        offset=(cropped.window[0], cropped.window[2]),
+    )
+    b = phase_to_mesh(whole.window_phase, whole.plane_positions, stack)
+    # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel
+    assert _max_vertex_distance(a, b) < 1.0
+    assert a.volume == pytest.approx(b.volume, rel=0.01)
+    assert a.body_count == b.body_count == 1
+
+
+def test_full_phase_is_minus_one_outside_the_window():
+    stack = _scattered_stack()
+    rec = reconstruct(
+        stack, SolverParameters(nh=3, max_iter=20), segmentation=Segmentation(label=1)
+    )
+    full = rec.phase
+    y0, y1, x0, x1 = rec.window
+    assert full.shape == (7, 128, 128)
+    np.testing.assert_array_equal(full[:, y0:y1, x0:x1], rec.window_phase)
+    outside = np.ones(full.shape[1:], bool)
+    outside[y0:y1, x0:x1] = False
+    assert np.all(full[:, outside] == -1.0)
+
+
+def test_jobs_give_byte_identical_meshes(tmp_path):
+    n = 64
+    for k, (cx, r) in enumerate([(28, 10), (32, 12), (36, 9), (33, 11)]):
+        from skimage.io import imsave
+
+        imsave(
+            tmp_path / f"s{k}.png",
+            (_disk((n, n), (cx, 32), r) * 255).astype(np.uint8),
+            check_contrast=False,
+        )
+    inputs = [str(tmp_path / f"s{k}.png") for k in range(4)]
+    outputs = []
+    for jobs in (1, 2, 1):
+        out = tmp_path / f"j{jobs}_{len(outputs)}.stl"
+        result = CliRunner().invoke(
+            main, ["run", *inputs, "--nh", "4", "--jobs", str(jobs), "-o", str(out), "-q"]
+        )
+        assert result.exit_code == 0, result.output
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1] == outputs[2]
+
+
+def test_bad_pipeline_options_are_refused():
+    stack = _scattered_stack()
+    with pytest.raises(ParameterError, match="crop_margin"):
+        reconstruct(stack, crop_margin=-1)
+    with pytest.raises(ParameterError, match="jobs"):
+        reconstruct(stack, jobs=0)
