@@ -309,12 +309,21 @@ class SpectralCH:
         self.push = (-params.dt * k2 / denom).astype(self.dtype)
         self._nonlinear = np.empty(self.shape, dtype=self.dtype)
 
-    def step(self, phi: np.ndarray) -> np.ndarray:
-        """One step of the scheme on the periodic box; returns a new array."""
+    def step(self, phi: np.ndarray, *, slab: tuple[int, int] | None = None) -> np.ndarray:
+        """One step of the scheme on the periodic box; returns a new array.
+
+        ``slab=(kb, kt)`` says every plane below ``kb`` equals plane ``kb`` and every
+        plane above ``kt`` equals plane ``kt`` (the dummy space): the cubic term is then
+        computed on the slab only and copied out.
+        """
         nl = self._nonlinear
-        np.multiply(phi, phi, out=nl)
-        nl -= 3.0
-        nl *= phi  # phi^3 - 3 phi
+        kb, kt = slab if slab is not None else (0, self.shape[0] - 1)
+        part, src = nl[kb : kt + 1], phi[kb : kt + 1]
+        np.multiply(src, src, out=part)
+        part -= 3.0
+        part *= src  # phi^3 - 3 phi
+        nl[kt + 1 :] = nl[kt]
+        nl[:kb] = nl[kb]
         phi_hat = scipy.fft.rfftn(phi, workers=self.workers)
         nl_hat = scipy.fft.rfftn(nl, workers=self.workers, overwrite_x=True)
         phi_hat *= self.keep
@@ -415,7 +424,7 @@ def solve_gap(
     stopped_by = "max_iter"
     iterations = 0
     for n in range(1, params.max_iter + 1):
-        new = ch.step(phi)
+        new = ch.step(phi, slab=(kb, kt))
         # slice planes: weighted average of the data and the linear extrapolation
         new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
         new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom

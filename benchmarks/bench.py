@@ -1,0 +1,418 @@
+"""fracrecon benchmarks: step cost over the FFT floor, a CT-like series, scaling.
+
+Not part of the test run. From the repository root, with fracrecon installed::
+
+    python benchmarks/bench.py                  # all three tables (about 15 minutes)
+    python benchmarks/bench.py --quick          # smaller series, fewer repeats
+    python benchmarks/bench.py --json out.json  # also write the numbers
+    python benchmarks/bench.py --only step      # one table: step, series, scaling
+
+Times are medians of repeats measured in this one process (or its children), so the
+ratios are comparable even on a noisy machine; absolute times are this machine's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.fft
+
+from fracrecon.solver import SolverParameters, box_planes, solve_gap
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
+def disk_pair(n: int, radius_cells: float, shift_cells: float) -> tuple[np.ndarray, np.ndarray]:
+    y, x = np.indices((n, n), dtype=float)
+    c = (n - 1) / 2
+    bottom = np.hypot(x - c + shift_cells / 2, y - c) < radius_cells
+    top = np.hypot(x - c - shift_cells / 2, y - c) < radius_cells
+    return np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
+
+
+def table(headers: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + " --- |" * len(headers)]
+    out += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------- 1. step over floor
+
+
+def bench_step(quick: bool) -> dict:
+    """Solver time per step / time of the three real FFTs of the same box."""
+    records = []
+    cases = [("paper 64^3 box", 64, 64), ("512x512 gap", 512, box_planes(10))]
+    for label, n, nz in cases:
+        for dtype in ("float64", "float32"):
+            steps = 200 if n == 64 else (10 if quick else 25)
+            repeats = 3 if quick else 5
+            shape = (nz, n, n)
+            rng = np.random.default_rng(0)
+            field = rng.uniform(-1, 1, shape).astype(dtype)
+            spectrum = scipy.fft.rfftn(field)
+
+            def floor(field=field, spectrum=spectrum, shape=shape):
+                scipy.fft.rfftn(field, workers=1)
+                scipy.fft.rfftn(field, workers=1)
+                scipy.fft.irfftn(spectrum, s=shape, workers=1)
+
+            floor()  # plan caches warm
+            bottom, top = disk_pair(n, 0.2 * n, 0.2 * n)
+            params = SolverParameters(nz=nz, dtype=dtype, tol=0.0, max_iter=steps)
+            per_step = []
+            floors = []
+            for _ in range(repeats):  # interleave, so load changes hit both alike
+                floors.append(median_time(floor, 3))
+                report = solve_gap(bottom, top, params, workers=1).report
+                per_step.append(report.wall_time / report.iterations)
+            step_t, floor_t = float(np.median(per_step)), float(np.median(floors))
+            records.append(
+                {
+                    "case": label,
+                    "box": list(shape),
+                    "dtype": dtype,
+                    "floor_ms": 1e3 * floor_t,
+                    "step_ms": 1e3 * step_t,
+                    "ratio": step_t / floor_t,
+                }
+            )
+            print(f"  step {label} {dtype}: {records[-1]['ratio']:.2f}x", file=sys.stderr)
+    rows = [
+        [
+            r["case"],
+            "x".join(map(str, r["box"])),
+            r["dtype"],
+            f"{r['floor_ms']:.2f}",
+            f"{r['step_ms']:.2f}",
+            f"{r['ratio']:.2f}",
+        ]
+        for r in records
+    ]
+    text = table(
+        ["case", "box (nz x ny x nx)", "dtype", "3 FFTs ms", "solver step ms", "step / floor"],
+        rows,
+    )
+    return {"records": records, "table": text}
+
+
+# ------------------------------------------------------------------------ 2. series
+
+
+def write_phantom_series(folder: Path, slices: int, n: int) -> None:
+    """A CT-like DICOM series: air, a body ellipse of soft tissue, an organ (about 15% of
+    the slice width) whose section grows, moves and changes shape along the series, in
+    HU with noise, written with shuffled file names."""
+    import pydicom
+    from pydicom.data import get_testdata_file
+    from pydicom.uid import generate_uid
+
+    template = pydicom.dcmread(get_testdata_file("CT_small.dcm"))
+    series = generate_uid()
+    rng = np.random.default_rng(7)
+    y, x = np.indices((n, n), dtype=float)
+    spacing, gap = 0.7, 2.5
+    order = rng.permutation(slices)
+    for file_no, k in enumerate(order):
+        t = k / max(slices - 1, 1)
+        hu = np.full((n, n), -1000.0)
+        body = ((x - n / 2) / (0.42 * n)) ** 2 + ((y - n / 2) / (0.33 * n)) ** 2 < 1
+        hu[body] = 40.0
+        radius = 0.075 * n * (0.55 + 0.45 * np.sin(np.pi * t))  # diameter up to 15% of n
+        cx, cy = n * (0.45 + 0.1 * t), n * (0.5 - 0.05 * t)
+        organ = ((x - cx) / radius) ** 2 + ((y - cy) / (0.8 * radius)) ** 2 < 1
+        hu[organ] = 180.0
+        hu += rng.normal(0, 10, hu.shape)
+        raw = np.clip(np.round(hu + 1024), 0, 4095).astype(np.uint16)
+        ds = template.copy()
+        ds.Rows, ds.Columns = n, n
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
+        ds.PixelData = raw.tobytes()
+        ds.RescaleSlope, ds.RescaleIntercept = 1, -1024
+        ds.PixelSpacing = [spacing, spacing]
+        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+        ds.ImagePositionPatient = [-n * spacing / 2, -n * spacing / 2, k * gap]
+        ds.SliceLocation = k * gap
+        ds.InstanceNumber = file_no + 1
+        ds.SeriesInstanceUID = series
+        ds.SOPInstanceUID = generate_uid()
+        ds.save_as(folder / f"im{file_no:04d}.dcm")
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident bytes of a process and all its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(entry))
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/statm") as fh:
+                total += int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        except (OSError, ValueError):
+            pass
+        todo.extend(children.get(p, []))
+    return total
+
+
+def run_measured(args: list[str]) -> dict:
+    """Run a command; wall time and peak RSS of its whole process tree (sampled 20 Hz)."""
+    started = time.perf_counter()
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak = 0
+    while proc.poll() is None:
+        peak = max(peak, _tree_rss(proc.pid))
+        time.sleep(0.05)
+    out, err = proc.communicate()
+    wall = time.perf_counter() - started
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} failed ({proc.returncode}): {err.strip()}")
+    return {"wall_s": wall, "peak_rss_mib": peak / 2**20, "report": json.loads(out)}
+
+
+def bench_series(quick: bool) -> dict:
+    slices, n = (12, 512) if quick else (40, 512)
+    fracrecon = [sys.executable, "-m", "fracrecon.cli"]
+    records = []
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "series"
+        folder.mkdir()
+        write_phantom_series(folder, slices, n)
+        base = [
+            *fracrecon,
+            "run",
+            str(folder),
+            "--threshold",
+            "110",
+            "--json",
+            "-",
+            "-q",
+            "--force",
+        ]
+        runs = [
+            ("fch, cropped", ["--jobs", "1"]),
+            ("fch, cropped", ["--jobs", "2"]),
+            ("sdf baseline", ["--method", "sdf", "--jobs", "1"]),
+        ]
+        try:
+            import itk  # noqa: F401
+
+            runs.append(("ITK mci", ["--method", "mci", "--jobs", "1"]))
+        except ImportError:
+            print("  ITK not installed: no mci row", file=sys.stderr)
+        for label, extra in runs:
+            out = str(Path(tmp) / "out.stl")
+            result = run_measured([*base, *extra, "-o", out])
+            res = result["report"]["results"][0]
+            iterations = [g["iterations"] for g in res["gaps"]]
+            records.append(
+                {
+                    "run": label,
+                    "options": extra,
+                    "wall_s": result["wall_s"],
+                    "peak_rss_mib": result["peak_rss_mib"],
+                    "gaps": len(iterations),
+                    "iterations_median": float(np.median(iterations)),
+                    "window": res["window"],
+                    "bodies": res["mesh"]["bodies"],
+                    "watertight": res["mesh"]["watertight"],
+                }
+            )
+            print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
+        # uncropped, jobs 1: too slow for the whole series; solve the first gaps
+        sub = 2 if quick else 3
+        sub_folder = Path(tmp) / "sub"
+        sub_folder.mkdir()
+        import pydicom
+
+        kept = sorted(
+            folder.iterdir(), key=lambda p: float(pydicom.dcmread(p).ImagePositionPatient[2])
+        )
+        middle = slices // 2 - sub // 2
+        for p in kept[middle : middle + sub + 1]:
+            (sub_folder / p.name).write_bytes(p.read_bytes())
+        uncropped = {}
+        for label, extra in (("cropped", []), ("uncropped", ["--no-crop"])):
+            out = str(Path(tmp) / "sub.stl")
+            result = run_measured(
+                [*base[:3], str(sub_folder), *base[4:], "--jobs", "1", *extra, "-o", out]
+            )
+            gaps = result["report"]["results"][0]["gaps"]
+            uncropped[label] = {
+                "gap_seconds": [g["wall_time"] for g in gaps],
+                "iterations": [g["iterations"] for g in gaps],
+                "box": [g["box_shape"] for g in gaps],
+            }
+            print(
+                f"  {sub} gaps {label}: {sum(uncropped[label]['gap_seconds']):.1f} s",
+                file=sys.stderr,
+            )
+    full = records[0]
+    per_gap_uncropped = float(np.mean(uncropped["uncropped"]["gap_seconds"]))
+    per_gap_cropped = float(np.mean(uncropped["cropped"]["gap_seconds"]))
+    estimate_uncropped = per_gap_uncropped * full["gaps"]
+    rows = [
+        [
+            r["run"],
+            " ".join(r["options"]),
+            f"{r['wall_s']:.1f}",
+            f"{r['peak_rss_mib']:.0f}",
+            f"{r['iterations_median']:.0f}",
+            "x".join(
+                str(v) for v in (r["window"][1] - r["window"][0], r["window"][3] - r["window"][2])
+            ),
+            r["bodies"],
+            f"{full['wall_s'] / r['wall_s']:.2f}",
+        ]
+        for r in records
+    ]
+    text = table(
+        [
+            "run",
+            "options",
+            "wall s",
+            "peak RSS MiB",
+            "median iterations",
+            "window",
+            "bodies",
+            "speed vs fch jobs 1",
+        ],
+        rows,
+    )
+    text += (
+        f"\n\nUncropped, `--jobs 1`, on {sub} middle gaps of the same series: "
+        f"{per_gap_uncropped:.1f} s per gap (box {uncropped['uncropped']['box'][0]}, "
+        f"iterations {uncropped['uncropped']['iterations']}), against {per_gap_cropped:.2f} s "
+        f"per gap cropped (box {uncropped['cropped']['box'][0]}, iterations "
+        f"{uncropped['cropped']['iterations']}): {per_gap_uncropped / per_gap_cropped:.0f}x per "
+        f"gap. The whole {full['gaps']}-gap series uncropped would take about "
+        f"{estimate_uncropped / 60:.0f} min (extrapolated from those gaps), "
+        f"{estimate_uncropped / full['wall_s']:.0f}x the cropped `--jobs 1` run and "
+        f"{estimate_uncropped / records[1]['wall_s']:.0f}x the cropped `--jobs 2` run."
+    )
+    return {
+        "slices": slices,
+        "size": n,
+        "records": records,
+        "uncropped_subset": uncropped,
+        "uncropped_estimate_s": estimate_uncropped,
+        "table": text,
+    }
+
+
+# ----------------------------------------------------------------------- 3. scaling
+
+
+def bench_scaling(quick: bool) -> dict:
+    """Time per gap against grid size (fixed shape in cells) and against nh."""
+    size_rows, nh_rows, records = [], [], {"size": [], "nh": []}
+    sizes = (64, 128, 256) if quick else (64, 128, 256, 512)
+    for n in sizes:
+        bottom, top = disk_pair(n, 12.8, 12.8)  # the paper's oblique cylinder, in cells
+        steps = 20 if n >= 256 else 100
+        params = SolverParameters(tol=0.0, max_iter=steps)
+        report = solve_gap(bottom, top, params, workers=1).report
+        per_step = report.wall_time / steps
+        full = solve_gap(bottom, top, SolverParameters(), workers=1).report if n <= 128 else None
+        iterations = full.iterations if full else None
+        records["size"].append({"n": n, "step_ms": 1e3 * per_step, "iterations": iterations})
+        est = per_step * (iterations or records["size"][0]["iterations"])
+        size_rows.append(
+            [
+                f"{n}x{n}",
+                f"{1e3 * per_step:.2f}",
+                iterations if iterations else "(as 64x64)",
+                f"{est:.1f}",
+            ]
+        )
+        print(f"  scaling n={n}: {1e3 * per_step:.2f} ms/step", file=sys.stderr)
+    for nh in (4, 6, 10, 14, 20):
+        bottom, top = disk_pair(64, 12.8, 12.8)
+        started = time.perf_counter()
+        report = solve_gap(bottom, top, SolverParameters(nh=nh), workers=1).report
+        elapsed = time.perf_counter() - started
+        records["nh"].append(
+            {"nh": nh, "nz": box_planes(nh), "iterations": report.iterations, "seconds": elapsed}
+        )
+        nh_rows.append(
+            [
+                nh,
+                box_planes(nh),
+                report.iterations,
+                f"{1e3 * elapsed / report.iterations:.2f}",
+                f"{elapsed:.2f}",
+            ]
+        )
+    text = (
+        "Per grid size (one gap, the paper's oblique cylinder in cells, default box, uncropped "
+        "so the grid is the whole slice):\n\n"
+        + table(["slice", "ms/step", "iterations", "s per gap"], size_rows)
+        + "\n\nPer nh (64x64 slices, default box 2 (nh + 1) rounded up):\n\n"
+        + table(["nh", "nz", "iterations", "ms/step", "s per gap"], nh_rows)
+    )
+    return {"records": records, "table": text}
+
+
+# -------------------------------------------------------------------------- main
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller, fewer repeats")
+    parser.add_argument("--json", type=Path, help="write the numbers to this file")
+    parser.add_argument("--only", choices=["step", "series", "scaling"], action="append")
+    args = parser.parse_args()
+    only = set(args.only or ["step", "series", "scaling"])
+    results = {
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+        }
+    }
+    titles = {
+        "step": "1. Step cost over the three-FFT floor",
+        "series": "2. CT-like series",
+        "scaling": "3. Scaling",
+    }
+    benches = {"step": bench_step, "series": bench_series, "scaling": bench_scaling}
+    for key in ("step", "series", "scaling"):
+        if key in only:
+            print(f"running {key}...", file=sys.stderr)
+            results[key] = benches[key](args.quick)
+            print(f"\n## {titles[key]}\n\n{results[key]['table']}\n", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
