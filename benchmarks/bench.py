@@ -114,6 +114,55 @@ def bench_step(quick: bool) -> dict:
     return {"records": records, "table": text}
 
 
+def bench_fft_backends(quick: bool) -> dict:
+    """scipy.fft against pyFFTW (when installed) on the boxes the solver transforms.
+
+    FFTW_MEASURE times candidate algorithms when planning, so two runs can pick different
+    plans and give results that differ in the last bits; FFTW_ESTIMATE plans are
+    deterministic. Both are timed.
+    """
+    try:
+        import pyfftw
+    except ImportError:
+        return {"records": [], "table": "pyFFTW is not installed here: no comparison."}
+    records, rows = [], []
+    for shape in ((24, 512, 512), (24, 128, 128), (64, 64, 64)):
+        for dtype in ("float64", "float32"):
+            field = np.random.default_rng(0).uniform(-1, 1, shape).astype(dtype)
+            scipy_t = median_time(lambda field=field: scipy.fft.rfftn(field, workers=1), 7)
+            record = {"box": list(shape), "dtype": dtype, "scipy_ms": 1e3 * scipy_t}
+            for effort in ("FFTW_ESTIMATE", "FFTW_MEASURE"):
+                plan = pyfftw.builders.rfftn(
+                    pyfftw.byte_align(field.copy()), threads=1, planner_effort=effort
+                )
+                record[effort] = 1e3 * median_time(plan, 7)
+            records.append(record)
+            rows.append(
+                [
+                    "x".join(map(str, shape)),
+                    dtype,
+                    f"{record['scipy_ms']:.2f}",
+                    f"{record['FFTW_ESTIMATE']:.2f}",
+                    f"{record['FFTW_MEASURE']:.2f}",
+                    f"{record['scipy_ms'] / record['FFTW_ESTIMATE']:.2f}",
+                    f"{record['scipy_ms'] / record['FFTW_MEASURE']:.2f}",
+                ]
+            )
+    text = table(
+        [
+            "box",
+            "dtype",
+            "scipy.fft ms",
+            "FFTW ESTIMATE ms",
+            "FFTW MEASURE ms",
+            "speed-up ESTIMATE",
+            "speed-up MEASURE",
+        ],
+        rows,
+    )
+    return {"records": records, "table": text}
+
+
 # ------------------------------------------------------------------------ 2. series
 
 
@@ -197,24 +246,15 @@ def run_measured(args: list[str]) -> dict:
 
 
 def bench_series(quick: bool) -> dict:
-    slices, n = (12, 512) if quick else (40, 512)
+    slices, n = (10, 256) if quick else (40, 512)
     fracrecon = [sys.executable, "-m", "fracrecon.cli"]
     records = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "series"
         folder.mkdir()
         write_phantom_series(folder, slices, n)
-        base = [
-            *fracrecon,
-            "run",
-            str(folder),
-            "--threshold",
-            "110",
-            "--json",
-            "-",
-            "-q",
-            "--force",
-        ]
+        options = ["--threshold", "110", "--json", "-", "-q", "--force"]
+        base = [*fracrecon, "run", str(folder), *options]
         runs = [
             ("fch, cropped", ["--jobs", "1"]),
             ("fch, cropped", ["--jobs", "2"]),
@@ -246,7 +286,7 @@ def bench_series(quick: bool) -> dict:
             )
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
-        sub = 2 if quick else 3
+        sub = 1 if quick else 2
         sub_folder = Path(tmp) / "sub"
         sub_folder.mkdir()
         import pydicom
@@ -261,7 +301,7 @@ def bench_series(quick: bool) -> dict:
         for label, extra in (("cropped", []), ("uncropped", ["--no-crop"])):
             out = str(Path(tmp) / "sub.stl")
             result = run_measured(
-                [*base[:3], str(sub_folder), *base[4:], "--jobs", "1", *extra, "-o", out]
+                [*fracrecon, "run", str(sub_folder), *options, "--jobs", "1", *extra, "-o", out]
             )
             gaps = result["report"]["results"][0]["gaps"]
             uncropped[label] = {
@@ -387,6 +427,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smaller, fewer repeats")
     parser.add_argument("--json", type=Path, help="write the numbers to this file")
     parser.add_argument("--only", choices=["step", "series", "scaling"], action="append")
+    parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
     args = parser.parse_args()
     only = set(args.only or ["step", "series", "scaling"])
     results = {
@@ -401,17 +442,78 @@ def main() -> None:
     }
     titles = {
         "step": "1. Step cost over the three-FFT floor",
+        "fft": "1b. FFT backends",
         "series": "2. CT-like series",
         "scaling": "3. Scaling",
     }
-    benches = {"step": bench_step, "series": bench_series, "scaling": bench_scaling}
-    for key in ("step", "series", "scaling"):
+    benches = {
+        "step": bench_step,
+        "fft": bench_fft_backends,
+        "series": bench_series,
+        "scaling": bench_scaling,
+    }
+    if "step" in only:
+        only.add("fft")
+    for key in ("step", "fft", "series", "scaling"):
         if key in only:
             print(f"running {key}...", file=sys.stderr)
             results[key] = benches[key](args.quick)
             print(f"\n## {titles[key]}\n\n{results[key]['table']}\n", flush=True)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
+    if args.docs:
+        args.docs.write_text(render_docs(results, titles))
+        print(f"wrote {args.docs}", file=sys.stderr)
+
+
+def render_docs(results: dict, titles: dict) -> str:
+    """docs/performance.md from the measured results."""
+    m = results["machine"]
+    lines = [
+        "# Performance",
+        "",
+        "Generated by `python benchmarks/bench.py --docs docs/performance.md`; do not edit by "
+        "hand. Medians of repeats measured in one run on this machine:",
+        "",
+        f"- {m['platform']}, {m['processor']}, {m['cores']} cores; Python {m['python']}, "
+        f"numpy {m['numpy']}, scipy {m['scipy']}.",
+        "- The machine is shared and noisy: compare ratios within a table, not absolute times "
+        "across runs.",
+        "",
+    ]
+    for key in ("step", "fft", "series", "scaling"):
+        if key in results:
+            lines += [f"## {titles[key]}", "", results[key]["table"], ""]
+            lines += EXPLAIN.get(key, [])
+    return "\n".join(lines) + "\n"
+
+
+EXPLAIN = {
+    "step": [
+        "Every step of the scheme needs two forward real FFTs (phi and the cubic term) and one "
+        "inverse; the floor is those three transforms of the same box and dtype, timed in the "
+        "same process with one thread. The rest of a step is the cubic term (computed on the "
+        "slab only: the dummy planes are copies of the slice planes, so their cubic term is "
+        "copied), two multiplications by symbols computed once per box, the slice-plane reset, "
+        "the dummy copies and the update norm (on the slab only, for the same reason).",
+        "",
+    ],
+    "fft": [
+        "pyFFTW is not a dependency; scipy.fft stays the default. The table is the case for "
+        "an optional `fftw` backend.",
+        "",
+    ],
+    "series": [
+        "End to end means the `fracrecon run` command on a DICOM folder: read, segment "
+        "(`--threshold 110` HU), solve every gap, stitch, mesh and write the STL. Peak RSS is "
+        "the sum over the process and its workers, sampled at 20 Hz. Each gap is solved on "
+        "the bounding box of its two slices' foreground plus 4 interface widths (16 cells), "
+        "rounded up to fast FFT sizes, instead of the whole 512x512 slice; the stitched volume "
+        "is kept on the window holding every slice's foreground, so memory grows with the "
+        "window and the gaps in flight (`--jobs`), not with the slice size.",
+        "",
+    ],
+}
 
 
 if __name__ == "__main__":

@@ -518,5 +518,347 @@ def _guard(ctx: click.Context, body, *, quiet: bool, verbose: bool) -> None:
         ctx.exit(130)
 
 
+# ---- fracrecon evaluate / fracrecon compare (issue 3) -------------------------------
+
+
+def _split_list(value: str, option: str) -> list[str]:
+    items = [v.strip() for v in value.split(",")]
+    if not all(items):
+        raise click.BadParameter(f"{value!r} has an empty item", param_hint=f"'{option}'")
+    return items
+
+
+def _parse_s_list(value: str) -> tuple[float, ...]:
+    values = []
+    for item in _split_list(value, "--s"):
+        try:
+            values.append(float(item))
+        except ValueError:
+            raise click.BadParameter(f"{item!r} is not a number", param_hint="'--s'") from None
+    return tuple(values)
+
+
+def _parse_nz(value: str | None) -> int | str | None:
+    if value is None or value == "min":
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not an integer or 'min'", param_hint="'--nz'"
+        ) from None
+
+
+@main.command(
+    epilog="""\b
+Examples:
+  fracrecon evaluate mask.nii.gz --keep-every 4
+  fracrecon evaluate mask.nii.gz --keep-every 2 --method fch,fch-sdf,sdf --s 0.5,1 --json -
+  fracrecon evaluate labels.nii.gz --label 3 --keep-every 3 --csv scores.csv
+"""
+)
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--keep-every",
+    "keep_every",
+    required=True,
+    type=click.IntRange(min=2),
+    metavar="K",
+    help="Keep slices 0, K, 2K, ...; reconstruct and score the others.",
+)
+@click.option(
+    "--method",
+    "methods",
+    default="fch,fch-sdf,nearest,sdf",
+    show_default=True,
+    help="Comma-separated methods: fch, fch-sdf (fch from the signed-distance start), "
+    "nearest, sdf, mci (needs itk-morphologicalcontourinterpolation).",
+)
+@click.option(
+    "--s", "s_values", default="1", show_default=True, help="Comma-separated fractional orders."
+)
+@click.option(
+    "--nh",
+    type=int,
+    default=10,
+    show_default=True,
+    help="Grid steps per gap, rounded up to a multiple of K so removed slices fall on planes.",
+)
+@click.option(
+    "--nz",
+    default=None,
+    metavar="INTEGER|min",
+    help="Planes of the z box [default: 2 (nh + 1) rounded to a fast FFT size]; 'min' is nh + 3.",
+)
+@click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
+@click.option("--alpha", type=float, default=0.5, show_default=True, help="Slice weight.")
+@click.option("--eps", type=float, default=None, help="Interface parameter [default: paper's].")
+@click.option("--tol", type=float, default=1e-12, show_default=True, help="Stopping tolerance.")
+@click.option("--max-iter", type=int, default=20000, show_default=True, help="Cap per gap.")
+@click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Floating point type of the solve.",
+)
+@click.option(
+    "--label", default=None, metavar="N|any", help="Label map: score voxels equal to N, or any."
+)
+@click.option(
+    "--axis",
+    type=click.IntRange(0, 2),
+    default=2,
+    show_default=True,
+    help="NIfTI voxel axis the slices are taken along.",
+)
+@click.option(
+    "--spacing",
+    type=float,
+    nargs=3,
+    default=None,
+    metavar="DX DY DZ",
+    help="Pixel and slice spacing in mm; overrides the header (image files: default 1 1 1).",
+)
+@click.option(
+    "--json", "json_path", default=None, metavar="PATH|-", help="Records as JSON (- : stdout)."
+)
+@click.option(
+    "--csv", "csv_path", default=None, metavar="PATH|-", help="Records as CSV (- : stdout)."
+)
+@click.option("--force", is_flag=True, help="Replace existing output files.")
+@click.option("-q", "--quiet", is_flag=True, help="No table, only errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Log each reconstruction.")
+@click.pass_context
+def evaluate(
+    ctx: click.Context,
+    inputs,
+    keep_every,
+    methods,
+    s_values,
+    nh,
+    nz,
+    dt,
+    alpha,
+    eps,
+    tol,
+    max_iter,
+    dtype,
+    label,
+    axis,
+    spacing,
+    json_path,
+    csv_path,
+    force,
+    quiet,
+    verbose,
+) -> None:
+    """Score reconstructions against a full mask: keep every K-th slice, rebuild the rest.
+
+    INPUTS is a full mask or label volume: one NIfTI file, one DICOM series folder, a
+    folder of image slices (natural file-name order) or image files in order. Prints one
+    row per method and s (the baselines nearest, sdf, mci do not use s: one row each).
+    """
+    from . import evaluate as evaluation
+
+    label_value = _parse_label(label)
+    if label_value == "each":
+        raise click.BadParameter("evaluate scores one label: give N or any", param_hint="'--label'")
+    if json_path == "-" and csv_path == "-":
+        raise click.UsageError("--json - and --csv - both want stdout; give one a file name")
+    try:
+        method_names = evaluation.parse_methods(_split_list(methods, "--method"))
+        s_list = _parse_s_list(s_values)
+        params = SolverParameters(
+            s=s_list[0],
+            eps=eps,
+            dt=dt,
+            alpha=alpha,
+            nh=nh,
+            tol=tol,
+            max_iter=max_iter,
+            dtype=dtype,
+        )
+        for value in s_list:
+            SolverParameters(s=value)
+        box = _parse_nz(nz)
+        seg = Segmentation(label=label_value) if label_value is not None else Segmentation()
+    except ParameterError as exc:
+        if str(exc).startswith("method") or "mci" in str(exc):
+            raise click.BadParameter(str(exc), param_hint="'--method'") from None
+        raise _usage_error(exc) from None
+
+    def body() -> None:
+        _check_outputs([], json_path, force)
+        _check_outputs([], csv_path, force)
+        stack = evaluation.read_truth(inputs, axis=axis, spacing=spacing)
+        show = not quiet and sys.stderr.isatty()
+
+        def progress(method: str, s: float | None) -> None:
+            if show:
+                what = method if s is None else f"{method} s={s:g}"
+                click.echo(f"\revaluating {what} ...".ljust(40), err=True, nl=False)
+
+        try:
+            result = evaluation.evaluate(
+                stack,
+                keep_every=keep_every,
+                methods=method_names,
+                s=s_list,
+                params=params,
+                nz=box,
+                segmentation=seg,
+                progress=progress,
+            )
+        except ParameterError as exc:
+            raise _usage_error(exc) from None
+        finally:
+            if show:
+                click.echo("\r" + " " * 40 + "\r", err=True, nl=False)
+        if not quiet:
+            to_stderr = "-" in (json_path, csv_path)
+            click.echo(
+                f"{len(stack)} slices, kept {len(result.kept)} (every {keep_every}), scored "
+                f"{len(result.scored)}",
+                err=to_stderr,
+            )
+            for line in evaluation.format_table(result.records):
+                click.echo(line, err=to_stderr)
+        report = {
+            "fracrecon": __version__,
+            "inputs": [str(p) for p in inputs],
+            "keep_every": keep_every,
+            "kept": list(result.kept),
+            "scored": list(result.scored),
+            "parameters": result.params.to_dict(),
+            "records": result.to_dicts(),
+        }
+        if json_path == "-":
+            click.echo(json.dumps(report, indent=2))
+        elif json_path is not None:
+            with atomic_output(json_path) as tmp:
+                tmp.write_text(json.dumps(report, indent=2) + "\n")
+        text = evaluation.records_csv(result.records)
+        if csv_path == "-":
+            click.echo(text, nl=False)
+        elif csv_path is not None:
+            with atomic_output(csv_path) as tmp:
+                tmp.write_text(text)
+
+    _guard(ctx, body, quiet=quiet, verbose=verbose)
+
+
+@main.command(
+    epilog="""\b
+Examples:
+  fracrecon compare new.stl reference.stl
+  fracrecon compare new.stl reference.stl --max-hausdorff 0.5 --max-volume-change 1
+  fracrecon compare new.nii.gz reference.nii.gz --min-dice 0.99 --json -
+"""
+)
+@click.argument("new", type=click.Path(path_type=Path))
+@click.argument("ref", type=click.Path(path_type=Path))
+@click.option("--max-hausdorff", type=float, default=None, metavar="MM", help="Largest Hausdorff.")
+@click.option(
+    "--max-volume-change", type=float, default=None, metavar="PCT", help="Largest |volume change|."
+)
+@click.option(
+    "--max-area-change", type=float, default=None, metavar="PCT", help="Largest |area change|."
+)
+@click.option("--min-dice", type=float, default=None, help="Smallest Dice of the solids.")
+@click.option(
+    "--sample-spacing",
+    type=float,
+    default=None,
+    metavar="MM",
+    help="Surface sampling step, the distances' error bound [default: REF's mean edge / 4].",
+)
+@click.option(
+    "--voxels",
+    type=click.IntRange(min=8),
+    default=128,
+    show_default=True,
+    help="Voxels along the longest side of the Dice grid.",
+)
+@click.option(
+    "--axis", type=click.IntRange(0, 2), default=2, show_default=True, help="NIfTI slice axis."
+)
+@click.option("--json", "json_path", default=None, metavar="PATH|-", help="Figures as JSON.")
+@click.option("--force", is_flag=True, help="Replace an existing --json file.")
+@click.option("-q", "--quiet", is_flag=True, help="Only the verdict line (or errors).")
+@click.pass_context
+def compare(
+    ctx: click.Context,
+    new,
+    ref,
+    max_hausdorff,
+    max_volume_change,
+    max_area_change,
+    min_dice,
+    sample_spacing,
+    voxels,
+    axis,
+    json_path,
+    force,
+    quiet,
+) -> None:
+    """Compare mesh (or NIfTI volume) NEW with REF: volume, area, Dice, surface distance.
+
+    With any --max-*/--min-dice limit it is a regression check: exit 0 when NEW is within
+    every limit, 1 with a one-line reason when it is not.
+    """
+    from .compare import Tolerances, compare_files
+
+    try:
+        limits = Tolerances(
+            max_hausdorff=max_hausdorff,
+            max_volume_change=max_volume_change,
+            max_area_change=max_area_change,
+            min_dice=min_dice,
+        )
+    except ParameterError as exc:
+        name = str(exc).split(" ", 1)[0]
+        raise click.BadParameter(str(exc), param_hint=f"'--{name.replace('_', '-')}'") from None
+    checked = any(
+        v is not None for v in (max_hausdorff, max_volume_change, max_area_change, min_dice)
+    )
+    outside: list[str] = []
+
+    def body() -> None:
+        _check_outputs([], json_path, force)
+        result = compare_files(new, ref, axis=axis, sample_spacing=sample_spacing, voxels=voxels)
+        outside.extend(limits.violations(result))
+        to_stderr = json_path == "-"
+        if not quiet:
+            click.echo(
+                f"volume {result.volume_new:.6g} vs {result.volume_ref:.6g} mm^3 "
+                f"({result.volume_change:+.3g}%), area {result.area_new:.6g} vs "
+                f"{result.area_ref:.6g} mm^2 ({result.area_change:+.3g}%), Dice "
+                f"{result.dice:.4f}, HD95 {result.hd95:.4g} mm, Hausdorff "
+                f"{result.hausdorff:.4g} mm",
+                err=to_stderr,
+            )
+        if checked:
+            verdict = "outside: " + "; ".join(outside) if outside else "within every limit"
+            click.echo(verdict, err=to_stderr or bool(outside))
+        report = {
+            "new": str(new),
+            "ref": str(ref),
+            **result.to_dict(),
+            "limits": {k: v for k, v in vars(limits).items() if v is not None},
+            "within": not outside,
+            "reasons": outside,
+        }
+        if json_path == "-":
+            click.echo(json.dumps(report, indent=2))
+        elif json_path is not None:
+            with atomic_output(json_path) as tmp:
+                tmp.write_text(json.dumps(report, indent=2) + "\n")
+
+    _guard(ctx, body, quiet=quiet, verbose=False)
+    if outside:
+        ctx.exit(1)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

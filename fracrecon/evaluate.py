@@ -1,0 +1,483 @@
+"""Reconstruction accuracy against a full mask: keep every K-th slice, rebuild the rest.
+
+:func:`evaluate` takes a stack whose every slice is known (a mask or label volume),
+keeps slices ``0, K, 2K, ...``, reconstructs the stack of kept slices with each method
+(and each fractional order ``s`` for the Cahn–Hilliard methods), and scores the
+reconstruction on the removed slices only, with :func:`fracrecon.metrics.score`.
+Slices past the last kept one cannot be interpolated and are not scored.
+
+Reading the reconstruction at the removed slices
+------------------------------------------------
+Every gap of the kept stack is divided into ``nh`` equal steps (the stitched planes of
+:func:`fracrecon.pipeline.reconstruct`). With slices evenly spaced, the removed slices
+of a gap sit at the fractions ``j / K`` of it, so :func:`gap_steps` makes ``nh`` a
+multiple of ``K`` (``nh = K * ceil(params.nh / K)``, the smallest multiple at or above
+the requested ``nh``) and every removed slice falls on a solved plane, read exactly.
+Where the slices are unevenly spaced a removed slice may fall between two planes; its
+phase is then the linear interpolation of the two neighbouring planes along the stack
+(the same linear reading marching cubes gives the mesh), and the record says so
+(``on_planes = False``).
+
+Methods
+-------
+``fch`` (the seed's Cahn–Hilliard solve from the linear start), ``fch-sdf`` (the same
+solve from the signed-distance start, ``init='sdf'``), and the baselines ``nearest``,
+``sdf`` and, when ITK's module is installed, ``mci``. The baselines do not depend on
+``s``: they are run once and their records carry ``s = None``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import logging
+import math
+import os
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .baselines import BASELINES, MCI_HINT
+from .errors import InputError, ParameterError
+from .io import dicom as dicom_io
+from .io import images as image_io
+from .io import read_stack
+from .metrics import score
+from .pipeline import reconstruct
+from .segment import Segmentation, segment
+from .solver import SolverParameters, box_planes
+from .stack import SliceStack
+
+__all__ = [
+    "EVALUATION_METHODS",
+    "FCH_METHODS",
+    "EvaluationRecord",
+    "Evaluation",
+    "evaluate",
+    "gap_steps",
+    "kept_and_scored",
+    "phase_at",
+    "parse_methods",
+    "read_truth",
+    "format_table",
+    "records_csv",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The Cahn–Hilliard methods and the start each one uses.
+FCH_METHODS = {"fch": "linear", "fch-sdf": "sdf"}
+
+#: Every method :func:`evaluate` knows (``mci`` needs its optional package).
+EVALUATION_METHODS = (*FCH_METHODS, "nearest", "sdf", "mci")
+
+#: progress(method, s): called before each reconstruction.
+Progress = Callable[[str, "float | None"], None]
+
+_SNAP = 1e-9  # relative distance to a plane below which a slice is read on that plane
+
+
+@dataclass(frozen=True)
+class EvaluationRecord:
+    """The scores of one method (and ``s``) on the removed slices.
+
+    Attributes
+    ----------
+    method : str
+        One of :data:`EVALUATION_METHODS`.
+    s : float or None
+        Fractional order (None for the baselines, which do not use it).
+    init : {'linear', 'sdf'} or None
+        Start of the Cahn–Hilliard iteration (None for the baselines).
+    keep_every : int
+        ``K``.
+    nh, nz : int
+        Grid steps per gap and planes of the z box used (``nz`` matters to fch only).
+    dice, jaccard, hd95, hausdorff, assd, rel_volume_error : float
+        See :mod:`fracrecon.metrics`; distances in mm.
+    wall_time : float
+        Seconds of the reconstruction (segmentation of the kept slices, every gap).
+    iterations : int
+        Solver steps summed over the gaps (0 for the baselines).
+    converged : bool
+        Every gap stopped by the stopping test, not the iteration cap.
+    scored_slices : int
+        Removed slices scored.
+    on_planes : bool
+        Every scored slice fell on a solved plane (no interpolation along the stack).
+    """
+
+    method: str
+    s: float | None
+    init: str | None
+    keep_every: int
+    nh: int
+    nz: int
+    dice: float
+    jaccard: float
+    hd95: float
+    hausdorff: float
+    assd: float
+    rel_volume_error: float
+    wall_time: float
+    iterations: int
+    converged: bool
+    scored_slices: int
+    on_planes: bool
+
+    def to_dict(self) -> dict:
+        """Plain dict; non-finite numbers become None (JSON has no inf)."""
+        d = dataclasses.asdict(self)
+        for key, value in d.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                d[key] = None
+        return d
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything :func:`evaluate` measured.
+
+    Attributes
+    ----------
+    records : tuple of EvaluationRecord
+        One per method and ``s`` (one per baseline), in the order asked.
+    keep_every : int
+    kept : tuple of int
+        Indices of the kept slices in the input stack.
+    scored : tuple of int
+        Indices of the removed slices that were scored.
+    params : SolverParameters
+        The base parameters (``s`` and ``init`` vary per record, ``nh`` and ``nz`` as in
+        the records).
+    """
+
+    records: tuple[EvaluationRecord, ...]
+    keep_every: int
+    kept: tuple[int, ...]
+    scored: tuple[int, ...]
+    params: SolverParameters = field(repr=False)
+
+    def to_dicts(self) -> list[dict]:
+        return [r.to_dict() for r in self.records]
+
+
+def parse_methods(methods: str | Sequence[str]) -> tuple[str, ...]:
+    """Method names from a comma-separated string or a sequence, checked, duplicates out.
+
+    Raises
+    ------
+    ParameterError
+        An unknown method, or ``mci`` without its package (the message says what to
+        install).
+    """
+    if isinstance(methods, str):
+        methods = [m.strip() for m in methods.split(",")]
+    names: list[str] = []
+    for name in methods:
+        if name not in EVALUATION_METHODS:
+            raise ParameterError(
+                f"method must be one of {', '.join(EVALUATION_METHODS)}, got {name!r}"
+            )
+        if name == "mci" and "mci" not in BASELINES:
+            raise ParameterError(MCI_HINT)
+        if name not in names:
+            names.append(name)
+    if not names:
+        raise ParameterError("method: give at least one method")
+    return tuple(names)
+
+
+def gap_steps(nh: int, keep_every: int) -> int:
+    """``nh`` rounded up to a multiple of ``keep_every``: removed slices land on planes."""
+    return keep_every * math.ceil(nh / keep_every)
+
+
+def kept_and_scored(count: int, keep_every: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the kept slices (``0, K, 2K, ...``) and of the scored removed slices.
+
+    The scored slices are those strictly between the first and the last kept slice
+    that are not kept.
+    """
+    if not isinstance(keep_every, (int, np.integer)) or keep_every < 2:
+        raise ParameterError(f"keep_every must be an integer >= 2, got {keep_every!r}")
+    kept = np.arange(0, count, keep_every)
+    if kept.size < 2:
+        raise InputError(
+            f"keeping every {keep_every}th of {count} slices leaves {kept.size}: need at "
+            f"least {keep_every + 1} slices, or a smaller keep_every"
+        )
+    scored = np.array([k for k in range(int(kept[-1])) if k % keep_every], dtype=np.intp)
+    return kept, scored
+
+
+def phase_at(
+    phase: np.ndarray, plane_positions: np.ndarray, positions: np.ndarray
+) -> tuple[np.ndarray, bool]:
+    """The phase at stacking ``positions``, linear along the stack between planes.
+
+    Returns the ``(N, Y, X)`` planes and whether every position fell on a plane (to
+    ``1e-9`` of a plane spacing), in which case the planes are read exactly.
+    """
+    plane_positions = np.asarray(plane_positions, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.size and (
+        positions.min() < plane_positions[0] or positions.max() > plane_positions[-1]
+    ):
+        raise ParameterError("positions outside the reconstructed planes cannot be read")
+    lower = np.clip(
+        np.searchsorted(plane_positions, positions, side="right") - 1,
+        0,
+        plane_positions.size - 2,
+    )
+    t = (positions - plane_positions[lower]) / np.diff(plane_positions)[lower]
+    low_snap, high_snap = t < _SNAP, t > 1 - _SNAP
+    on_planes = bool(np.all(low_snap | high_snap))
+    out = np.empty((positions.size, *phase.shape[1:]), dtype=np.float64)
+    for n, (k, w) in enumerate(zip(lower, t, strict=True)):
+        if low_snap[n]:
+            out[n] = phase[k]
+        elif high_snap[n]:
+            out[n] = phase[k + 1]
+        else:
+            out[n] = (1.0 - w) * phase[k] + w * phase[k + 1]
+    return out, on_planes
+
+
+def _runs(methods: tuple[str, ...], s_values: tuple[float, ...]):
+    """(method, s, init) per reconstruction, in the order asked."""
+    for method in methods:
+        if method in FCH_METHODS:
+            for s in s_values:
+                yield method, s, FCH_METHODS[method]
+        else:
+            yield method, None, None
+
+
+def evaluate(
+    stack: SliceStack,
+    *,
+    keep_every: int,
+    methods: str | Sequence[str] = ("fch",),
+    s: float | Sequence[float] = (1.0,),
+    params: SolverParameters | None = None,
+    nz: int | str | None = None,
+    segmentation: Segmentation | None = None,
+    progress: Progress | None = None,
+) -> Evaluation:
+    """Keep every ``keep_every``-th slice of ``stack``, reconstruct, score the removed ones.
+
+    Parameters
+    ----------
+    stack : SliceStack
+        The full truth: every slice of a mask or label volume.
+    keep_every : int
+        ``K >= 2``: slices ``0, K, 2K, ...`` are kept.
+    methods : str or sequence of str
+        Names from :data:`EVALUATION_METHODS` (a comma-separated string is accepted).
+    s : float or sequence of float
+        Fractional orders for ``fch`` and ``fch-sdf``.
+    params : SolverParameters, optional
+        The other solver parameters. ``params.nh`` is rounded up to a multiple of ``K``
+        (:func:`gap_steps`); ``params.nz`` is not used (see ``nz``).
+    nz : int or {'min'} or None
+        Planes of the z box: None, the default box of the ``nh`` used
+        (:func:`fracrecon.solver.box_planes`); an integer, that box; ``'min'``, the
+        smallest box ``nh + 3``.
+    segmentation : Segmentation, optional
+        Turns the truth images into the truth mask (default: Otsu, as ``run``). The
+        kept slices are reconstructed from that same mask.
+    progress : callable, optional
+        ``progress(method, s)`` before each reconstruction.
+
+    Returns
+    -------
+    Evaluation
+
+    Raises
+    ------
+    ParameterError
+        A bad method, ``s``, ``keep_every`` or ``nz``.
+    InputError
+        Too few slices for ``keep_every``, or kept slices without any foreground.
+    """
+    method_names = parse_methods(methods)
+    s_values = (s,) if isinstance(s, (int, float)) else tuple(s)
+    if not s_values:
+        raise ParameterError("s: give at least one fractional order")
+    kept, scored = kept_and_scored(len(stack), keep_every)
+    params = params or SolverParameters()
+    nh = gap_steps(params.nh, keep_every)
+    if nz is None:
+        box = box_planes(nh)
+    elif nz == "min":
+        box = nh + 3
+    elif isinstance(nz, int) and not isinstance(nz, bool):
+        box = nz
+    else:
+        raise ParameterError(f"nz must be an integer, 'min' or None, got {nz!r}")
+    base = dataclasses.replace(params, nh=nh, nz=box)
+    # every (s, init) is checked before any work
+    checked = {
+        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
+        for m, v, i in _runs(method_names, s_values)
+    }
+
+    truth = segment(stack.images, segmentation).mask
+    if not truth[kept].any():
+        raise InputError(
+            f"the kept slices (every {keep_every}th) hold no foreground: every method would "
+            "reconstruct nothing; use a smaller keep_every"
+        )
+    kept_stack = SliceStack(
+        images=truth[kept].astype(np.uint8),
+        positions=stack.positions[kept],
+        spacing=stack.spacing,
+        origin=stack.origin,
+        axes=stack.axes,
+        frame=stack.frame,
+        sources=tuple(stack.sources[k] for k in kept),
+    )
+    scored_positions = stack.positions[scored]
+    scored_truth = truth[scored]
+    records = []
+    for method, s_value, init in _runs(method_names, s_values):
+        run_params = checked[(method, s_value)]
+        if progress is not None:
+            progress(method, s_value)
+        started = time.perf_counter()
+        rec = reconstruct(
+            kept_stack,
+            run_params,
+            segmentation=Segmentation(label=1),
+            method="fch" if method in FCH_METHODS else method,
+        )
+        wall_time = time.perf_counter() - started
+        planes, on_planes = phase_at(rec.phase, rec.plane_positions, scored_positions)
+        scores = score(planes > 0, scored_truth, spacing=stack.spacing, positions=scored_positions)
+        records.append(
+            EvaluationRecord(
+                method=method,
+                s=s_value,
+                init=init,
+                keep_every=int(keep_every),
+                nh=nh,
+                nz=box,
+                dice=scores.dice,
+                jaccard=scores.jaccard,
+                hd95=scores.hd95,
+                hausdorff=scores.hausdorff,
+                assd=scores.assd,
+                rel_volume_error=scores.rel_volume_error,
+                wall_time=wall_time,
+                iterations=int(sum(g.iterations for g in rec.gaps)),
+                converged=rec.converged,
+                scored_slices=int(scored.size),
+                on_planes=on_planes,
+            )
+        )
+        logger.info(
+            "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
+            method,
+            s_value,
+            scores.dice,
+            scores.hd95,
+            wall_time,
+        )
+    return Evaluation(
+        records=tuple(records),
+        keep_every=int(keep_every),
+        kept=tuple(int(k) for k in kept),
+        scored=tuple(int(k) for k in scored),
+        params=base,
+    )
+
+
+def _natural_key(path: Path) -> list:
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
+
+
+def read_truth(
+    inputs: Sequence[str | os.PathLike],
+    *,
+    axis: int = 2,
+    spacing: Sequence[float] | None = None,
+) -> SliceStack:
+    """Read the full truth stack, as :func:`fracrecon.io.read_stack` does, plus one case.
+
+    A single folder that holds image files (``.png``, ``.tif``, ...) and no DICOM file
+    is read as those images stacked in natural file-name order (``slice2`` before
+    ``slice10``): image files carry no position, so their names are the only order
+    there is. Any other input goes to :func:`~fracrecon.io.read_stack` unchanged.
+    """
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    paths = [Path(p) for p in inputs]
+    if len(paths) == 1 and paths[0].is_dir():
+        files = [p for p in paths[0].iterdir() if p.is_file() and not p.name.startswith(".")]
+        pictures = [p for p in files if p.suffix.lower() in image_io.SUFFIXES]
+        others = [p for p in files if p not in pictures]
+        if pictures and not any(p.suffix.lower() in (*dicom_io.SUFFIXES, "") for p in others):
+            paths = sorted(pictures, key=_natural_key)
+    return read_stack(paths, axis=axis, spacing=spacing)
+
+
+_COLUMNS = (
+    ("method", "{}", "method"),
+    ("s", "{}", "s"),
+    ("nh", "{}", "nh"),
+    ("nz", "{}", "nz"),
+    ("dice", "{:.4f}", "Dice"),
+    ("jaccard", "{:.4f}", "Jaccard"),
+    ("hd95", "{:.3f}", "HD95 mm"),
+    ("assd", "{:.3f}", "ASSD mm"),
+    ("rel_volume_error", "{:+.2%}", "vol err"),
+    ("wall_time", "{:.2f}", "time s"),
+    ("iterations", "{}", "iter"),
+    ("converged", "{}", "conv"),
+)
+
+
+def _cell(value, fmt: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "inf" if value > 0 else "-inf"
+    return fmt.format(value)
+
+
+def format_table(records: Sequence[EvaluationRecord]) -> list[str]:
+    """Plain-text table, one row per record (a header first), columns aligned."""
+    rows = [[title for _, _, title in _COLUMNS]]
+    for record in records:
+        rows.append([_cell(getattr(record, key), fmt) for key, fmt, _ in _COLUMNS])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(_COLUMNS))]
+    lines = []
+    for n, row in enumerate(rows):
+        pairs = enumerate(zip(row, widths, strict=True))
+        cells = [c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in pairs]
+        lines.append("  ".join(cells).rstrip())
+        if n == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return lines
+
+
+def records_csv(records: Sequence[EvaluationRecord]) -> str:
+    """CSV text, one row per record, every field of :class:`EvaluationRecord`.
+
+    Empty cells for None (``s`` and ``init`` of the baselines, non-finite distances).
+    """
+    names = [f.name for f in dataclasses.fields(EvaluationRecord)]
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=names, lineterminator="\n")
+    writer.writeheader()
+    for record in records:
+        writer.writerow({k: ("" if v is None else v) for k, v in record.to_dict().items()})
+    return out.getvalue()

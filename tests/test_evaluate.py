@@ -1,0 +1,258 @@
+"""fracrecon evaluate: which slices are scored, reading the planes, records, the CLI."""
+
+import json
+import math
+
+import nibabel as nib
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fracrecon import evaluate as evaluation
+from fracrecon.baselines import BASELINES
+from fracrecon.cli import main
+from fracrecon.errors import InputError, ParameterError
+from fracrecon.evaluate import (
+    evaluate,
+    format_table,
+    gap_steps,
+    kept_and_scored,
+    parse_methods,
+    phase_at,
+    read_truth,
+    records_csv,
+)
+from fracrecon.metrics import score
+from fracrecon.phantoms import make_phantom
+from fracrecon.segment import Segmentation
+from fracrecon.solver import SolverParameters
+from fracrecon.stack import SliceStack
+
+FAST = SolverParameters(nh=4, max_iter=300)
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return make_phantom("bent_tube", size=32)
+
+
+def test_kept_and_scored_slices():
+    kept, scored = kept_and_scored(17, 4)
+    assert kept.tolist() == [0, 4, 8, 12, 16]
+    assert scored.tolist() == [k for k in range(16) if k % 4]
+    kept, scored = kept_and_scored(19, 4)  # slices 17, 18 lie past the last kept one
+    assert kept.tolist() == [0, 4, 8, 12, 16] and scored.max() == 15
+    with pytest.raises(InputError, match="at least 5 slices"):
+        kept_and_scored(4, 4)
+    with pytest.raises(ParameterError, match="keep_every"):
+        kept_and_scored(10, 1)
+
+
+def test_gap_steps_are_the_next_multiple_of_k():
+    assert gap_steps(10, 2) == 10 and gap_steps(10, 4) == 12 and gap_steps(10, 8) == 16
+    assert gap_steps(3, 8) == 8
+
+
+def test_phase_at_reads_planes_exactly_and_interpolates_between():
+    phase = np.arange(5, dtype=float)[:, None, None] * np.ones((5, 2, 2))
+    planes = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    out, on = phase_at(phase, planes, np.array([0.5, 1.5 + 1e-13]))
+    assert on and out[:, 0, 0].tolist() == [1.0, 3.0]
+    out, on = phase_at(phase, planes, np.array([0.25, 2.0]))
+    assert not on and out[:, 0, 0].tolist() == [0.5, 4.0]
+    with pytest.raises(ParameterError, match="outside"):
+        phase_at(phase, planes, np.array([2.5]))
+
+
+def test_nearest_scores_equal_the_scores_of_copying_the_closer_kept_slice(tube):
+    truth = tube.mask
+    result = evaluate(tube.stack, keep_every=3, methods="nearest", params=FAST)
+    (record,) = result.records
+    assert record.method == "nearest" and record.s is None and record.init is None
+    assert record.nh == 6 and record.on_planes  # nh rounded up to a multiple of 3
+    scored = np.array(result.scored)
+    closer = np.where(scored % 3 <= 1, scored - scored % 3, scored - scored % 3 + 3)
+    expected = score(
+        truth[closer],
+        truth[scored],
+        spacing=tube.stack.spacing,
+        positions=tube.stack.positions[scored],
+    )
+    assert record.dice == pytest.approx(expected.dice)
+    assert record.hd95 == pytest.approx(expected.hd95)
+    assert record.assd == pytest.approx(expected.assd)
+    assert record.scored_slices == scored.size
+    assert 0.5 < record.dice < 1.0
+
+
+def test_one_record_per_fch_method_and_s_and_one_per_baseline(tube):
+    result = evaluate(
+        tube.stack, keep_every=2, methods=["fch", "fch-sdf", "sdf"], s=(0.5, 1.0), params=FAST
+    )
+    keys = [(r.method, r.s, r.init) for r in result.records]
+    assert keys == [
+        ("fch", 0.5, "linear"),
+        ("fch", 1.0, "linear"),
+        ("fch-sdf", 0.5, "sdf"),
+        ("fch-sdf", 1.0, "sdf"),
+        ("sdf", None, None),
+    ]
+    for r in result.records:
+        assert 0.0 <= r.dice <= 1.0 and r.wall_time >= 0
+        assert r.nz == result.params.nz
+    assert all(r.iterations > 0 for r in result.records[:4])
+    assert result.records[-1].iterations == 0
+    # s < 1 keeps the thin tube; the records say how far each method is from the truth
+    assert result.records[0].dice > 0.7
+
+
+def test_the_z_box_option(tube):
+    small = evaluate(tube.stack, keep_every=2, methods="fch", s=0.5, params=FAST, nz="min")
+    paper = evaluate(tube.stack, keep_every=2, methods="fch", s=0.5, params=FAST, nz=64)
+    assert small.records[0].nz == 4 + 3 and paper.records[0].nz == 64
+    with pytest.raises(ParameterError, match="nz"):
+        evaluate(tube.stack, keep_every=2, methods="fch", params=FAST, nz="max")
+
+
+def test_uneven_slices_are_read_between_planes():
+    masks = np.zeros((5, 16, 16), dtype=np.uint8)
+    masks[:, 4:12, 4:12] = 1
+    stack = SliceStack(images=masks, positions=[0.0, 1.0, 3.0, 4.0, 4.5])
+    result = evaluate(stack, keep_every=2, methods="sdf", params=FAST)
+    (record,) = result.records
+    assert result.scored == (1, 3) and not record.on_planes
+    assert record.dice == 1.0  # a prism is interpolated exactly by every method
+
+
+def test_records_to_json_csv_and_table(tube):
+    result = evaluate(tube.stack, keep_every=2, methods="nearest,sdf", params=FAST)
+    d = result.to_dicts()
+    assert [r["method"] for r in d] == ["nearest", "sdf"]
+    json.dumps(d, allow_nan=False)
+    lines = records_csv(result.records).splitlines()
+    assert lines[0].startswith("method,s,init,keep_every") and len(lines) == 3
+    table = format_table(result.records)
+    assert "Dice" in table[0] and table[2].startswith("nearest") and len(table) == 4
+
+
+def test_infinite_distances_become_null_in_json():
+    record = evaluation.EvaluationRecord(
+        method="fch", s=1.0, init="linear", keep_every=2, nh=10, nz=24, dice=0.0,
+        jaccard=0.0, hd95=math.inf, hausdorff=math.inf, assd=math.inf,
+        rel_volume_error=-1.0, wall_time=0.1, iterations=3, converged=True,
+        scored_slices=2, on_planes=True,
+    )  # fmt: skip
+    d = record.to_dict()
+    assert d["hd95"] is None and d["assd"] is None and d["dice"] == 0.0
+    assert "inf" in format_table([record])[2]
+
+
+def test_method_names_are_checked(monkeypatch):
+    assert parse_methods("fch, sdf,fch") == ("fch", "sdf")
+    with pytest.raises(ParameterError, match="must be one of"):
+        parse_methods("spline")
+    monkeypatch.setattr(evaluation, "BASELINES", ("nearest", "sdf"))
+    with pytest.raises(ParameterError, match="pip install itk-morphologicalcontourinterpolation"):
+        parse_methods("mci")
+
+
+def test_kept_slices_without_foreground_are_refused():
+    masks = np.zeros((5, 8, 8), dtype=np.uint8)
+    masks[1, 2:5, 2:5] = 1
+    stack = SliceStack(images=masks, positions=np.arange(5.0))
+    with pytest.raises(InputError, match="no foreground"):
+        evaluate(stack, keep_every=2, methods="nearest", segmentation=Segmentation(label=1))
+
+
+@pytest.mark.skipif("mci" not in BASELINES, reason="itk-morphologicalcontourinterpolation")
+@pytest.mark.filterwarnings("ignore:builtin type:DeprecationWarning")  # SWIG, inside itk
+def test_mci_baseline(tube):
+    result = evaluate(tube.stack, keep_every=2, methods="mci", params=FAST)
+    (record,) = result.records
+    assert record.method == "mci" and 0.7 < record.dice <= 1.0
+
+
+def _nifti(tmp_path, phantom):
+    dy, dx = phantom.stack.spacing
+    dz = float(phantom.stack.positions[1] - phantom.stack.positions[0])
+    path = tmp_path / "mask.nii.gz"
+    data = phantom.stack.images.transpose(2, 1, 0)
+    nib.save(nib.Nifti1Image(data, np.diag([dx, dy, dz, 1.0])), path)
+    return path
+
+
+def test_cli_prints_the_table_for_a_nifti_mask(tmp_path, tube):
+    path = _nifti(tmp_path, tube)
+    result = CliRunner().invoke(
+        main,
+        ["evaluate", str(path), "--keep-every", "2", "--method", "fch,nearest,sdf", "--s",
+         "0.5", "--nh", "4", "--max-iter", "200", "--csv", str(tmp_path / "s.csv")],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert "kept" in lines[0] and "Dice" in lines[1] and "HD95" in lines[1]
+    assert [line.split()[0] for line in lines[3:]] == ["fch", "nearest", "sdf"]
+    assert (tmp_path / "s.csv").read_text().count("\n") == 4
+
+
+def test_cli_json_on_stdout_has_one_record_per_method_and_s(tmp_path, tube):
+    path = _nifti(tmp_path, tube)
+    result = CliRunner().invoke(
+        main,
+        ["evaluate", str(path), "--keep-every", "3", "--method", "fch,fch-sdf,nearest",
+         "--s", "0.5,1", "--nh", "3", "--max-iter", "100", "--label", "1", "--json", "-"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    pairs = [(r["method"], r["s"]) for r in report["records"]]
+    assert pairs == [
+        ("fch", 0.5),
+        ("fch", 1.0),
+        ("fch-sdf", 0.5),
+        ("fch-sdf", 1.0),
+        ("nearest", None),
+    ]
+    assert report["keep_every"] == 3 and report["kept"][:2] == [0, 3]
+    assert "Dice" in result.stderr  # the table moves to stderr
+
+
+@pytest.mark.parametrize(
+    "args, hint",
+    [
+        (["--method", "spline"], "--method"),
+        (["--s", "0.5,2"], "--s"),
+        (["--s", "a"], "--s"),
+        (["--nz", "3"], "--nz"),
+        (["--label", "each"], "--label"),
+        (["--keep-every", "1"], "--keep-every"),
+    ],
+)
+def test_cli_usage_errors(tmp_path, tube, args, hint):
+    path = _nifti(tmp_path, tube)
+    base = ["evaluate", str(path), "--keep-every", "2"]
+    result = CliRunner().invoke(main, base + args)
+    assert result.exit_code == 2 and hint in result.output
+
+
+def test_cli_input_errors_exit_1(tmp_path, tube):
+    path = _nifti(tmp_path, tube)
+    result = CliRunner().invoke(main, ["evaluate", str(path), "--keep-every", "99"])
+    assert result.exit_code == 1 and "error:" in result.output
+    out = tmp_path / "r.json"
+    out.write_text("{}")
+    result = CliRunner().invoke(
+        main, ["evaluate", str(path), "--keep-every", "2", "--json", str(out), "--method", "sdf"]
+    )
+    assert result.exit_code == 1 and "--force" in result.output
+
+
+def test_a_folder_of_png_slices_is_read_in_natural_order(tmp_path):
+    from PIL import Image
+
+    for k in range(11):
+        image = np.zeros((8, 8), dtype=np.uint8)
+        image[1 : 2 + k % 6, 2:6] = 255
+        Image.fromarray(image).save(tmp_path / f"slice{k}.png")
+    stack = read_truth([tmp_path])
+    assert len(stack) == 11
+    assert [int((s > 0).sum()) for s in stack.images] == [4 * (1 + k % 6) for k in range(11)]
