@@ -1,0 +1,393 @@
+"""Compare a new surface with a reference: volume, area, overlap, surface distance.
+
+The library behind ``fracrecon compare NEW REF`` (regression checks in CI). Both inputs
+are meshes (``.stl``, ``.obj``, ``.ply``) or NIfTI volumes (``.nii``, ``.nii.gz``); a
+volume is turned into its closed surface first (:func:`load_surface`). Everything is in
+the inputs' world units (mm).
+
+How each figure is computed, and how accurate it is
+---------------------------------------------------
+No spatial index (rtree) is needed; the approximations are bounded as follows.
+
+- **Volume, area**: trimesh's exact signed volume and area of the triangle meshes.
+- **Surface distances**: each surface is sampled on a barycentric lattice, every
+  triangle split into ``n^2`` subtriangles with ``n = ceil(longest edge / spacing)``,
+  so that every point of the surface lies within ``spacing`` of a sample. For each
+  sample of one surface the distance to the other is the exact point-to-triangle
+  distance to the triangles of its 4 nearest samples on the other surface (a k-d
+  tree), which is never below the true distance and never above the distance to the
+  nearest sample, so it is within ``spacing`` of the true distance (and exact in
+  practice). The two directed sets are pooled: ``hd95`` is their 95th percentile,
+  ``hausdorff`` their maximum, ``assd`` the mean of the two directed means. Since the
+  samples are within ``spacing`` of every surface point, the Hausdorff distance is
+  within ``spacing`` of the exact one. The default ``spacing`` is a quarter of the
+  reference's mean edge length.
+- **Dice of the solids**: both meshes are voxelised on one common grid (the union of
+  their bounding boxes, cubic voxels of side ``pitch``) by ray parity along z: a voxel
+  is inside when a ray from below its centre crosses the surface an odd number of
+  times. The grid is shifted by a small irrational fraction of a voxel so rays miss
+  vertices and edges. This is exact for the voxel centres; the Dice of the voxelised
+  solids differs from the Dice of the true solids by the voxelisation error, of the
+  order of ``pitch * area / volume`` (about 1% at the default of 128 voxels along the
+  longest side for a blob tens of voxels across), and is exactly 1 for two identical
+  meshes. A mesh that is not watertight has no well-defined inside: its voxelisation
+  (and Dice) is unreliable and the comparison says so (``watertight``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from .errors import InputError, ParameterError
+from .io.atomic import full_suffix
+from .mesh import MESH_SUFFIXES, phase_to_mesh
+
+__all__ = [
+    "Comparison",
+    "Tolerances",
+    "compare",
+    "compare_files",
+    "load_surface",
+    "surface_samples",
+    "voxelize",
+]
+
+logger = logging.getLogger(__name__)
+
+VOLUME_SUFFIXES = (".nii", ".nii.gz")
+_JITTER = (math.sqrt(2) - 1) * 1e-3  # grid shift in voxels, irrational: rays miss edges
+_NEIGHBOURS = 4
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """How far a new surface is from a reference (see the module docstring).
+
+    Attributes
+    ----------
+    volume_new, volume_ref : float
+        Enclosed volumes, mm^3.
+    volume_change : float
+        ``100 (volume_new - volume_ref) / volume_ref``, percent.
+    area_new, area_ref : float
+        Surface areas, mm^2.
+    area_change : float
+        ``100 (area_new - area_ref) / area_ref``, percent.
+    dice : float
+        Dice of the two voxelised solids.
+    hd95, hausdorff, assd : float
+        Symmetric surface distances, mm.
+    sample_spacing : float
+        Lattice spacing of the surface samples (the distances' error bound), mm.
+    pitch : float
+        Voxel side of the Dice grid, mm.
+    watertight : bool
+        Both meshes are closed (otherwise Dice is unreliable).
+    """
+
+    volume_new: float
+    volume_ref: float
+    volume_change: float
+    area_new: float
+    area_ref: float
+    area_change: float
+    dice: float
+    hd95: float
+    hausdorff: float
+    assd: float
+    sample_spacing: float
+    pitch: float
+    watertight: bool
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for key, value in d.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                d[key] = None
+        return d
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Limits for a regression check; None leaves a figure unchecked.
+
+    Attributes
+    ----------
+    max_hausdorff : float or None
+        Largest allowed Hausdorff distance, mm.
+    max_volume_change, max_area_change : float or None
+        Largest allowed absolute change, percent.
+    min_dice : float or None
+        Smallest allowed Dice, in [0, 1].
+    """
+
+    max_hausdorff: float | None = None
+    max_volume_change: float | None = None
+    max_area_change: float | None = None
+    min_dice: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_hausdorff", "max_volume_change", "max_area_change"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ParameterError(f"{name} must be a number >= 0, got {value!r}")
+        if self.min_dice is not None and not (0 <= self.min_dice <= 1):
+            raise ParameterError(f"min_dice must be in [0, 1], got {self.min_dice!r}")
+
+    def violations(self, result: Comparison) -> list[str]:
+        """One short reason per limit ``result`` is outside of (empty: within)."""
+        reasons = []
+        if self.max_hausdorff is not None and not result.hausdorff <= self.max_hausdorff:
+            reasons.append(
+                f"Hausdorff distance {result.hausdorff:.4g} mm > {self.max_hausdorff:g} mm"
+            )
+        if self.max_volume_change is not None and not (
+            abs(result.volume_change) <= self.max_volume_change
+        ):
+            reasons.append(
+                f"volume change {result.volume_change:+.4g}% exceeds {self.max_volume_change:g}%"
+            )
+        if self.max_area_change is not None and not (
+            abs(result.area_change) <= self.max_area_change
+        ):
+            reasons.append(
+                f"area change {result.area_change:+.4g}% exceeds {self.max_area_change:g}%"
+            )
+        if self.min_dice is not None and not result.dice >= self.min_dice:
+            reasons.append(f"Dice {result.dice:.4f} < {self.min_dice:g}")
+        return reasons
+
+
+def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
+    """A closed mesh from a mesh file, or the surface of a NIfTI volume.
+
+    A volume with negative values is read as a phase field (the surface is its zero
+    level set, as written by ``fracrecon run --volume``); otherwise as a mask or label
+    map (the surface of its non-zero voxels, halfway between voxel centres). Either way
+    it is meshed like ``fracrecon run`` meshes (:func:`fracrecon.mesh.phase_to_mesh`),
+    in the volume's world frame.
+
+    Raises
+    ------
+    InputError
+        The file is missing, of an unknown kind, unreadable, or holds no surface.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{str(path)!r} does not exist")
+    suffix = full_suffix(path)
+    if suffix in VOLUME_SUFFIXES:
+        from .errors import SolverError
+        from .io import read_stack
+
+        stack = read_stack([path], axis=axis)
+        data = np.asarray(stack.images, dtype=np.float64)
+        phase = data if data.min() < 0 else np.where(data > 0, 1.0, -1.0)
+        if len(stack) < 2:
+            raise InputError(f"{str(path)!r} has one slice: no solid to compare")
+        try:
+            return phase_to_mesh(phase, stack.positions, stack)
+        except SolverError as exc:
+            raise InputError(f"{str(path)!r}: {exc}") from exc
+    if suffix not in MESH_SUFFIXES:
+        raise InputError(
+            f"{str(path)!r}: cannot compare {suffix or 'a file without suffix'}; give a mesh "
+            f"({', '.join(MESH_SUFFIXES)}) or a NIfTI volume ({', '.join(VOLUME_SUFFIXES)})"
+        )
+    try:
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as exc:  # trimesh raises many types on bad files
+        raise InputError(f"cannot read {str(path)!r} as a mesh: {exc}") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(f"{str(path)!r} holds no triangles")
+    return mesh
+
+
+def surface_samples(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on ``mesh`` within ``spacing`` of every surface point, and their triangles.
+
+    Each triangle ``(a, b, c)`` with longest edge ``L`` gets the barycentric lattice
+    ``a + (i (b - a) + j (c - a)) / n``, ``i + j <= n``, ``n = ceil(L / spacing)``.
+    Deterministic: the same mesh gives the same samples.
+
+    Returns
+    -------
+    points : (M, 3) ndarray
+    triangle : (M,) ndarray of int
+        Index of the face each point lies on.
+    """
+    if not spacing > 0:
+        raise ParameterError(f"sample spacing must be > 0, got {spacing!r}")
+    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(axis=1)
+    levels = np.maximum(np.ceil(edges / spacing).astype(np.intp), 1)
+    points, owners = [], []
+    for n in np.unique(levels):
+        faces = np.flatnonzero(levels == n)
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u = (i[keep] / n)[None, :, None]
+        v = (j[keep] / n)[None, :, None]
+        a, b, c = tri[faces, 0, None], tri[faces, 1, None], tri[faces, 2, None]
+        pts = a + u * (b - a) + v * (c - a)
+        points.append(pts.reshape(-1, 3))
+        owners.append(np.repeat(faces, keep.sum()))
+    return np.concatenate(points), np.concatenate(owners)
+
+
+def _distances(
+    points: np.ndarray, target: trimesh.Trimesh, samples: np.ndarray, owners: np.ndarray
+) -> np.ndarray:
+    """Distance from each point to ``target``: exact to the triangles of the nearest samples."""
+    tree = cKDTree(samples)
+    k = min(_NEIGHBOURS, len(samples))
+    sample_distance, index = tree.query(points, k=k)
+    sample_distance = np.asarray(sample_distance).reshape(len(points), k)
+    index = np.asarray(index).reshape(len(points), k)
+    triangles = np.asarray(target.triangles, dtype=np.float64)
+    best = sample_distance[:, 0].copy()
+    for column in range(k):
+        faces = owners[index[:, column]]
+        closest = trimesh.triangles.closest_point(triangles[faces], points)
+        best = np.minimum(best, np.linalg.norm(closest - points, axis=1))
+    return best
+
+
+def voxelize(mesh: trimesh.Trimesh, origin: np.ndarray, pitch: float, shape) -> np.ndarray:
+    """Inside voxels of a closed mesh on a grid, by ray parity along z.
+
+    Voxel ``(i, j, k)`` has its centre at ``origin + pitch * (i, j, k)`` (x, y, z); it is
+    inside when the ray from below the grid up to that centre crosses the surface an
+    odd number of times.
+
+    Returns
+    -------
+    (nx, ny, nz) bool ndarray
+    """
+    nx, ny, nz = (int(n) for n in shape)
+    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    local = (tri - np.asarray(origin, dtype=np.float64)) / pitch  # voxel units
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    x0 = np.clip(np.ceil(x.min(axis=1)).astype(np.intp), 0, nx)
+    x1 = np.clip(np.floor(x.max(axis=1)).astype(np.intp) + 1, 0, nx)
+    y0 = np.clip(np.ceil(y.min(axis=1)).astype(np.intp), 0, ny)
+    y1 = np.clip(np.floor(y.max(axis=1)).astype(np.intp) + 1, 0, ny)
+    wx, wy = np.maximum(x1 - x0, 0), np.maximum(y1 - y0, 0)
+    count = wx * wy
+    face = np.repeat(np.arange(len(tri)), count)
+    if face.size == 0:
+        return np.zeros((nx, ny, nz), dtype=bool)
+    start = np.repeat(np.cumsum(count) - count, count)
+    offset = np.arange(face.size) - start
+    cx = x0[face] + offset % np.maximum(wx[face], 1)
+    cy = y0[face] + offset // np.maximum(wx[face], 1)
+    # barycentric coordinates of the column (cx, cy) in the projected triangle
+    ax, ay = x[face, 0], y[face, 0]
+    bx, by = x[face, 1] - ax, y[face, 1] - ay
+    qx, qy = x[face, 2] - ax, y[face, 2] - ay
+    px, py = cx - ax, cy - ay
+    det = bx * qy - by * qx
+    ok = det != 0
+    safe = np.where(ok, det, 1.0)
+    u = (px * qy - py * qx) / safe
+    v = (bx * py - by * px) / safe
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
+    zc = z[face, 0] + u * (z[face, 1] - z[face, 0]) + v * (z[face, 2] - z[face, 0])
+    cx, cy, zc = cx[hit], cy[hit], zc[hit]
+    # a crossing at height zc flips every voxel centre above it
+    kz = np.clip(np.ceil(zc).astype(np.intp), 0, nz)
+    flips = np.zeros((nx, ny, nz + 1), dtype=np.int64)
+    np.add.at(flips, (cx, cy, kz), 1)
+    return (np.cumsum(flips, axis=2)[:, :, :nz] % 2).astype(bool)
+
+
+def compare(
+    new: trimesh.Trimesh,
+    ref: trimesh.Trimesh,
+    *,
+    sample_spacing: float | None = None,
+    voxels: int = 128,
+) -> Comparison:
+    """Volume, area, voxel Dice and surface distances of ``new`` against ``ref``.
+
+    Parameters
+    ----------
+    new, ref : trimesh.Trimesh
+    sample_spacing : float, optional
+        Lattice spacing of the surface samples, mm (default: a quarter of ``ref``'s
+        mean edge length); the surface distances are within it of the exact ones.
+    voxels : int
+        Voxels along the longest side of the common Dice grid (``pitch`` follows).
+
+    Returns
+    -------
+    Comparison
+    """
+    if not isinstance(voxels, int) or voxels < 8:
+        raise ParameterError(f"voxels must be an integer >= 8, got {voxels!r}")
+    if sample_spacing is None:
+        sample_spacing = 0.25 * float(np.mean(ref.edges_unique_length))
+    if not (math.isfinite(sample_spacing) and sample_spacing > 0):
+        raise ParameterError(f"sample_spacing must be > 0, got {sample_spacing!r}")
+    new_points, new_owner = surface_samples(new, sample_spacing)
+    ref_points, ref_owner = surface_samples(ref, sample_spacing)
+    d_nr = _distances(new_points, ref, ref_points, ref_owner)
+    d_rn = _distances(ref_points, new, new_points, new_owner)
+    pooled = np.concatenate([d_nr, d_rn])
+
+    lo = np.minimum(new.bounds[0], ref.bounds[0])
+    hi = np.maximum(new.bounds[1], ref.bounds[1])
+    pitch = float((hi - lo).max()) / voxels
+    shape = np.ceil((hi - lo) / pitch).astype(int) + 2
+    origin = lo - pitch * (1.0 - _JITTER * np.array([1.0, 2.0, 3.0]))
+    inside_new = voxelize(new, origin, pitch, shape)
+    inside_ref = voxelize(ref, origin, pitch, shape)
+    total = int(inside_new.sum()) + int(inside_ref.sum())
+    dice = 1.0 if total == 0 else 2.0 * int((inside_new & inside_ref).sum()) / total
+
+    def change(a: float, b: float) -> float:
+        return 100.0 * (a - b) / b if b != 0 else (0.0 if a == b else math.inf)
+
+    watertight = bool(new.is_watertight and ref.is_watertight)
+    if not watertight:
+        logger.warning("a mesh is not watertight: its inside, and so Dice, is unreliable")
+    return Comparison(
+        volume_new=float(new.volume),
+        volume_ref=float(ref.volume),
+        volume_change=change(float(new.volume), float(ref.volume)),
+        area_new=float(new.area),
+        area_ref=float(ref.area),
+        area_change=change(float(new.area), float(ref.area)),
+        dice=dice,
+        hd95=float(np.percentile(pooled, 95)),
+        hausdorff=float(pooled.max()),
+        assd=0.5 * (float(d_nr.mean()) + float(d_rn.mean())),
+        sample_spacing=float(sample_spacing),
+        pitch=pitch,
+        watertight=watertight,
+    )
+
+
+def compare_files(
+    new: str | os.PathLike,
+    ref: str | os.PathLike,
+    *,
+    axis: int = 2,
+    sample_spacing: float | None = None,
+    voxels: int = 128,
+) -> Comparison:
+    """:func:`compare` of two files read by :func:`load_surface`."""
+    return compare(
+        load_surface(new, axis=axis),
+        load_surface(ref, axis=axis),
+        sample_spacing=sample_spacing,
+        voxels=voxels,
+    )
