@@ -26,6 +26,16 @@ from .io import read_stack, write_volume
 from .io.atomic import atomic_output, full_suffix
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
+from .preview import (
+    DEFAULT_AZIM,
+    DEFAULT_ELEV,
+    DEFAULT_SIZE,
+    check_preview_path,
+    is_mesh_path,
+    load_mesh,
+    render_mesh,
+    render_reconstruction,
+)
 from .segment import Segmentation, label_values
 from .solver import INITS, PAPER_CELL, SolverParameters
 
@@ -121,6 +131,7 @@ class _Job:
     label: int | None
     mesh_path: Path
     volume_path: Path | None
+    preview_path: Path | None = None
 
 
 def _check_outputs(jobs: list[_Job], json_path: str | None, force: bool) -> None:
@@ -129,6 +140,8 @@ def _check_outputs(jobs: list[_Job], json_path: str | None, force: bool) -> None
     for job in jobs:
         check_mesh_path(job.mesh_path)
         paths.append(job.mesh_path)
+        if job.preview_path is not None:  # a .png, and matplotlib installed
+            paths.append(check_preview_path(job.preview_path))
         if job.volume_path is not None:
             if full_suffix(job.volume_path) not in VOLUME_SUFFIXES:
                 raise OutputError(
@@ -185,12 +198,15 @@ def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine, **options) 
     write_mesh(mesh, job.mesh_path)
     if job.volume_path is not None:
         write_volume(job.volume_path, rec.full_phase("float32"), rec.plane_positions, stack)
+    if job.preview_path is not None:
+        render_reconstruction(rec, job.preview_path, mesh=mesh)
     return {
         "label": job.label,
         "method": rec.method,
         "window": list(rec.window),
         "output": str(job.mesh_path),
         "volume": None if job.volume_path is None else str(job.volume_path),
+        "preview": None if job.preview_path is None else str(job.preview_path),
         "segmentation": {
             "threshold_used": rec.segmentation.threshold_used,
             "label_used": rec.segmentation.label_used,
@@ -243,6 +259,12 @@ Examples:
     default=None,
     metavar="PATH|-",
     help="Write the report as JSON to PATH, or to stdout with '-'.",
+)
+@click.option(
+    "--preview",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Also render the mesh with the slice contours to this PNG (needs fracrecon[plot]).",
 )
 @click.option(
     "--method",
@@ -380,6 +402,7 @@ def run(
     output,
     volume,
     json_path,
+    preview,
     method,
     init,
     s,
@@ -444,7 +467,13 @@ def run(
         )
         labels = label_values(stack.images) if label_value == "each" else [None]
         jobs = [
-            _Job(lab, _labelled(output, lab), volume and _labelled(volume, lab)) for lab in labels
+            _Job(
+                lab,
+                _labelled(output, lab),
+                volume and _labelled(volume, lab),
+                preview and _labelled(preview, lab),
+            )
+            for lab in labels
         ]
         _check_outputs(jobs, json_path, force)
         show = not quiet and sys.stderr.isatty()
@@ -858,6 +887,197 @@ def compare(
     _guard(ctx, body, quiet=quiet, verbose=False)
     if outside:
         ctx.exit(1)
+
+
+# ---- fracrecon preview (issue 6) ----------------------------------------------------
+
+
+def _check_preview_output(path: Path, force: bool) -> None:
+    """The picture path is a .png in an existing folder, not in the way; matplotlib there."""
+    check_preview_path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise OutputError(f"output folder {str(folder)!r} of {str(path)!r} does not exist")
+    if path.is_dir():
+        raise OutputError(f"output {str(path)!r} is a folder; give a file name")
+    if path.exists() and not force:
+        raise OutputError(f"{str(path)!r} exists; pass --force to replace it")
+
+
+@main.command(
+    epilog="""\b
+Examples:
+  fracrecon preview out.stl -o view.png
+  fracrecon preview sample_slices/fig6b_bottom.png sample_slices/fig6b_top.png -o view.png
+  fracrecon preview ct_series_dir/ --threshold 200 --elev 10 --azim -90 -o bone.png
+"""
+)
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "-o", "--output", required=True, type=click.Path(path_type=Path), help="PNG to write."
+)
+@click.option(
+    "--elev",
+    type=float,
+    default=DEFAULT_ELEV,
+    show_default=True,
+    help="Camera elevation in degrees above the world x-y plane.",
+)
+@click.option(
+    "--azim",
+    type=float,
+    default=DEFAULT_AZIM,
+    show_default=True,
+    help="Camera azimuth in degrees about the world z axis.",
+)
+@click.option(
+    "--contours/--no-contours",
+    default=None,
+    help="Draw the input slices' contours over the surface [default: on for slice inputs].",
+)
+@click.option(
+    "--width",
+    type=click.IntRange(32, 8192),
+    default=DEFAULT_SIZE[0],
+    show_default=True,
+    help="Picture width in pixels.",
+)
+@click.option(
+    "--height",
+    type=click.IntRange(32, 8192),
+    default=DEFAULT_SIZE[1],
+    show_default=True,
+    help="Picture height in pixels.",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="fch",
+    show_default=True,
+    help="Slice inputs: how to fill the gaps (as for run).",
+)
+@click.option(
+    "--s", "s", type=float, default=1.0, show_default=True, help="Slice inputs: fractional order."
+)
+@click.option(
+    "--nh", type=int, default=10, show_default=True, help="Slice inputs: grid steps per gap."
+)
+@click.option(
+    "--nz", type=int, default=None, help="Slice inputs: planes of the z box (as for run)."
+)
+@click.option(
+    "--threshold",
+    default="otsu",
+    show_default=True,
+    metavar="VALUE|otsu",
+    help="Slice inputs: inside is pixel > VALUE, or Otsu's level.",
+)
+@click.option("--invert", is_flag=True, help="Slice inputs: the object is dark.")
+@click.option(
+    "--label", default=None, metavar="N|any", help="Slice inputs: label N, or any non-zero label."
+)
+@click.option(
+    "--axis",
+    type=click.IntRange(0, 2),
+    default=2,
+    show_default=True,
+    help="NIfTI voxel axis the slices are taken along.",
+)
+@click.option(
+    "--spacing",
+    type=float,
+    nargs=3,
+    default=None,
+    metavar="DX DY DZ",
+    help="Pixel and slice spacing in mm; overrides the header (as for run).",
+)
+@click.option(
+    "--jobs",
+    "n_jobs",
+    type=click.IntRange(min=1),
+    default=os.cpu_count() or 1,
+    show_default="the number of cores",
+    help="Gaps solved at once, in worker processes.",
+)
+@click.option("--force", is_flag=True, help="Replace an existing picture.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
+@click.pass_context
+def preview(
+    ctx: click.Context,
+    inputs,
+    output,
+    elev,
+    azim,
+    contours,
+    width,
+    height,
+    method,
+    s,
+    nh,
+    nz,
+    threshold,
+    invert,
+    label,
+    axis,
+    spacing,
+    n_jobs,
+    force,
+    quiet,
+    verbose,
+) -> None:
+    """Render a mesh, or the reconstruction of slice INPUTS, to a PNG (no display needed).
+
+    INPUTS is one mesh file (.stl, .obj, .ply), drawn as it is, or slice inputs as for
+    `fracrecon run`, reconstructed with run's defaults and the options below, and drawn
+    with their slices' contours (red) at their heights.
+    """
+    mesh_input = len(inputs) == 1 and is_mesh_path(inputs[0])
+    if mesh_input and contours:
+        raise click.UsageError("--contours needs slice inputs: a mesh file has no slices")
+    threshold_value = _parse_threshold(threshold)
+    label_value = _parse_label(label)
+    if label_value == "each":
+        raise click.BadParameter(
+            "a preview draws one surface: give N or any (or use run --label each --preview)",
+            param_hint="'--label'",
+        )
+    if label_value is not None and threshold != "otsu":
+        raise click.UsageError("--label and --threshold exclude each other; give one")
+    try:
+        params = SolverParameters(s=s, nh=nh, nz=nz)
+        seg = Segmentation(threshold=threshold_value, invert=invert, label=label_value)
+    except ParameterError as exc:
+        raise _usage_error(exc) from None
+    view = {"elev": elev, "azim": azim, "width": width, "height": height}
+
+    def body() -> None:
+        _check_preview_output(output, force)
+        if mesh_input:
+            mesh = load_mesh(inputs[0])
+            render_mesh(mesh, output, **view)
+        else:
+            stack = read_stack(inputs, axis=axis, spacing=spacing, default_slice_spacing=float(nh))
+            progress = _ProgressLine(not quiet and sys.stderr.isatty(), params.max_iter)
+            try:
+                rec = reconstruct(
+                    stack, params, segmentation=seg, method=method, jobs=n_jobs, progress=progress
+                )
+            finally:
+                progress.close()
+            mesh = phase_to_mesh(
+                rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
+            )
+            render_reconstruction(rec, output, mesh=mesh, contours=contours is not False, **view)
+        if not quiet:
+            m = summarize(mesh)
+            body_word = "body" if m.bodies == 1 else "bodies"
+            click.echo(
+                f"preview {output}: {width}x{height} px of a mesh with {m.faces} faces, "
+                f"{m.bodies} {body_word}, volume {m.volume:.6g} mm^3"
+            )
+
+    _guard(ctx, body, quiet=quiet, verbose=verbose)
 
 
 if __name__ == "__main__":  # pragma: no cover
