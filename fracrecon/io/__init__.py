@@ -119,8 +119,12 @@ def read_stack(
     if not paths:
         raise InputError(f"no input given; supported: {SUPPORTED}")
     for p in paths:
-        if not p.exists():
-            raise InputError(f"input {str(p)!r} does not exist")
+        try:
+            p.stat()
+        except FileNotFoundError:
+            raise InputError(f"input {str(p)!r} does not exist") from None
+        except OSError as exc:  # a name too long, a loop of links, no permission, ...
+            raise InputError(f"cannot open input {str(p)!r}: {exc.strerror}") from exc
 
     folders = [p for p in paths if p.is_dir()]
     if folders:

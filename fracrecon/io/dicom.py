@@ -20,9 +20,11 @@ LUT Sequence), so CT slices are in Hounsfield units, as float64.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +45,34 @@ _POSITION_TOL = 1e-3  # mm; slices closer than this are at the same position
 _ORIENTATION_TOL = 1e-4
 _UNEVEN_REL = 0.01  # relative deviation from the median gap that is reported
 
+#: the header elements the reader looks at; they are converted right after reading, so a
+#: corrupt value is reported with its file instead of surfacing later as a crash
+_HEADER_KEYWORDS = (
+    "SeriesInstanceUID",
+    "NumberOfFrames",
+    "SamplesPerPixel",
+    "PhotometricInterpretation",
+    "Rows",
+    "Columns",
+    "BitsAllocated",
+    "BitsStored",
+    "HighBit",
+    "PixelRepresentation",
+    "PlanarConfiguration",
+    "PixelSpacing",
+    "ImagerPixelSpacing",
+    "ImageOrientationPatient",
+    "ImagePositionPatient",
+    "SliceLocation",
+    "InstanceNumber",
+    "SpacingBetweenSlices",
+    "SliceThickness",
+    "RescaleSlope",
+    "RescaleIntercept",
+    "RescaleType",
+    "ModalityLUTSequence",
+)
+
 
 def is_dicom_file(path: str | os.PathLike) -> bool:
     """True when ``path`` has the DICM marker at byte offset 128 (DICOM Part 10)."""
@@ -60,16 +90,34 @@ class _Slice:
     ds: object  # pydicom Dataset
 
 
+@contextlib.contextmanager
+def _warnings_logged(path: Path) -> Iterator[None]:
+    """pydicom's warnings about a damaged file become INFO log records naming the file."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                logger.info("%s: %s", path.name, str(w.message).splitlines()[0])
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
 def _read_header(path: Path, *, strict: bool) -> _Slice | None:
     """Read a file's header (pixel data deferred); ``None`` when skipped in a folder."""
     import pydicom
 
     try:
-        ds = pydicom.dcmread(path, defer_size="1 KB", force=True)
+        with _warnings_logged(path):
+            ds = pydicom.dcmread(path, defer_size="1 KB", force=True)
     except Exception as exc:  # pydicom raises many types on garbage input
         if strict:
-            raise InputError(f"cannot read {str(path)!r} as DICOM: {exc}") from exc
-        logger.info("skipping %s: not a DICOM file (%s)", path.name, exc)
+            raise InputError(f"cannot read {str(path)!r} as DICOM: {_reason(exc)}") from exc
+        logger.info("skipping %s: not a DICOM file (%s)", path.name, _reason(exc))
         return None
     if not any(keyword in ds for keyword in _PIXEL_KEYWORDS):
         marker = "" if is_dicom_file(path) else " and no DICM marker"
@@ -77,13 +125,26 @@ def _read_header(path: Path, *, strict: bool) -> _Slice | None:
             raise InputError(f"{str(path)!r} is not a DICOM image: it has no pixel data{marker}")
         logger.info("skipping %s: no pixel data%s", path.name, marker)
         return None
+    for keyword in _HEADER_KEYWORDS:
+        try:
+            with _warnings_logged(path):
+                ds.get(keyword)  # converts the raw value, once
+        except Exception as exc:  # pydicom's value conversion raises many types
+            raise InputError(
+                f"{str(path)!r} is a damaged DICOM file: its {keyword} cannot be read "
+                f"({_reason(exc)})"
+            ) from exc
     return _Slice(path, ds)
 
 
 def _folder_candidates(folder: Path) -> list[Path]:
     """The folder's own files that may be DICOM: .dcm/.dicom, no suffix, or DICM marker."""
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as exc:
+        raise InputError(f"cannot list the folder {str(folder)!r}: {exc.strerror}") from exc
     candidates = []
-    for path in sorted(folder.iterdir()):
+    for path in entries:
         if path.name.startswith("."):
             logger.info("skipping hidden file %s", path.name)
         elif not path.is_file():
@@ -102,7 +163,7 @@ def _floats(s: _Slice, keyword: str, count: int) -> np.ndarray | None:
         return None
     try:
         values = np.array([float(v) for v in (value if count > 1 else [value])])
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{s.path.name!r} has an invalid {keyword} {value!r}") from exc
     if values.shape != (count,) or not np.all(np.isfinite(values)):
         raise InputError(
@@ -126,18 +187,27 @@ def _show(value) -> str:
     return repr(value)
 
 
-def _check_single_frame_gray(s: _Slice) -> None:
-    frames = s.ds.get("NumberOfFrames")
+def _int(s: _Slice, keyword: str, default: int) -> int:
+    """An integer element, ``default`` when absent or empty."""
+    value = s.ds.get(keyword)
+    if value is None or value == "":
+        return default
     try:
-        n_frames = int(frames) if frames not in (None, "") else 1
-    except (TypeError, ValueError):
-        n_frames = 1
+        return int(value)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InputError(
+            f"{s.path.name!r} has an invalid {keyword} {value!r}; expected an integer"
+        ) from exc
+
+
+def _check_single_frame_gray(s: _Slice) -> None:
+    n_frames = _int(s, "NumberOfFrames", 1)
     if n_frames > 1:
         raise InputError(
             f"{s.path.name!r} is a multi-frame DICOM ({n_frames} frames); only single-frame "
             "files (one slice per file) are supported"
         )
-    samples = int(s.ds.get("SamplesPerPixel", 1) or 1)
+    samples = _int(s, "SamplesPerPixel", 1) or 1
     if samples != 1:
         raise InputError(
             f"{s.path.name!r} has {samples} samples per pixel "
@@ -157,7 +227,7 @@ def _check_consistent(slices: list[_Slice]) -> None:
     _check_same(
         slices,
         "Rows x Columns",
-        [(int(s.ds.get("Rows", 0)), int(s.ds.get("Columns", 0))) for s in slices],
+        [(_int(s, "Rows", 0), _int(s, "Columns", 0)) for s in slices],
         lambda a, b: a == b,
     )
     _check_same(
@@ -233,17 +303,22 @@ def _pixels(s: _Slice) -> np.ndarray:
     from pydicom.pixels import apply_modality_lut
 
     try:
-        raw = s.ds.pixel_array
+        with _warnings_logged(s.path):
+            raw = s.ds.pixel_array
     except Exception as exc:  # missing decoder plugin, corrupt or truncated pixel data
         syntax = getattr(getattr(s.ds, "file_meta", None), "TransferSyntaxUID", None)
         syntax = getattr(syntax, "name", syntax) or "unknown"
         raise InputError(
-            f"cannot decode the pixel data of {str(s.path)!r} (transfer syntax {syntax}): {exc}"
+            f"cannot decode the DICOM pixel data of {str(s.path)!r} (transfer syntax {syntax}): "
+            f"{_reason(exc)}"
         ) from exc
     try:
-        values = apply_modality_lut(raw, s.ds)
+        with _warnings_logged(s.path):
+            values = apply_modality_lut(raw, s.ds)
     except Exception as exc:
-        raise InputError(f"cannot apply the modality LUT of {str(s.path)!r}: {exc}") from exc
+        raise InputError(
+            f"cannot apply the modality LUT of {str(s.path)!r}: {_reason(exc)}"
+        ) from exc
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 2:
         raise InputError(f"{str(s.path)!r} holds pixel data of shape {values.shape}, not 2D")
@@ -257,12 +332,21 @@ def _report_gaps(positions: np.ndarray, names: list[str]) -> None:
     median = float(np.median(gaps))
     uneven = np.flatnonzero(np.abs(gaps - median) > max(_POSITION_TOL, _UNEVEN_REL * median))
     for k in uneven[:3]:
+        ratio = gaps[k] / median
+        missing = round(ratio) - 1
+        hint = (
+            f"; {missing} slice{'s' if missing > 1 else ''} missing?"
+            if missing >= 1 and abs(ratio - round(ratio)) < 0.1
+            else ""
+        )
         logger.warning(
-            "uneven slice spacing: %.4g mm between %s and %s (median gap %.4g mm)",
+            "uneven slice spacing: %.4g mm between %s and %s (median gap %.4g mm%s); "
+            "the gap is solved with its real spacing",
             gaps[k],
             names[k],
             names[k + 1],
             median,
+            hint,
         )
     if uneven.size > 3:
         logger.warning("uneven slice spacing: %d more uneven gaps", uneven.size - 3)

@@ -99,6 +99,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         image = np.asarray(iio.imread(path, plugin=plugin))
     except Exception as exc:  # decoders raise OSError, ValueError, SyntaxError, ...
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "can not handle the given uri" in reason:  # imageio's word for "not decodable"
+            reason = f"not a valid {fmt} image (damaged, truncated, or another format)"
         raise InputError(f"cannot read {str(path)!r} as a {fmt} file: {reason}") from exc
     if image.ndim == 3 and image.shape[-1] in (2, 3, 4):
         channels = image.shape[-1]

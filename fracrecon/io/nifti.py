@@ -16,8 +16,12 @@ so ``SliceStack.to_world`` reproduces ``A`` exactly, shear included.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import math
 import os
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -41,47 +45,154 @@ _LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 _UNIFORM_REL = 1e-6
 
 
+#: deflate cannot compress by more than about 1032:1, so a .nii.gz file of n bytes
+#: cannot hold more than this many times n bytes of header and data
+_MAX_DEFLATE_RATIO = 1100
+
+
+class _ForwardNibabel(logging.Handler):
+    """nibabel's header fix-up reports as INFO records of this module, naming the file."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        self.name_of_file = name
+
+    def emit(self, record: logging.LogRecord) -> None:
+        logger.info("%s: %s", self.name_of_file, record.getMessage())
+
+
+@contextlib.contextmanager
+def _nibabel_reports_logged(path: Path) -> Iterator[None]:
+    """Route nibabel's ``nibabel.global`` messages (printed to stderr by default) and its
+    warnings to this module's logger for the duration of one read."""
+    from nibabel.imageglobals import logger as nib_logger
+
+    handlers, propagate = nib_logger.handlers[:], nib_logger.propagate
+    forward = _ForwardNibabel(path.name)
+    for handler in handlers:
+        nib_logger.removeHandler(handler)
+    nib_logger.addHandler(forward)
+    nib_logger.propagate = False
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                yield
+            finally:
+                for w in caught:
+                    logger.info("%s: %s", path.name, str(w.message).splitlines()[0])
+    finally:
+        nib_logger.removeHandler(forward)
+        for handler in handlers:
+            nib_logger.addHandler(handler)
+        nib_logger.propagate = propagate
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def _check_size(path: Path, img, shape: tuple[int, ...]) -> None:
+    """The data the header declares must fit in the file (before any is read)."""
+    header = img.header
+    offset = int(getattr(img.dataobj, "offset", header.get_data_offset()))
+    needed = math.prod(shape) * np.dtype(header.get_data_dtype()).itemsize
+    size = path.stat().st_size
+    compressed = full_suffix(path).endswith(".gz")
+    if not compressed and offset + needed > size:
+        raise InputError(
+            f"NIfTI file {str(path)!r} is truncated: its header declares {shape} voxels of "
+            f"{header.get_data_dtype()} ({needed} bytes from offset {offset}), but the file "
+            f"holds {size} bytes"
+        )
+    if compressed and offset + needed > _MAX_DEFLATE_RATIO * size:
+        raise InputError(
+            f"NIfTI file {str(path)!r} is truncated or damaged: its header declares {shape} "
+            "voxels of "
+            f"{header.get_data_dtype()} ({needed} bytes), more than a {size}-byte gzip file "
+            "can hold"
+        )
+
+
 def _load(path: Path, volume_index: int | None) -> tuple[np.ndarray, np.ndarray]:
     """Data (3D at most) and affine of a NIfTI file; every failure is an InputError."""
     import nibabel as nib
 
     try:
-        img = nib.load(path)
-        shape = tuple(int(n) for n in img.shape)
-        # drop trailing singleton dimensions beyond the third (e.g. (X, Y, Z, 1))
-        while len(shape) > 3 and shape[-1] == 1:
-            shape = shape[:-1]
-        if len(shape) > 4:
-            raise InputError(
-                f"{str(path)!r} has {len(shape)} dimensions {shape}; "
-                "only 2D, 3D and 4D NIfTI files are supported"
-            )
-        volumes = shape[3] if len(shape) == 4 else 1
-        if len(shape) == 4 and volume_index is None:
-            raise InputError(
-                f"{str(path)!r} is 4D with {volumes} volumes (shape {shape}); choose one with "
-                f"volume_index (0..{volumes - 1})"
-            )
-        if volume_index is not None and not 0 <= volume_index < volumes:
-            raise InputError(
-                f"volume_index {volume_index} is out of range for {str(path)!r}, which holds "
-                f"{volumes} volume(s); use 0..{volumes - 1}"
-            )
-        proxy = img.dataobj
-        slope = float(getattr(proxy, "slope", 1.0))
-        inter = float(getattr(proxy, "inter", 0.0))
-        scaled = not (slope == 1.0 and inter == 0.0)
-        if len(shape) == 4:
-            data = np.asanyarray(proxy[(slice(None),) * 3 + (volume_index,)])
-            data = data.astype(np.float64) if scaled else data
-        else:
-            data = img.get_fdata() if scaled else np.asanyarray(proxy)
-        data = np.asarray(data).reshape(shape[:3])
-        affine = np.asarray(img.affine, dtype=np.float64)
+        with _nibabel_reports_logged(path):
+            return _load_checked(nib, path, volume_index)
     except InputError:
         raise
     except Exception as exc:  # nibabel, gzip, zlib, mmap and numpy all raise their own types
-        raise InputError(f"cannot read {str(path)!r} as NIfTI: {exc}") from exc
+        reason = _gzip_damage(path) or _reason(exc)
+        if reason.startswith("Cannot work out file type"):  # nibabel's sniff found no header
+            reason = "it has no valid NIfTI header (damaged, or not a NIfTI file)"
+        raise InputError(f"cannot read {str(path)!r} as NIfTI: {reason}") from exc
+
+
+def _gzip_damage(path: Path) -> str | None:
+    """What is wrong with the gzip stream of a ``.gz`` file, None when it reads to its end.
+
+    Called after a failed read only, to replace nibabel's "Cannot work out file type".
+    """
+    import gzip
+    import zlib
+
+    if not full_suffix(path).endswith(".gz"):
+        return None
+    try:
+        with gzip.open(path, "rb") as fh:
+            while fh.read(1 << 20):
+                pass
+    except gzip.BadGzipFile:
+        return "it is not a gzip file, although its name ends in .gz"
+    except (EOFError, zlib.error) as exc:
+        return f"its gzip stream is truncated or damaged ({_reason(exc)})"
+    except OSError as exc:
+        return f"its gzip stream cannot be read ({_reason(exc)})"
+    return None
+
+
+def _load_checked(nib, path: Path, volume_index: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_load` without the translation of foreign exceptions."""
+    img = nib.load(path)
+    shape = tuple(int(n) for n in img.shape)
+    if not shape or min(shape) < 1:
+        raise InputError(
+            f"{str(path)!r} has shape {shape}: a dimension holds no voxels (damaged header?)"
+        )
+    _check_size(path, img, shape)
+    # drop trailing singleton dimensions beyond the third (e.g. (X, Y, Z, 1))
+    while len(shape) > 3 and shape[-1] == 1:
+        shape = shape[:-1]
+    if len(shape) > 4:
+        raise InputError(
+            f"{str(path)!r} has {len(shape)} dimensions {shape}; "
+            "only 2D, 3D and 4D NIfTI files are supported"
+        )
+    volumes = shape[3] if len(shape) == 4 else 1
+    if len(shape) == 4 and volume_index is None:
+        raise InputError(
+            f"{str(path)!r} is 4D with {volumes} volumes (shape {shape}); choose one with "
+            f"--volume-index (volume_index in the library), 0..{volumes - 1}"
+        )
+    if volume_index is not None and not 0 <= volume_index < volumes:
+        raise InputError(
+            f"--volume-index {volume_index} is out of range for {str(path)!r}, which holds "
+            f"{volumes} volume(s); use 0..{volumes - 1}"
+        )
+    proxy = img.dataobj
+    slope = float(getattr(proxy, "slope", 1.0))
+    inter = float(getattr(proxy, "inter", 0.0))
+    scaled = not (slope == 1.0 and inter == 0.0)
+    if len(shape) == 4:
+        data = np.asanyarray(proxy[(slice(None),) * 3 + (volume_index,)])
+        data = data.astype(np.float64) if scaled else data
+    else:
+        data = img.get_fdata() if scaled else np.asanyarray(proxy)
+    data = np.asarray(data).reshape(shape[:3])
+    affine = np.asarray(img.affine, dtype=np.float64)
     return data, affine
 
 
@@ -137,7 +248,8 @@ def read_nifti(
     columns = affine[:3, [ax_x, ax_y, axis]]
     lengths = np.linalg.norm(columns, axis=0)
     if not np.all(np.isfinite(affine)) or np.any(lengths < 1e-12):
-        raise InputError(f"{str(path)!r} has a degenerate affine:\n{affine}")
+        shown = np.array2string(affine[:3], precision=4, separator=", ").replace("\n", "")
+        raise InputError(f"{str(path)!r} has a degenerate affine {shown}; fix its sform/qform")
     images = np.ascontiguousarray(np.moveaxis(data, axis, 0).transpose(0, 2, 1))
     n = images.shape[0]
     return SliceStack(
