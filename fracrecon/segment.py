@@ -10,8 +10,10 @@ described by a :class:`Segmentation`:
 - a label map: foreground is ``images == label``, or ``images != 0`` for ``label='any'``.
 
 ``invert`` flips the mask after thresholding or labelling (for dark objects on a bright
-background). The phase that the Cahn-Hilliard solver starts from is ``+1`` inside and ``-1``
-outside (:func:`to_phase`).
+background). NaN or infinite pixels are refused, unless ``nan_as_background`` is set: then
+they are outside the shape whatever the rule (and left out of Otsu's level). The phase
+that the Cahn-Hilliard solver starts from is ``+1`` inside and ``-1`` outside
+(:func:`to_phase`).
 
 References
 ----------
@@ -52,6 +54,9 @@ class Segmentation:
     label : int or {'any'} or None, default None
         Select pixels of a label map instead of thresholding: an integer ``N`` selects
         ``images == N``, ``'any'`` selects every non-zero label. ``None`` thresholds.
+    nan_as_background : bool, default False
+        Treat NaN and infinite pixels as background (outside, also with ``invert``), with
+        a logged warning, instead of refusing them.
 
     Raises
     ------
@@ -62,6 +67,7 @@ class Segmentation:
     threshold: float | Literal["otsu"] = "otsu"
     invert: bool = False
     label: int | Literal["any"] | None = None
+    nan_as_background: bool = False
 
     def __post_init__(self) -> None:
         threshold = self.threshold
@@ -82,6 +88,11 @@ class Segmentation:
         if not isinstance(self.invert, (bool, np.bool_)):
             raise ParameterError(f"invert must be True or False, got {self.invert!r}")
         object.__setattr__(self, "invert", bool(self.invert))
+        if not isinstance(self.nan_as_background, (bool, np.bool_)):
+            raise ParameterError(
+                f"nan_as_background must be True or False, got {self.nan_as_background!r}"
+            )
+        object.__setattr__(self, "nan_as_background", bool(self.nan_as_background))
 
         label = self.label
         if label is None or label == "any":
@@ -131,8 +142,11 @@ class SegmentResult:
     empty_slices: tuple[int, ...]
 
 
-def _as_stack(images: np.ndarray) -> np.ndarray:
-    """Check that ``images`` is a (Z, Y, X) real stack with finite pixels."""
+def _as_stack(images: np.ndarray, *, nan_as_background: bool = False) -> np.ndarray:
+    """Check that ``images`` is a (Z, Y, X) real stack with finite pixels.
+
+    With ``nan_as_background`` non-finite pixels are allowed (and logged).
+    """
     images = np.asarray(images)
     if images.ndim != 3 or images.size == 0:
         raise SegmentationError(
@@ -149,11 +163,31 @@ def _as_stack(images: np.ndarray) -> np.ndarray:
             k = int(bad[0])
             what = "NaN" if np.isnan(images[k]).any() else "infinite"
             others = f" (and {bad.size - 1} more slices)" if bad.size > 1 else ""
-            raise SegmentationError(
-                f"slice {k} has {what} pixels{others}; fix or crop the input images "
-                "before segmenting"
+            if not nan_as_background:
+                raise SegmentationError(
+                    f"slice {k} has {what} pixels{others}; fix or crop the input images "
+                    "before segmenting, or pass --nan-as-background (nan_as_background=True) "
+                    "to treat them as background"
+                )
+            count = int((~finite).sum())
+            if count == finite.size:
+                raise SegmentationError("nothing to reconstruct: every pixel is NaN or infinite")
+            logger.warning(
+                "%d NaN or infinite pixels in %d slices (first: slice %d) are treated as "
+                "background",
+                count,
+                bad.size,
+                k,
             )
     return images
+
+
+def _finite(images: np.ndarray) -> np.ndarray | None:
+    """Boolean mask of finite pixels, or None when every pixel is finite."""
+    if not np.issubdtype(images.dtype, np.floating):
+        return None
+    finite = np.isfinite(images)
+    return None if finite.all() else finite
 
 
 def _is_integer_valued(images: np.ndarray) -> bool:
@@ -168,8 +202,8 @@ def _otsu_level(images: np.ndarray) -> float:
     lo, hi = images.min(), images.max()
     if lo == hi:
         raise SegmentationError(
-            f"the image is constant (every pixel is {lo.item()!r}), so Otsu's method cannot "
-            "pick a level; give a fixed level with --threshold"
+            f"nothing to reconstruct: the image is constant (every pixel is {lo.item()!r}), "
+            "so Otsu's method cannot pick a level; give a fixed level with --threshold"
         )
     # one level over every pixel of the stack (a flat view also avoids the RGB check)
     return float(threshold_otsu(images.ravel()))
@@ -220,11 +254,13 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
         seg = Segmentation()
     if not isinstance(seg, Segmentation):
         raise ParameterError(f"seg must be a Segmentation, got {type(seg).__name__}")
-    images = _as_stack(images)
+    images = _as_stack(images, nan_as_background=seg.nan_as_background)
+    finite = _finite(images)
+    valid = images if finite is None else images[finite]  # the values that count
 
     threshold_used: float | None = None
     if seg.label is not None:
-        if not _is_integer_valued(images):
+        if not _is_integer_valued(valid):
             raise SegmentationError(
                 f"label={seg.label!r} needs an integer-valued label map, but the images have "
                 "fractional values; threshold them with --threshold instead of --label"
@@ -233,7 +269,7 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
         rule = f"label {seg.label!r}"
     else:
         if seg.threshold == "otsu":
-            threshold_used = _otsu_level(images)
+            threshold_used = _otsu_level(valid)
             rule = f"Otsu threshold {threshold_used:g}"
         else:
             threshold_used = float(seg.threshold)
@@ -242,6 +278,8 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
     if seg.invert:
         mask = ~mask
         rule += ", inverted"
+    if finite is not None:
+        mask &= finite  # NaN and inf are background (only reached with nan_as_background)
 
     per_slice = mask.sum(axis=(1, 2))
     empty = tuple(int(k) for k in np.flatnonzero(per_slice == 0))
@@ -249,12 +287,12 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
     if n_fg == 0:
         raise SegmentationError(
             f"nothing to reconstruct: no pixel is foreground in any slice with {rule}; "
-            f"{_hint(seg, images, too='few')}"
+            f"{_hint(seg, valid, too='few')}"
         )
     if n_fg == mask.size:
         raise SegmentationError(
             f"nothing to reconstruct: every pixel is foreground with {rule}; "
-            f"{_hint(seg, images, too='many')}"
+            f"{_hint(seg, valid, too='many')}"
         )
     full = np.flatnonzero(per_slice == mask[0].size)
     if full.size:
@@ -292,7 +330,7 @@ def _hint(seg: Segmentation, images: np.ndarray, *, too: Literal["few", "many"])
     )
 
 
-def label_values(images: np.ndarray) -> list[int]:
+def label_values(images: np.ndarray, *, ignore_nonfinite: bool = False) -> list[int]:
     """The non-zero label values present in a label map.
 
     Parameters
@@ -300,6 +338,9 @@ def label_values(images: np.ndarray) -> list[int]:
     images : ndarray
         Label map of any shape, integer valued (an integer dtype, or floats that are all
         whole numbers, as NIfTI label maps often are).
+    ignore_nonfinite : bool, default False
+        Skip NaN and infinite values (background under ``nan_as_background``) instead
+        of refusing them.
 
     Returns
     -------
@@ -317,6 +358,8 @@ def label_values(images: np.ndarray) -> list[int]:
     if not np.issubdtype(images.dtype, np.number) or np.iscomplexobj(images):
         raise SegmentationError(f"a label map must hold integers, got dtype {images.dtype}")
     if not np.issubdtype(images.dtype, np.integer):
+        if ignore_nonfinite:
+            images = images[np.isfinite(images)]
         if not np.isfinite(images).all() or not _is_integer_valued(images):
             raise SegmentationError(
                 "the images are not a label map (they hold non-integer values); "
