@@ -1,8 +1,15 @@
-"""Atomic output: write to a temporary file beside the target, then rename."""
+"""Atomic output: write to a temporary file beside the target, then rename.
+
+:func:`atomic_output` renames its temporary file onto the target as soon as the writer
+is done. Inside :func:`output_transaction` the renames wait until the whole block has
+succeeded, so a run that writes several files (mesh, volume, report) and fails or is
+interrupted half-way leaves every target as it was.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
 import tempfile
 from collections.abc import Iterator
@@ -10,7 +17,12 @@ from pathlib import Path
 
 from ..errors import OutputError
 
-__all__ = ["atomic_output", "full_suffix"]
+__all__ = ["atomic_output", "output_transaction", "check_writable_folder", "full_suffix"]
+
+#: (temporary, target) pairs waiting for the end of the innermost output_transaction
+_PENDING: contextvars.ContextVar[list[tuple[Path, Path]] | None] = contextvars.ContextVar(
+    "fracrecon_pending_outputs", default=None
+)
 
 
 def full_suffix(path: str | os.PathLike) -> str:
@@ -51,8 +63,87 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, target)
+        pending = _PENDING.get()
+        if pending is None:
+            os.replace(tmp, target)
+        else:
+            pending.append((tmp, target))
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _remove(paths: list[Path]) -> None:
+    for tmp in paths:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+@contextlib.contextmanager
+def output_transaction() -> Iterator[None]:
+    """Hold back the renames of every :func:`atomic_output` in the block until it ends.
+
+    When the block succeeds the temporary files are renamed onto their targets, in the
+    order they were written; when it raises (an error, Ctrl-C, SIGTERM) they are removed
+    and no target is touched. A transaction inside another joins the outer one.
+
+    Raises
+    ------
+    OutputError
+        A rename fails; the files not yet renamed are removed.
+    """
+    if _PENDING.get() is not None:
+        yield
+        return
+    pending: list[tuple[Path, Path]] = []
+    token = _PENDING.set(pending)
+    try:
+        yield
+    except BaseException:
+        _remove([tmp for tmp, _ in pending])
+        raise
+    finally:
+        _PENDING.reset(token)
+    for k, (tmp, target) in enumerate(pending):
+        try:
+            os.replace(tmp, target)
+        except OSError as exc:
+            _remove([t for t, _ in pending[k:]])
+            done = ", ".join(repr(str(t)) for _, t in pending[:k]) or "none"
+            raise OutputError(
+                f"cannot rename the finished {str(target)!r} into place: {exc.strerror}; "
+                f"outputs already written: {done}"
+            ) from exc
+
+
+def check_writable_folder(path: str | os.PathLike) -> Path:
+    """The folder of output ``path``, after checking it exists and takes new files.
+
+    The check creates and removes an empty hidden file there, which answers for
+    permissions, read-only mounts and ACLs alike (``os.access`` does not, for root).
+
+    Raises
+    ------
+    OutputError
+        The folder does not exist, is not a folder, or a file cannot be created in it.
+    """
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if not folder.exists():
+        raise OutputError(
+            f"output folder {str(folder)!r} of {str(target)!r} does not exist; create it first"
+        )
+    if not folder.is_dir():
+        raise OutputError(f"{str(folder)!r} (the folder of {str(target)!r}) is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".fracrecon-write-check.", dir=folder)
+    except OSError as exc:
+        raise OutputError(
+            f"cannot write in the output folder {str(folder)!r} of {str(target)!r}: "
+            f"{exc.strerror}; choose a writable folder"
+        ) from exc
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
+    return folder
