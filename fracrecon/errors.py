@@ -14,6 +14,7 @@ __all__ = [
     "SolverError",
     "OutputError",
     "ParameterError",
+    "ResourceError",
 ]
 
 
@@ -39,3 +40,7 @@ class OutputError(FracreconError):
 
 class ParameterError(FracreconError, ValueError):
     """A parameter is out of its allowed range; the message names it and the range."""
+
+
+class ResourceError(FracreconError):
+    """The run needs more of a resource (memory) than the machine offers or the user allows."""

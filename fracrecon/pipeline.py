@@ -394,23 +394,28 @@ def reconstruct(
 #
 # Calibrated with tracemalloc (which sees numpy's buffers) on real runs of reconstruct()
 # with crop_margin=None and jobs=1, then phase_to_mesh() and write_mesh(), for stacks of
-# 2..30 slices of 64x64..384x384 pixels, nh 6..20, nz 15..128, float64 and float32; RSS
-# growth (ru_maxrss) of three of them agreed within 5 %. See _MEMORY_CALIBRATION.
+# 2..30 slices of 64x64..384x384 pixels, nh 6..20, nz 15..128, float64 and float32 (RSS
+# growth, ru_maxrss, agreed with tracemalloc within 5 % on three of them). Estimate over
+# measured peak: 1.00-1.02 where the gap solve dominates (e.g. 897 vs 896 MiB for 2 slices
+# of 384x384, nz 128), 0.60-1.06 where meshing dominates, because the face count is a
+# guess from the shape alone (e.g. 106 vs 176 MiB for 20 slices of 128x128 whose disk
+# radius alternates, a surface with more faces than one smooth body).
 #
-# - a gap solve holds 4 real boxes (phi, the new phi, the update, the nonlinear term) and
-#   2 complex half-spectra (hat phi, hat nonlinear term) of the (nz, Y, X) box in the
-#   solve dtype, plus the two real half-spectrum symbols (keep, push): 4 boxes + 3 half
-#   spectra measured, 1.02-1.1 times that for one gap on a small stack;
+# - a gap solve holds about 4 real arrays of the (nz, Y, X) box and 2 complex half-spectra
+#   (nz, Y, X // 2 + 1) in the solve dtype (phi, the new phi, the nonlinear term and the
+#   two real symbols; hat phi, hat nonlinear term), plus its (nh + 1, Y, X) float64
+#   result: solve_gap alone measured 6.13 boxes at 256x256, nz 128 (model 6.12) and 6.56
+#   at 384x384, nz 24 (model 6.49), in float64 and float32 alike;
 # - the stitched volume, (Z - 1) nh + 1 planes of float64, lives from the first solve
 #   to the end; the masks and the +1/-1 slice phases cost about 3 float64 stacks;
 # - meshing pads the volume (1.05-1.1 volumes) and marching cubes, trimesh and the
 #   export cost about 520 bytes per triangle (measured 514-525 B): with the volume
 #   itself, 2.2 volumes + 520 B per face. The face count is guessed for one smooth body
-#   spanning the slices, 4 P (Y + X) + 4 Y X; a ragged, many-bodied surface has more.
+#   spanning the slices, 4 P (Y + X) + 2 Y X; a ragged, many-bodied surface has more.
 # - a worker process (jobs > 1) costs about 100 MiB before it solves anything (RSS of
 #   an interpreter with numpy, scipy.fft and fracrecon imported: 98 MB).
 _SOLVER_BOXES = 4  # real (nz, Y, X) arrays of the solve dtype
-_SOLVER_HALF_SPECTRA = 3  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
+_SOLVER_HALF_SPECTRA = 2  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
 _SLICE_COPIES = 3  # float64 (Z, Y, X) arrays for masks and slice phases
 _MESH_VOLUMES = 2.2  # the volume, its padded copy and marching cubes' scratch
 _MESH_BYTES_PER_FACE = 520
@@ -451,14 +456,15 @@ def estimate_memory(
     nz = int(params.nz)  # type: ignore[arg-type]
     box = nz * wy * wx * item
     half_spectrum = nz * wy * (wx // 2 + 1) * 2 * item
-    gap = _SOLVER_BOXES * box + _SOLVER_HALF_SPECTRA * half_spectrum
+    slab = (params.nh + 1) * wy * wx * 8
+    gap = _SOLVER_BOXES * box + _SOLVER_HALF_SPECTRA * half_spectrum + slab
     planes = max(z - 1, 1) * params.nh + 1
     volume = planes * wy * wx * 8
     slices = _SLICE_COPIES * z * y * x * 8
     parallel = max(1, min(int(jobs), z - 1))
     workers = parallel * _WORKER_BYTES if parallel > 1 else 0
     solve = volume + slices + parallel * gap + workers
-    faces = 4 * planes * (wy + wx) + 4 * wy * wx
+    faces = 4 * planes * (wy + wx) + 2 * wy * wx
     mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * faces
     return int(max(solve, mesh))
 
@@ -486,7 +492,10 @@ def available_memory() -> int | None:
             available = None
     for limit_file, usage_file in (
         ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
     ):
         try:
             with open(limit_file) as fh:
@@ -505,7 +514,7 @@ def available_memory() -> int | None:
 def format_bytes(n: float) -> str:
     """``1536`` -> ``'1.5 KiB'``: binary units, three significant figures."""
     for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
-        if abs(n) < 1024 or unit == "TiB":
+        if abs(n) < (1024 if unit == "B" else 1000) or unit == "TiB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
         n /= 1024
     raise AssertionError("unreachable")  # pragma: no cover
@@ -549,7 +558,8 @@ def check_memory(
         limit = available_memory()
         source = "the memory available now"
     if limit is None or need <= limit:
-        logger.info("memory estimate %s (limit %s)", format_bytes(need), limit)
+        shown = "unknown" if limit is None else format_bytes(limit)
+        logger.info("memory estimate %s (limit %s)", format_bytes(need), shown)
         return need
     z, y, x = stack_shape
     cures = []
@@ -559,8 +569,8 @@ def check_memory(
     cures.append(f"fewer --nh (now {params.nh}; the volume has (Z - 1) nh + 1 planes)")
     if jobs > 1:
         cures.append(f"fewer --jobs (now {jobs})")
+    cures_text = ", ".join(cures)
     raise ResourceError(
         f"the run needs about {format_bytes(need)} for {z} slices of {y}x{x} pixels, more "
-        f"than {source} ({format_bytes(limit)}); reduce it with " + ", ".join(cures)
-        + ", or crop the images"
+        f"than {source} ({format_bytes(limit)}); reduce it with {cures_text}"
     )
