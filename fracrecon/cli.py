@@ -12,6 +12,8 @@ import json
 import logging
 import math
 import os
+import re
+import signal
 import sys
 import traceback
 from collections.abc import Iterator
@@ -23,9 +25,9 @@ import click
 from . import __version__
 from .errors import FracreconError, OutputError, ParameterError
 from .io import read_stack, write_volume
-from .io.atomic import atomic_output, full_suffix
+from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, check_memory, reconstruct
 from .preview import (
     DEFAULT_AZIM,
     DEFAULT_ELEV,
@@ -113,6 +115,29 @@ def _parse_label(value: str | None) -> int | str | None:
         ) from None
 
 
+class _ByteSize(click.ParamType):
+    """A memory size: ``2G``, ``500M``, ``1.5GiB``, ``64000000`` (K, M, G, T: powers of 1024)."""
+
+    name = "size"
+    _UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+
+    def convert(self, value, param, ctx) -> int:
+        if isinstance(value, int):
+            return value
+        match = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kmgt]?)(i?b)?\s*", str(value), re.I)
+        if match is None:
+            self.fail(
+                f"{value!r} is not a size such as 2G, 500M or 1.5GiB (K, M, G, T are powers "
+                "of 1024)",
+                param,
+                ctx,
+            )
+        size = int(float(match[1]) * self._UNITS[match[2].lower()])
+        if size < 1:
+            self.fail(f"{value!r} must be a positive size, e.g. 2G", param, ctx)
+        return size
+
+
 def _usage_error(exc: ParameterError) -> click.BadParameter:
     field = str(exc).split(" ", 1)[0]
     return click.BadParameter(str(exc), param_hint=f"'{_OPTION_OF.get(field, field)}'")
@@ -150,10 +175,12 @@ def _check_outputs(jobs: list[_Job], json_path: str | None, force: bool) -> None
             paths.append(job.volume_path)
     if json_path not in (None, "-"):
         paths.append(Path(json_path))
+    checked = set()
     for path in paths:
-        folder = path.parent
-        if not folder.is_dir():
-            raise OutputError(f"output folder {str(folder)!r} of {str(path)!r} does not exist")
+        if path.parent not in checked:  # exists, is a folder, takes a new file
+            checked.add(check_writable_folder(path))
+        if path.is_dir():
+            raise OutputError(f"output {str(path)!r} is a folder; give a file name")
         if path.exists() and not force:
             raise OutputError(f"{str(path)!r} exists; pass --force to replace it")
 
@@ -392,6 +419,19 @@ Examples:
     help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
 )
 @click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice.")
+@click.option(
+    "--nan-as-background",
+    is_flag=True,
+    help="Treat NaN and infinite pixels as background (with a warning) instead of refusing them.",
+)
+@click.option(
+    "--max-memory",
+    type=_ByteSize(),
+    default=None,
+    metavar="SIZE",
+    help="Memory the run may use, e.g. 2G or 500M (powers of 1024) [default: what the machine "
+    "has available]; a run estimated to need more stops before solving.",
+)
 @click.option("--force", is_flag=True, help="Replace existing output files.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
@@ -424,6 +464,8 @@ def run(
     n_jobs,
     crop_margin,
     no_crop,
+    nan_as_background,
+    max_memory,
     force,
     quiet,
     verbose,
@@ -453,11 +495,18 @@ def run(
             init=init,
         )
         seg_label = None if label_value == "each" else label_value
-        seg = Segmentation(threshold=threshold_value, invert=invert, label=seg_label)
+        seg = Segmentation(
+            threshold=threshold_value,
+            invert=invert,
+            label=seg_label,
+            nan_as_background=nan_as_background,
+        )
     except ParameterError as exc:
         raise _usage_error(exc) from None
 
     def body() -> None:
+        # a missing or read-only output folder stops the run before reading the input
+        _check_outputs([_Job(None, output, volume)], json_path, force or label_value == "each")
         stack = read_stack(
             inputs,
             axis=axis,
@@ -465,7 +514,11 @@ def run(
             default_slice_spacing=float(nh),
             volume_index=volume_index,
         )
-        labels = label_values(stack.images) if label_value == "each" else [None]
+        labels = (
+            label_values(stack.images, ignore_nonfinite=nan_as_background)
+            if label_value == "each"
+            else [None]
+        )
         jobs = [
             _Job(
                 lab,
@@ -476,10 +529,17 @@ def run(
             for lab in labels
         ]
         _check_outputs(jobs, json_path, force)
+        check_memory(stack.shape, params, limit=max_memory, jobs=n_jobs)
         show = not quiet and sys.stderr.isatty()
         results = []
         for job in jobs:
-            job_seg = seg if job.label is None else Segmentation(label=job.label, invert=invert)
+            job_seg = (
+                seg
+                if job.label is None
+                else Segmentation(
+                    label=job.label, invert=invert, nan_as_background=nan_as_background
+                )
+            )
             progress = _ProgressLine(show, max_iter)
             options = {"method": method, "crop_margin": None if no_crop else crop_margin}
             results.append(_run_one(stack, params, job_seg, job, progress, jobs=n_jobs, **options))
@@ -505,7 +565,7 @@ def run(
             with atomic_output(json_path) as tmp:
                 tmp.write_text(json.dumps(report, indent=2) + "\n")
 
-    _guard(ctx, body, quiet=quiet, verbose=verbose)
+    _guard(ctx, body, quiet=quiet, verbose=verbose, transaction=True)
 
 
 class _EchoHandler(logging.Handler):
@@ -532,19 +592,86 @@ def _log_to_stderr(quiet: bool, verbose: bool) -> Iterator[None]:
         logger.setLevel(old_level)
 
 
-def _guard(ctx: click.Context, body, *, quiet: bool, verbose: bool) -> None:
-    """Run ``body``; a FracreconError is one line and exit 1, Ctrl-C exit 130."""
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that cleanup runs as for Ctrl-C."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """For one command, SIGTERM raises :class:`_Terminated`; the old handler is restored."""
+
+    def handler(signum, frame) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the cleanup
+        raise _Terminated()
+
     try:
-        with _log_to_stderr(quiet, verbose):
-            body()
-    except FracreconError as exc:
-        if ctx.obj and ctx.obj.get("debug"):
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (an embedding application): leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _guard(
+    ctx: click.Context, body, *, quiet: bool, verbose: bool, transaction: bool = False
+) -> None:
+    """Run ``body`` so that every failure is one line on stderr and an exit code.
+
+    A FracreconError, an OSError, a MemoryError or any other exception exits 1 (the
+    last as an internal error: a bug); Ctrl-C exits 130 and SIGTERM 143. With
+    ``transaction`` the outputs written by ``body`` are renamed into place only when it
+    succeeds (:func:`fracrecon.io.atomic.output_transaction`), so a failed or stopped
+    run leaves every output file as it was. ``--debug`` adds the traceback.
+    """
+    debug = bool(ctx.obj and ctx.obj.get("debug"))
+    newline = "\n" if sys.stderr.isatty() else ""  # end a progress line first
+    kept = (
+        "no output file was written or changed"
+        if transaction
+        else "no output was written for the unfinished step"
+    )
+
+    def fail(message: str, code: int = 1) -> None:
+        if debug:
             traceback.print_exc()
-        click.echo(f"error: {exc}", err=True)
-        ctx.exit(1)
+        click.echo(message, err=True)
+        ctx.exit(code)
+
+    try:
+        with _log_to_stderr(quiet, verbose), _sigterm_raises():
+            with output_transaction() if transaction else contextlib.nullcontext():
+                body()
+    except (click.exceptions.Exit, click.ClickException, click.Abort):
+        raise
+    except FracreconError as exc:
+        fail(f"error: {_one_line(exc)}")
+    except _Terminated:
+        fail(f"{newline}terminated (SIGTERM): the run was stopped; {kept}", 143)
     except KeyboardInterrupt:
-        click.echo("\ninterrupted: no output was written for the unfinished step", err=True)
-        ctx.exit(130)
+        fail(f"{newline}interrupted (Ctrl-C): the run was stopped; {kept}", 130)
+    except MemoryError:
+        fail(
+            "error: out of memory; reduce the need with --dtype float32, a smaller --nz, "
+            "fewer --nh or --jobs, or cropped images"
+        )
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        fail(
+            f"error: {where}{_one_line(exc.strerror or exc)} "
+            f"({type(exc).__name__}; rerun with --debug for the traceback)"
+        )
+    except Exception as exc:
+        fail(
+            f"error: internal error: {type(exc).__name__}: {_one_line(exc)}; this is a bug, "
+            "rerun with --debug and report the traceback"
+        )
 
 
 # ---- fracrecon evaluate / fracrecon compare (issue 3) -------------------------------
