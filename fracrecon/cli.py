@@ -25,6 +25,7 @@ import click
 from . import __version__
 from .errors import FracreconError, OutputError, ParameterError
 from .io import read_stack, write_volume
+from .io._common import check_spacing
 from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, check_memory, reconstruct
@@ -61,6 +62,7 @@ _OPTION_OF = {
     "threshold": "--threshold",
     "label": "--label",
     "invert": "--invert",
+    "spacing": "--spacing",
 }
 
 
@@ -494,6 +496,7 @@ def run(
             dtype=dtype,
             init=init,
         )
+        check_spacing(spacing)
         seg_label = None if label_value == "each" else label_value
         seg = Segmentation(
             threshold=threshold_value,

@@ -567,7 +567,7 @@ def check_memory(
         cures.append("--dtype float32 (halves the solver arrays)")
     cures.append(f"a smaller --nz (now {params.nz}, at least nh + 3 = {params.nh + 3})")
     cures.append(f"fewer --nh (now {params.nh}; the volume has (Z - 1) nh + 1 planes)")
-    if jobs > 1:
+    if min(jobs, z - 1) > 1:  # only then are gaps solved at once
         cures.append(f"fewer --jobs (now {jobs})")
     cures_text = ", ".join(cures)
     raise ResourceError(

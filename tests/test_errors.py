@@ -447,6 +447,8 @@ def test_2d_nifti_is_one_slice_and_refused_as_such(tmp_path, out):
         ("--max-memory", "lots", "size such as 2G"),
         ("--max-memory", "0", "positive size"),
         ("--threshold", "inf", "finite"),
+        ("--jobs", "0", "x>=1"),
+        ("--crop-margin", "-1", "x>=0"),
     ],
 )
 def test_out_of_range_option_exits_2_with_the_range(out, pair, option, value, expected):
@@ -455,6 +457,14 @@ def test_out_of_range_option_exits_2_with_the_range(out, pair, option, value, ex
     assert option in result.stderr and expected in " ".join(result.stderr.split())
     assert "Traceback" not in result.output
     assert _listing(out) == {}
+
+
+@pytest.mark.parametrize("values", [("0", "1", "1"), ("1", "nan", "1"), ("1", "1", "-2")])
+def test_bad_spacing_exits_2_before_reading(out, pair, monkeypatch, values):
+    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    result = _run("run", *pair, "--spacing", *values, "-o", out / "x.stl")
+    assert result.exit_code == 2, result.output
+    assert "--spacing" in result.stderr and "three positive numbers" in result.stderr
 
 
 def test_unknown_mesh_suffix_is_refused_before_any_work(out, pair, monkeypatch):
@@ -595,6 +605,30 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair
     assert "interrupted (Ctrl-C)" in result.stderr
     assert "no output file was written or changed" in result.stderr
     assert _listing(previous_outputs) == before
+
+
+def test_an_interrupted_label_each_run_leaves_no_mesh_of_the_labels_done(
+    tmp_path, out, monkeypatch
+):
+    labels = np.zeros((N, N, 2), np.uint8)
+    labels[..., 0][disk(6) > 0] = 1
+    labels[..., 1][disk(8) > 0] = 1
+    labels[2:6, 2:6, :] = 2
+    path = tmp_path / "labels.nii.gz"
+    nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
+    real, calls = fracrecon.cli.reconstruct, []
+
+    def second_is_interrupted(*args, **kwargs):
+        calls.append(kwargs["segmentation"].label)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fracrecon.cli, "reconstruct", second_is_interrupted)
+    result = _run("run", path, "--label", "each", "-o", out / "organ.stl", *FAST)
+    assert result.exit_code == 130, result.output
+    assert calls == [1, 2]  # label 1 was meshed and written to its temporary file
+    assert _listing(out) == {}
 
 
 def test_existing_output_is_kept_without_force(previous_outputs, pair, monkeypatch):
