@@ -13,6 +13,7 @@ import itertools
 import logging
 import math
 import multiprocessing
+import signal
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -243,9 +244,16 @@ def _pool_context():
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
+def _ignore_interrupts() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle (it stops the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable) -> None:
     """Run gap tasks on ``jobs`` processes, at most ``2 jobs`` in flight (bounded memory)."""
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context()) as pool:
+    with ProcessPoolExecutor(
+        max_workers=jobs, mp_context=_pool_context(), initializer=_ignore_interrupts
+    ) as pool:
         try:
             pending = {pool.submit(_solve_task, *t) for t in itertools.islice(tasks, 2 * jobs)}
             while pending:
@@ -255,9 +263,11 @@ def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable) -> None
                     for task in itertools.islice(tasks, 1):
                         pending.add(pool.submit(_solve_task, *task))
         except BaseException:
-            # interrupted or failed: do not wait for running solves
+            # interrupted or failed: stop the running solves instead of waiting for them;
+            # the process list must be taken before shutdown() forgets it
+            processes = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
-            for process in list(getattr(pool, "_processes", {}).values()):
+            for process in processes:
                 process.terminate()
             raise
 

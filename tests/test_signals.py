@@ -126,12 +126,6 @@ def test_signal_mid_solve_stops_cleanly_and_leaves_the_folder_as_it_was(
     assert _listing(out) == before
 
 
-@pytest.mark.xfail(
-    reason="fracrecon.pipeline._run_in_pool reads pool._processes after pool.shutdown() set "
-    "it to None: the AttributeError skips terminating the workers, and the exit then waits "
-    "for their solves (a hang); fix: list the processes before shutdown()",
-    strict=False,
-)
 def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path):
     slices = []
     for k, radius in enumerate((12, 18, 12)):
