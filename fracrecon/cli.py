@@ -28,7 +28,7 @@ from .io import read_stack, write_volume
 from .io._common import check_spacing
 from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, check_memory, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
 from .preview import (
     DEFAULT_AZIM,
     DEFAULT_ELEV,
@@ -532,7 +532,6 @@ def run(
             for lab in labels
         ]
         _check_outputs(jobs, json_path, force)
-        check_memory(stack.shape, params, limit=max_memory, jobs=n_jobs)
         show = not quiet and sys.stderr.isatty()
         results = []
         for job in jobs:
@@ -544,7 +543,11 @@ def run(
                 )
             )
             progress = _ProgressLine(show, max_iter)
-            options = {"method": method, "crop_margin": None if no_crop else crop_margin}
+            options = {
+                "method": method,
+                "crop_margin": None if no_crop else crop_margin,
+                "memory_limit": "available" if max_memory is None else max_memory,
+            }
             results.append(_run_one(stack, params, job_seg, job, progress, jobs=n_jobs, **options))
         report = {
             "fracrecon": __version__,

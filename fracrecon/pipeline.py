@@ -282,6 +282,7 @@ def reconstruct(
     jobs: int = 1,
     workers: int | None = None,
     progress: Progress | None = None,
+    memory_limit: int | str | None = None,
 ) -> Reconstruction:
     """Segment the slices of ``stack`` and reconstruct every gap between them.
 
@@ -307,6 +308,10 @@ def reconstruct(
     progress : callable, optional
         ``progress(gap_index, gap_count, iteration, update)``: during the solves when
         ``jobs == 1``, once per finished gap otherwise.
+    memory_limit : int or 'available' or None
+        Before solving, refuse (ResourceError) a run whose :func:`estimate_memory` for
+        the crop window exceeds this many bytes, or the memory available now; None does
+        not check.
 
     Returns
     -------
@@ -334,6 +339,9 @@ def reconstruct(
     window = crop_window(mask, margin, fast=False)
     assert window is not None  # segment() refuses an empty stack
     gy0, gy1, gx0, gx1 = window
+    if memory_limit is not None:
+        limit = None if memory_limit == "available" else int(memory_limit)
+        check_memory(stack.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0))
     volume = np.full(((len(stack) - 1) * nh + 1, gy1 - gy0, gx1 - gx0), -1.0)
     gap_windows = [crop_window(mask[i : i + 2], margin) for i in range(count)]
     reports: list[GapReport | None] = [None] * count
@@ -536,6 +544,7 @@ def check_memory(
     *,
     limit: int | None = None,
     jobs: int = 1,
+    window: tuple[int, int] | None = None,
 ) -> int:
     """Refuse a run whose :func:`estimate_memory` exceeds ``limit`` or the free memory.
 
@@ -543,6 +552,8 @@ def check_memory(
     ----------
     stack_shape : (Z, Y, X) tuple of int
     params : SolverParameters
+    window : (wy, wx) tuple of int, optional
+        In-plane size of the crop window (default: the whole slice).
     limit : int, optional
         Bytes the run may use (``--max-memory``); default :func:`available_memory`
         (no check when that is unknown).
@@ -562,7 +573,7 @@ def check_memory(
     """
     from .errors import ResourceError
 
-    need = estimate_memory(stack_shape, params, jobs=jobs)
+    need = estimate_memory(stack_shape, params, jobs=jobs, window=window)
     source = "the --max-memory limit"
     if limit is None:
         limit = available_memory()

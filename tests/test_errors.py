@@ -707,7 +707,8 @@ def test_multi_line_library_message_is_printed_on_one_line(tmp_path, out, monkey
 
 
 def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, monkeypatch):
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", _must_not_run("reconstruct"))
+    # the check runs inside reconstruct, once the crop window is known, before any solve
+    monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
     line = _one_error_line(_run("run", *pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST))
     assert "the run needs about" in line and "MiB" in line
     assert "more than the --max-memory limit (100 KiB)" in line
@@ -718,12 +719,12 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, m
 
 def test_a_run_over_the_available_memory_stops_with_the_figure(out, pair, monkeypatch):
     monkeypatch.setattr(fracrecon.pipeline, "available_memory", lambda: 50_000)
-    real = fracrecon.cli.reconstruct
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", _must_not_run("reconstruct"))
+    real = fracrecon.pipeline.solve_one_gap
+    monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
     line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", "--dtype", "float32", *FAST))
     assert "more than the memory available now (48.8 KiB)" in line
     assert "--dtype float32" not in line  # already float32: not offered
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", real)
+    monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", real)
     result = _run("run", *pair, "--max-memory", "1.5G", "-o", out / "x.stl", "-q", *FAST)
     assert result.exit_code == 0, result.output  # an explicit limit replaces the guess
 

@@ -128,3 +128,24 @@ def test_bad_pipeline_options_are_refused():
         reconstruct(stack, crop_margin=-1)
     with pytest.raises(ParameterError, match="jobs"):
         reconstruct(stack, jobs=0)
+
+
+def test_memory_check_uses_the_crop_window():
+    from fracrecon.errors import ResourceError
+    from fracrecon.pipeline import estimate_memory
+
+    n = 256
+    masks = np.stack([_disk((n, n), (100, 120), 10), _disk((n, n), (104, 120), 11)])
+    stack = SliceStack(images=masks.astype(np.uint8), positions=[0.0, 5.0])
+    params = SolverParameters(nh=4, max_iter=5)
+    rec = reconstruct(stack, params, segmentation=Segmentation(label=1))
+    y0, y1, x0, x1 = rec.window
+    cropped = estimate_memory(stack.shape, params, window=(y1 - y0, x1 - x0))
+    whole = estimate_memory(stack.shape, params)
+    assert cropped < whole / 4
+    limit = int((cropped * whole) ** 0.5)
+    reconstruct(stack, params, segmentation=Segmentation(label=1), memory_limit=limit)
+    with pytest.raises(ResourceError, match="--max-memory"):
+        reconstruct(
+            stack, params, segmentation=Segmentation(label=1), memory_limit=limit, crop_margin=None
+        )
