@@ -413,7 +413,7 @@ def bench_scaling(quick: bool) -> dict:
         "Per grid size (one gap, the paper's oblique cylinder in cells, default box, uncropped "
         "so the grid is the whole slice):\n\n"
         + table(["slice", "ms/step", "iterations", "s per gap"], size_rows)
-        + "\n\nPer nh (64x64 slices, default box 2 (nh + 1) rounded up):\n\n"
+        + "\n\nPer nh (64x64 slices, default box nh + 3 rounded up):\n\n"
         + table(["nh", "nz", "iterations", "ms/step", "s per gap"], nh_rows)
     )
     return {"records": records, "table": text}

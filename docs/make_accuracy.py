@@ -493,7 +493,7 @@ def _write(path: Path, rows: list[dict], elapsed: float, options: dict) -> None:
             "## The z box (nz)",
             "",
             "fch (linear start) in three boxes: the smallest (nh + 3 planes), the default",
-            "(2 (nh + 1) rounded up to a fast FFT size) and the paper's 64. Each cell: Dice,",
+            "(nh + 3 rounded up to a fast FFT size) and the paper's 64. Each cell: Dice,",
             "ASSD mm, time s, iterations (summed over the gaps).",
             "",
             "| shape | K | nh | s | nh + 3 | default | 64 |",

@@ -315,9 +315,10 @@ Examples:
     "--s",
     "s",
     type=float,
-    default=1.0,
+    default=0.5,
     show_default=True,
-    help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard).",
+    help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard, smoothest, but it cuts "
+    "shapes a few cells across; see docs/accuracy.md).",
 )
 @click.option(
     "--nh",
@@ -331,7 +332,7 @@ Examples:
     type=int,
     default=None,
     help="Planes in the periodic z box, slab and dummy space "
-    "[default: 2 (nh + 1) rounded to a fast FFT size; 64 is the paper's box].",
+    "[default: nh + 3 rounded up to a fast FFT size; 64 is the paper's box].",
 )
 @click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
 @click.option(
@@ -737,7 +738,7 @@ Examples:
     "nearest, sdf, mci (needs itk-morphologicalcontourinterpolation).",
 )
 @click.option(
-    "--s", "s_values", default="1", show_default=True, help="Comma-separated fractional orders."
+    "--s", "s_values", default="0.5", show_default=True, help="Comma-separated fractional orders."
 )
 @click.option(
     "--nh",
@@ -750,7 +751,7 @@ Examples:
     "--nz",
     default=None,
     metavar="INTEGER|min",
-    help="Planes of the z box [default: 2 (nh + 1) rounded to a fast FFT size]; 'min' is nh + 3.",
+    help="Planes of the z box [default: nh + 3 rounded up to a fast FFT size]; 'min' is nh + 3.",
 )
 @click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
 @click.option("--alpha", type=float, default=0.5, show_default=True, help="Slice weight.")
@@ -1090,7 +1091,7 @@ Examples:
     help="Slice inputs: how to fill the gaps (as for run).",
 )
 @click.option(
-    "--s", "s", type=float, default=1.0, show_default=True, help="Slice inputs: fractional order."
+    "--s", "s", type=float, default=0.5, show_default=True, help="Slice inputs: fractional order."
 )
 @click.option(
     "--nh", type=int, default=10, show_default=True, help="Slice inputs: grid steps per gap."

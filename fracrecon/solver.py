@@ -88,10 +88,12 @@ def paper_eps(cell: float = PAPER_CELL) -> float:
 def box_planes(nh: int) -> int:
     """Default z size of the periodic box for a gap of ``nh`` steps.
 
-    The slab (``nh + 1`` planes) plus dummy space of ``nh + 1`` planes, rounded up to a
-    size scipy.fft transforms fast. See docs/method.md for the measurements behind it.
+    The smallest box with a dummy plane on each side of the slab (``nh + 3`` planes),
+    rounded up to a size scipy.fft transforms fast. docs/box-study.md and
+    docs/accuracy.md hold the measurements behind it: the less dummy space, the closer
+    the reconstruction stays to the slices and the cheaper each step.
     """
-    return scipy.fft.next_fast_len(2 * (nh + 1), real=True)
+    return scipy.fft.next_fast_len(nh + 3, real=True)
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,8 @@ class SolverParameters:
     ----------
     s : float
         Fractional order, ``0 < s <= 1``; ``s = 1`` is the classic Cahn–Hilliard equation.
+        The paper fixes no default; 0.5 is the measured choice (docs/accuracy.md): at
+        ``s = 1`` the flow cuts shapes only a few cells across.
     eps : float or None
         Interface parameter in units of the box (the paper's unit square is 64 cells);
         None gives :func:`paper_eps` of ``cell``.
@@ -129,7 +133,7 @@ class SolverParameters:
         equilibrium profile ``tanh(d h / (sqrt(2) eps))`` of the interface.
     """
 
-    s: float = 1.0
+    s: float = 0.5
     eps: float | None = None
     dt: float = 0.1
     alpha: float = 0.5

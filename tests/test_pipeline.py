@@ -80,9 +80,11 @@ def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
         offset=(cropped.window[0], cropped.window[2]),
     )
     b = phase_to_mesh(whole.window_phase, whole.plane_positions, stack)
-    # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel
+    # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel. The volume
+    # moves a little with the box at s = 1 (the far field is a mass reservoir; measured
+    # 1.5% in the default 9-plane box, 0.07% in a 15-plane one)
     assert _max_vertex_distance(a, b) < 1.0
-    assert a.volume == pytest.approx(b.volume, rel=0.01)
+    assert a.volume == pytest.approx(b.volume, rel=0.02)
     assert a.body_count == b.body_count == 1
 
 

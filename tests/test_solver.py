@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.fft
 from scipy import ndimage
 
 from fracrecon.errors import ParameterError
@@ -225,7 +226,7 @@ def test_float32_solve_stops_at_the_rounding_floor_and_tracks_float64():
 def test_default_box_is_fft_friendly_and_holds_slab_and_dummy():
     for nh in range(2, 40):
         nz = box_planes(nh)
-        assert nz >= 2 * (nh + 1)
+        assert nz >= nh + 3 and nz == scipy.fft.next_fast_len(nh + 3, real=True)
         assert SolverParameters(nh=nh).nz == nz
 
 
