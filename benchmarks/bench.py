@@ -245,6 +245,19 @@ def run_measured(args: list[str]) -> dict:
     return {"wall_s": wall, "peak_rss_mib": peak / 2**20, "report": json.loads(out)}
 
 
+def _mesh_difference(path_a: str, path_b: str) -> dict:
+    """Relative volume difference and symmetric max vertex distance (mm) of two meshes."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    a, b = trimesh.load(path_a, force="mesh"), trimesh.load(path_b, force="mesh")
+    distance = max(
+        cKDTree(b.vertices).query(a.vertices)[0].max(),
+        cKDTree(a.vertices).query(b.vertices)[0].max(),
+    )
+    return {"volume_rel": float(b.volume / a.volume - 1), "max_vertex_mm": float(distance)}
+
+
 def bench_series(quick: bool) -> dict:
     slices, n = (10, 256) if quick else (40, 512)
     fracrecon = [sys.executable, "-m", "fracrecon.cli"]
@@ -258,6 +271,7 @@ def bench_series(quick: bool) -> dict:
         runs = [
             ("fch, cropped", ["--jobs", "1"]),
             ("fch, cropped", ["--jobs", "2"]),
+            ("fch, cropped, float32", ["--jobs", "2", "--dtype", "float32"]),
             ("sdf baseline", ["--method", "sdf", "--jobs", "1"]),
         ]
         try:
@@ -266,8 +280,10 @@ def bench_series(quick: bool) -> dict:
             runs.append(("ITK mci", ["--method", "mci", "--jobs", "1"]))
         except ImportError:
             print("  ITK not installed: no mci row", file=sys.stderr)
-        for label, extra in runs:
-            out = str(Path(tmp) / "out.stl")
+        meshes = []
+        for number, (label, extra) in enumerate(runs):
+            out = str(Path(tmp) / f"out{number}.stl")
+            meshes.append(out)
             result = run_measured([*base, *extra, "-o", out])
             res = result["report"]["results"][0]
             iterations = [g["iterations"] for g in res["gaps"]]
@@ -282,9 +298,12 @@ def bench_series(quick: bool) -> dict:
                     "window": res["window"],
                     "bodies": res["mesh"]["bodies"],
                     "watertight": res["mesh"]["watertight"],
+                    "volume_mm3": res["mesh"]["volume"],
                 }
             )
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
+        float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float64 vs float32
+        print(f"  float32 vs float64: {float32}", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
         sub = 1 if quick else 2
         sub_folder = Path(tmp) / "sub"
@@ -356,7 +375,13 @@ def bench_series(quick: bool) -> dict:
         f"{estimate_uncropped / full['wall_s']:.0f}x the cropped `--jobs 1` run and "
         f"{estimate_uncropped / records[1]['wall_s']:.0f}x the cropped `--jobs 2` run."
     )
+    text += (
+        f"\n\nfloat32 against float64 (both `--jobs 2`): enclosed volume "
+        f"{100 * float32['volume_rel']:+.3f}%, largest distance from a vertex of one mesh to "
+        f"the other's vertices {float32['max_vertex_mm']:.3f} mm (pixels are 0.7 mm)."
+    )
     return {
+        "float32_vs_float64": float32,
         "slices": slices,
         "size": n,
         "records": records,
