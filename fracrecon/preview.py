@@ -331,10 +331,9 @@ def render_mesh(
     ax.set_axis_off()
     _fit(ax, every, tuple(extent), title_space=0.08 if title else 0.0)
     surface.set_clip_on(False)  # the 3D axes is a square; the picture need not be
+    width_of_line = 1.6 if len(contours or []) <= 4 else 0.9  # many slices: thinner lines
     for line in contours or []:
-        ax.plot(
-            line[:, 0], line[:, 1], line[:, 2], color=CONTOUR_COLOR, lw=1.6, zorder=3, clip_on=False
-        )
+        ax.plot(*line.T, color=CONTOUR_COLOR, lw=width_of_line, zorder=3, clip_on=False)
     if title:
         fig.text(0.02, 0.97, title, ha="left", va="top", fontsize=10)
     with atomic_output(path) as tmp:
