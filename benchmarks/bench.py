@@ -64,7 +64,7 @@ def bench_step(quick: bool) -> dict:
     for label, n, nz in cases:
         for dtype in ("float64", "float32"):
             steps = 200 if n == 64 else (10 if quick else 25)
-            repeats = 3 if quick else 5
+            repeats = 3 if quick else 9
             shape = (nz, n, n)
             rng = np.random.default_rng(0)
             field = rng.uniform(-1, 1, shape).astype(dtype)
@@ -77,13 +77,20 @@ def bench_step(quick: bool) -> dict:
 
             floor()  # plan caches warm
             bottom, top = disk_pair(n, 0.2 * n, 0.2 * n)
-            params = SolverParameters(nz=nz, dtype=dtype, tol=0.0, max_iter=steps)
+            # per step: the difference of a long and a short solve, so the set-up (symbols,
+            # start, allocation) cancels
+            # (s = 1 evolves slowly enough that no stopping test ends either solve early)
+            short = SolverParameters(s=1.0, nz=nz, dtype=dtype, tol=0.0, max_iter=steps)
+            long = SolverParameters(s=1.0, nz=nz, dtype=dtype, tol=0.0, max_iter=2 * steps)
             per_step = []
             floors = []
             for _ in range(repeats):  # interleave, so load changes hit both alike
                 floors.append(median_time(floor, 3))
-                report = solve_gap(bottom, top, params, workers=1).report
-                per_step.append(report.wall_time / report.iterations)
+                r_short = solve_gap(bottom, top, short, workers=1).report
+                r_long = solve_gap(bottom, top, long, workers=1).report
+                assert (r_short.iterations, r_long.iterations) == (steps, 2 * steps)
+                t_short, t_long = r_short.wall_time, r_long.wall_time
+                per_step.append((t_long - t_short) / steps)
             step_t, floor_t = float(np.median(per_step)), float(np.median(floors))
             records.append(
                 {

@@ -317,23 +317,52 @@ class SpectralCH:
         """One step of the scheme on the periodic box; returns a new array.
 
         ``slab=(kb, kt)`` says every plane below ``kb`` equals plane ``kb`` and every
-        plane above ``kt`` equals plane ``kt`` (the dummy space): the cubic term is then
-        computed on the slab only and copied out.
+        plane above ``kt`` equals plane ``kt`` (the dummy space), and that the caller
+        overwrites the slice planes and the dummy space after the step (the slice
+        reset). The step then uses that structure: the cubic term is computed on the
+        slab and copied out; the forward transforms do the in-plane FFTs of the slab
+        planes only and copy their spectra to the dummy planes before the z transform;
+        the inverse transform fills only the planes the reset reads (``kb + 1 .. kt - 1``,
+        and ``kb`` when ``nh = 2``). The other planes of the result are left
+        uninitialised. Without ``slab`` it is the plain step on the whole box.
         """
         nl = self._nonlinear
-        kb, kt = slab if slab is not None else (0, self.shape[0] - 1)
+        if slab is None:
+            np.multiply(phi, phi, out=nl)
+            nl -= 3.0
+            nl *= phi  # phi^3 - 3 phi
+            phi_hat = scipy.fft.rfftn(phi, workers=self.workers)
+            nl_hat = scipy.fft.rfftn(nl, workers=self.workers, overwrite_x=True)
+            phi_hat *= self.keep
+            nl_hat *= self.push
+            phi_hat += nl_hat
+            return scipy.fft.irfftn(phi_hat, s=self.shape, workers=self.workers, overwrite_x=True)
+        kb, kt = slab
         part, src = nl[kb : kt + 1], phi[kb : kt + 1]
         np.multiply(src, src, out=part)
         part -= 3.0
-        part *= src  # phi^3 - 3 phi
-        nl[kt + 1 :] = nl[kt]
-        nl[:kb] = nl[kb]
-        phi_hat = scipy.fft.rfftn(phi, workers=self.workers)
-        nl_hat = scipy.fft.rfftn(nl, workers=self.workers, overwrite_x=True)
+        part *= src  # phi^3 - 3 phi, on the slab: the dummy planes repeat the slice planes
+        phi_hat = self._forward_with_dummy(phi, kb, kt)
+        nl_hat = self._forward_with_dummy(nl, kb, kt)
         phi_hat *= self.keep
         nl_hat *= self.push
         phi_hat += nl_hat
-        return scipy.fft.irfftn(phi_hat, s=self.shape, workers=self.workers, overwrite_x=True)
+        # inverse: z first, then the in-plane inverse of the planes the reset reads
+        lo = kb if kt - kb == 2 else kb + 1
+        mixed = scipy.fft.ifft(phi_hat, axis=0, workers=self.workers, overwrite_x=True)
+        new = np.empty(self.shape, dtype=self.dtype)
+        new[lo:kt] = scipy.fft.irfft2(
+            mixed[lo:kt], s=self.shape[1:], workers=self.workers, overwrite_x=True
+        )
+        return new
+
+    def _forward_with_dummy(self, field: np.ndarray, kb: int, kt: int) -> np.ndarray:
+        """``rfftn`` of a field whose planes below kb / above kt repeat planes kb / kt."""
+        slab = scipy.fft.rfft2(field[kb : kt + 1], workers=self.workers)
+        below = np.broadcast_to(slab[:1], (kb, *slab.shape[1:]))
+        above = np.broadcast_to(slab[-1:], (self.shape[0] - kt - 1, *slab.shape[1:]))
+        spectrum = np.concatenate([below, slab, above])
+        return scipy.fft.fft(spectrum, axis=0, workers=self.workers, overwrite_x=True)
 
 
 def initial_phase(
@@ -432,9 +461,9 @@ def solve_gap(
         # slice planes: weighted average of the data and the linear extrapolation
         new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
         new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom
-        # dummy space: copies of the slice planes
-        new[kt + 1 :] = new[kt]
-        new[:kb] = new[kb]
+        # dummy space: copies of the slice planes. The structured step reads only the
+        # slab and transforms as if the planes beyond it repeated the slice planes, so the
+        # copies are implied and not written.
         np.subtract(new[kb : kt + 1], phi[kb : kt + 1], out=diff)
         update = float(max(diff.max(), -diff.min()))
         phi = new

@@ -259,3 +259,18 @@ def test_mismatched_slices_are_rejected():
     bad[0, 0] = np.nan
     with pytest.raises(ParameterError, match="NaN"):
         solve_gap(bad, np.ones((4, 4)))
+
+
+@pytest.mark.parametrize(("nz", "kb", "nh"), [(8, 2, 2), (9, 2, 3), (16, 3, 10)])
+def test_slab_step_equals_the_plain_step_on_the_planes_the_reset_reads(nz, kb, nh):
+    # with dummy planes repeating the slice planes, the structured transforms are exact
+    rng = np.random.default_rng(nz)
+    kt = kb + nh
+    phi = rng.uniform(-1, 1, (nz, 10, 12))
+    phi[:kb] = phi[kb]
+    phi[kt + 1 :] = phi[kt]
+    ch = SpectralCH(phi.shape, SolverParameters(s=0.5, nh=nh, nz=nz))
+    plain = ch.step(phi)
+    structured = ch.step(phi, slab=(kb, kt))
+    lo = kb if nh == 2 else kb + 1
+    np.testing.assert_allclose(structured[lo:kt], plain[lo:kt], atol=1e-13)
