@@ -250,6 +250,81 @@ def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine, **options) 
     }
 
 
+# Options several commands share, defined once: (decorator, ...) tuples applied in order.
+_AXIS = click.option(
+    "--axis",
+    type=click.IntRange(0, 2),
+    default=2,
+    show_default=True,
+    help="NIfTI voxel axis the slices are taken along.",
+)
+_JOBS = click.option(
+    "--jobs",
+    "n_jobs",
+    type=click.IntRange(min=1),
+    default=os.cpu_count() or 1,
+    show_default="the number of cores",
+    help="Gaps solved at once, in worker processes (results do not depend on it).",
+)
+_THRESHOLD = (
+    click.option(
+        "--threshold",
+        default="otsu",
+        show_default=True,
+        metavar="VALUE|otsu",
+        help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.",
+    ),
+    click.option("--invert", is_flag=True, help="The object is dark: swap inside and outside."),
+)
+_SOLVER = (
+    click.option("--dt", type=float, default=0.1, show_default=True, help="Time step."),
+    click.option(
+        "--alpha",
+        type=float,
+        default=0.5,
+        show_default=True,
+        help="Weight of the slice data in the slice-plane reset, in [0, 1].",
+    ),
+    click.option(
+        "--eps",
+        type=float,
+        default=None,
+        help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].",
+    ),
+    click.option(
+        "--tol",
+        type=float,
+        default=1e-12,
+        show_default=True,
+        help="Tolerance of the paper's stopping test.",
+    ),
+    click.option(
+        "--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap."
+    ),
+)
+_DTYPE = click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Floating point type of the solve.",
+)
+
+
+def _options(*decorators):
+    """Apply option decorators (or tuples of them) in the order given, top to bottom."""
+    flat = []
+    for d in decorators:
+        flat.extend(d if isinstance(d, tuple) else (d,))
+
+    def apply(f):
+        for d in reversed(flat):
+            f = d(f)
+        return f
+
+    return apply
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="fracrecon")
 @click.option("--debug", is_flag=True, help="Show the Python traceback of an error.")
@@ -334,30 +409,7 @@ Examples:
     help="Planes in the periodic z box, slab and dummy space "
     "[default: nh + 3 rounded up to a fast FFT size; 64 is the paper's box].",
 )
-@click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
-@click.option(
-    "--alpha",
-    type=float,
-    default=0.5,
-    show_default=True,
-    help="Weight of the slice data in the slice-plane reset, in [0, 1].",
-)
-@click.option(
-    "--eps",
-    type=float,
-    default=None,
-    help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].",
-)
-@click.option(
-    "--tol",
-    type=float,
-    default=1e-12,
-    show_default=True,
-    help="Tolerance of the paper's stopping test.",
-)
-@click.option(
-    "--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap."
-)
+@_options(_SOLVER)
 @click.option(
     "--cell-size",
     type=float,
@@ -365,21 +417,7 @@ Examples:
     show_default="1/64",
     help="Side of a grid cell in box units (the paper's unit square has 64).",
 )
-@click.option(
-    "--dtype",
-    type=click.Choice(["float64", "float32"]),
-    default="float64",
-    show_default=True,
-    help="Floating point type of the solve.",
-)
-@click.option(
-    "--threshold",
-    default="otsu",
-    show_default=True,
-    metavar="VALUE|otsu",
-    help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.",
-)
-@click.option("--invert", is_flag=True, help="The object is dark: swap inside and outside.")
+@_options(_DTYPE, _THRESHOLD)
 @click.option(
     "--label",
     default=None,
@@ -387,13 +425,7 @@ Examples:
     help="Label map: voxels equal to N, any non-zero label, or each label separately "
     "(one mesh per label, NAME_label-N.EXT).",
 )
-@click.option(
-    "--axis",
-    type=click.IntRange(0, 2),
-    default=2,
-    show_default=True,
-    help="NIfTI voxel axis the slices are taken along.",
-)
+@_AXIS
 @click.option(
     "--volume-index", type=click.IntRange(min=0), default=None, help="Volume of a 4D NIfTI to use."
 )
@@ -406,14 +438,7 @@ Examples:
     help="Pixel and slice spacing in mm; overrides the header. Image files default to "
     "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).",
 )
-@click.option(
-    "--jobs",
-    "n_jobs",
-    type=click.IntRange(min=1),
-    default=os.cpu_count() or 1,
-    show_default="the number of cores",
-    help="Gaps solved at once, in worker processes (results do not depend on it).",
-)
+@_JOBS
 @click.option(
     "--crop-margin",
     type=click.FloatRange(min=0),
@@ -753,28 +778,11 @@ Examples:
     metavar="INTEGER|min",
     help="Planes of the z box [default: nh + 3 rounded up to a fast FFT size]; 'min' is nh + 3.",
 )
-@click.option("--dt", type=float, default=0.1, show_default=True, help="Time step.")
-@click.option("--alpha", type=float, default=0.5, show_default=True, help="Slice weight.")
-@click.option("--eps", type=float, default=None, help="Interface parameter [default: paper's].")
-@click.option("--tol", type=float, default=1e-12, show_default=True, help="Stopping tolerance.")
-@click.option("--max-iter", type=int, default=20000, show_default=True, help="Cap per gap.")
-@click.option(
-    "--dtype",
-    type=click.Choice(["float64", "float32"]),
-    default="float64",
-    show_default=True,
-    help="Floating point type of the solve.",
-)
+@_options(_SOLVER, _DTYPE)
 @click.option(
     "--label", default=None, metavar="N|any", help="Label map: score voxels equal to N, or any."
 )
-@click.option(
-    "--axis",
-    type=click.IntRange(0, 2),
-    default=2,
-    show_default=True,
-    help="NIfTI voxel axis the slices are taken along.",
-)
+@_AXIS
 @click.option(
     "--spacing",
     type=float,
@@ -1099,24 +1107,11 @@ Examples:
 @click.option(
     "--nz", type=int, default=None, help="Slice inputs: planes of the z box (as for run)."
 )
-@click.option(
-    "--threshold",
-    default="otsu",
-    show_default=True,
-    metavar="VALUE|otsu",
-    help="Slice inputs: inside is pixel > VALUE, or Otsu's level.",
-)
-@click.option("--invert", is_flag=True, help="Slice inputs: the object is dark.")
+@_options(_THRESHOLD)
 @click.option(
     "--label", default=None, metavar="N|any", help="Slice inputs: label N, or any non-zero label."
 )
-@click.option(
-    "--axis",
-    type=click.IntRange(0, 2),
-    default=2,
-    show_default=True,
-    help="NIfTI voxel axis the slices are taken along.",
-)
+@_AXIS
 @click.option(
     "--spacing",
     type=float,
@@ -1125,14 +1120,7 @@ Examples:
     metavar="DX DY DZ",
     help="Pixel and slice spacing in mm; overrides the header (as for run).",
 )
-@click.option(
-    "--jobs",
-    "n_jobs",
-    type=click.IntRange(min=1),
-    default=os.cpu_count() or 1,
-    show_default="the number of cores",
-    help="Gaps solved at once, in worker processes.",
-)
+@_JOBS
 @click.option("--force", is_flag=True, help="Replace an existing picture.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary, only errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
