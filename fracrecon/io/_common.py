@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import ParameterError
 from ..stack import SliceStack
 
-__all__ = ["check_spacing", "check_slice_spacing", "override_spacing"]
+__all__ = ["check_spacing", "check_slice_spacing", "override_spacing", "warnings_logged"]
 
 logger = logging.getLogger(__name__)
 
@@ -76,3 +79,15 @@ def override_spacing(
         frame=stack.frame,
         sources=stack.sources,
     )
+
+
+@contextlib.contextmanager
+def warnings_logged(path: Path, log: logging.Logger) -> Iterator[None]:
+    """A reader library's warnings about ``path`` become INFO records of ``log``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                log.info("%s: %s", path.name, str(w.message).splitlines()[0])

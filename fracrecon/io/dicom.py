@@ -20,11 +20,9 @@ LUT Sequence), so CT slices are in Hounsfield units, as float64.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
-import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..stack import SliceStack
+from ._common import warnings_logged
 from .atomic import full_suffix
 
 __all__ = ["SUFFIXES", "is_dicom_file", "read_series"]
@@ -90,18 +89,6 @@ class _Slice:
     ds: object  # pydicom Dataset
 
 
-@contextlib.contextmanager
-def _warnings_logged(path: Path) -> Iterator[None]:
-    """pydicom's warnings about a damaged file become INFO log records naming the file."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            yield
-        finally:
-            for w in caught:
-                logger.info("%s: %s", path.name, str(w.message).splitlines()[0])
-
-
 def _reason(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text or type(exc).__name__
@@ -112,7 +99,7 @@ def _read_header(path: Path, *, strict: bool) -> _Slice | None:
     import pydicom
 
     try:
-        with _warnings_logged(path):
+        with warnings_logged(path, logger):
             ds = pydicom.dcmread(path, defer_size="1 KB", force=True)
     except Exception as exc:  # pydicom raises many types on garbage input
         if strict:
@@ -127,7 +114,7 @@ def _read_header(path: Path, *, strict: bool) -> _Slice | None:
         return None
     for keyword in _HEADER_KEYWORDS:
         try:
-            with _warnings_logged(path):
+            with warnings_logged(path, logger):
                 ds.get(keyword)  # converts the raw value, once
         except Exception as exc:  # pydicom's value conversion raises many types
             raise InputError(
@@ -303,7 +290,7 @@ def _pixels(s: _Slice) -> np.ndarray:
     from pydicom.pixels import apply_modality_lut
 
     try:
-        with _warnings_logged(s.path):
+        with warnings_logged(s.path, logger):
             raw = s.ds.pixel_array
     except Exception as exc:  # missing decoder plugin, corrupt or truncated pixel data
         syntax = getattr(getattr(s.ds, "file_meta", None), "TransferSyntaxUID", None)
@@ -313,7 +300,7 @@ def _pixels(s: _Slice) -> np.ndarray:
             f"{_reason(exc)}"
         ) from exc
     try:
-        with _warnings_logged(s.path):
+        with warnings_logged(s.path, logger):
             values = apply_modality_lut(raw, s.ds)
     except Exception as exc:
         raise InputError(

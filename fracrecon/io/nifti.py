@@ -20,7 +20,6 @@ import contextlib
 import logging
 import math
 import os
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 
 from ..errors import InputError, OutputError, ParameterError
 from ..stack import SliceStack
+from ._common import warnings_logged
 from .atomic import atomic_output, full_suffix
 
 __all__ = ["SUFFIXES", "read_nifti", "write_volume"]
@@ -74,13 +74,8 @@ def _nibabel_reports_logged(path: Path) -> Iterator[None]:
     nib_logger.addHandler(forward)
     nib_logger.propagate = False
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            try:
-                yield
-            finally:
-                for w in caught:
-                    logger.info("%s: %s", path.name, str(w.message).splitlines()[0])
+        with warnings_logged(path, logger):
+            yield
     finally:
         nib_logger.removeHandler(forward)
         for handler in handlers:
