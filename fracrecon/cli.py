@@ -23,6 +23,7 @@ from pathlib import Path
 import click
 
 from . import __version__
+from .batch import result_report, run_report
 from .errors import FracreconError, OutputError, ParameterError
 from .io import read_stack, write_volume
 from .io._common import check_spacing
@@ -229,25 +230,15 @@ def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine, **options) 
         write_volume(job.volume_path, rec.full_phase("float32"), rec.plane_positions, stack)
     if job.preview_path is not None:
         render_reconstruction(rec, job.preview_path, mesh=mesh)
-    return {
-        "label": job.label,
-        "method": rec.method,
-        "window": list(rec.window),
-        "output": str(job.mesh_path),
-        "volume": None if job.volume_path is None else str(job.volume_path),
-        "preview": None if job.preview_path is None else str(job.preview_path),
-        "segmentation": {
-            "threshold_used": rec.segmentation.threshold_used,
-            "label_used": rec.segmentation.label_used,
-            "invert": seg.invert,
-            "foreground_fraction": rec.segmentation.foreground_fraction,
-            "empty_slices": list(rec.segmentation.empty_slices),
-        },
-        "converged": rec.converged,
-        "wall_time": rec.wall_time,
-        "gaps": rec.gap_records(),
-        "mesh": summarize(mesh).to_dict(),
-    }
+    return result_report(
+        rec,
+        mesh,
+        seg,
+        label=job.label,
+        mesh_path=job.mesh_path,
+        volume_path=job.volume_path,
+        preview_path=job.preview_path,
+    )
 
 
 # Options several commands share, defined once: (decorator, ...) tuples applied in order.
@@ -575,16 +566,7 @@ def run(
                 "memory_limit": "available" if max_memory is None else max_memory,
             }
             results.append(_run_one(stack, params, job_seg, job, progress, jobs=n_jobs, **options))
-        report = {
-            "fracrecon": __version__,
-            "inputs": [str(p) for p in inputs],
-            "slices": len(stack),
-            "slice_positions": stack.positions.tolist(),
-            "frame": stack.frame,
-            "parameters": params.to_dict(),
-            "converged": all(r["converged"] for r in results),
-            "results": results,
-        }
+        report = run_report(inputs, stack, params, results)
         if not quiet:
             to_stderr = json_path == "-"
             for r in results:
@@ -1200,6 +1182,178 @@ def preview(
             )
 
     _guard(ctx, body, quiet=quiet, verbose=verbose)
+
+
+# ---- fracrecon batch (issue 7) ------------------------------------------------------
+
+
+@main.command(
+    epilog="""\b
+Examples:
+  fracrecon batch manifest.csv -o results/
+  fracrecon batch 'archive/*/' --threshold 200 --nh 6 -o results/ --volume
+  fracrecon batch masks/*.nii.gz --label 1 --format obj -o results/ --force
+"""
+)
+@click.argument("inputs", nargs=-1, required=True)
+@click.option(
+    "-o",
+    "--output",
+    "outdir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Folder for every job's NAME.stl and NAME.json and the batch.json/batch.csv summary "
+    "(made if missing).",
+)
+@click.option(
+    "--format",
+    "mesh_format",
+    type=click.Choice(["stl", "obj", "ply"]),
+    default="stl",
+    show_default=True,
+    help="Mesh file type of every job.",
+)
+@click.option("--volume", is_flag=True, help="Also write each job's phase field as NAME.nii.gz.")
+@click.option(
+    "--method", type=click.Choice(METHODS), default="fch", show_default=True, help="As for run."
+)
+@click.option(
+    "--init", type=click.Choice(INITS), default="linear", show_default=True, help="As for run."
+)
+@click.option("--s", "s", type=float, default=0.5, show_default=True, help="Fractional order.")
+@click.option("--nh", type=int, default=10, show_default=True, help="Grid steps per gap.")
+@click.option("--nz", type=int, default=None, help="Planes of the z box (as for run).")
+@_options(_SOLVER, _DTYPE, _THRESHOLD)
+@click.option("--label", default=None, metavar="N|any", help="Label maps: label N, or any.")
+@_AXIS
+@_JOBS
+@click.option(
+    "--crop-margin",
+    type=click.FloatRange(min=0),
+    default=DEFAULT_CROP_MARGIN,
+    show_default=True,
+    help="As for run.",
+)
+@click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice.")
+@click.option(
+    "--max-memory", type=_ByteSize(), default=None, metavar="SIZE", help="As for run, per job."
+)
+@click.option("--force", is_flag=True, help="Redo jobs that are already done.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress, only failures and errors.")
+@click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
+@click.pass_context
+def batch(
+    ctx: click.Context,
+    inputs,
+    outdir,
+    mesh_format,
+    volume,
+    method,
+    init,
+    s,
+    nh,
+    nz,
+    dt,
+    alpha,
+    eps,
+    tol,
+    max_iter,
+    dtype,
+    threshold,
+    invert,
+    label,
+    axis,
+    n_jobs,
+    crop_margin,
+    no_crop,
+    max_memory,
+    force,
+    quiet,
+    verbose,
+) -> None:
+    """Reconstruct many series into OUTDIR: a CSV manifest, or folders, files and patterns.
+
+    INPUTS is one manifest (.csv; columns input, output, threshold, label, s, nh, method;
+    see docs/batch.md) or any number of DICOM series folders and NIfTI files, quoted glob
+    patterns included. The options are the defaults of every job. A job already done
+    with the same parameters is skipped; a failed job does not stop the others, and the
+    exit code is 1 when any failed.
+    """
+    from . import batch as batching
+
+    threshold_value = _parse_threshold(threshold)
+    label_value = _parse_label(label)
+    if label_value == "each":
+        raise click.BadParameter("batch takes one label per job: give N or any", "'--label'")
+    if label_value is not None and threshold != "otsu":
+        raise click.UsageError("--label and --threshold exclude each other; give one")
+    try:
+        params = SolverParameters(
+            s=s,
+            eps=eps,
+            dt=dt,
+            alpha=alpha,
+            nh=nh,
+            nz=nz,
+            tol=tol,
+            max_iter=max_iter,
+            dtype=dtype,
+            init=init,
+        )
+        Segmentation(threshold=threshold_value, invert=invert, label=label_value)
+    except ParameterError as exc:
+        raise _usage_error(exc) from None
+    options = batching.BatchOptions(
+        params=params,
+        threshold=threshold_value,
+        invert=invert,
+        label=label_value,
+        method=method,
+        axis=axis,
+        crop_margin=None if no_crop else crop_margin,
+        mesh_format=mesh_format,
+        volume=volume,
+    )
+    failed: list = []
+
+    def progress(index: int, count: int, name: str, status: str) -> None:
+        if quiet:
+            return
+        if status == "running":
+            if sys.stderr.isatty():
+                click.echo(f"\rjob {index + 1}/{count} {name} ...".ljust(60), err=True, nl=False)
+            return
+        line = f"job {index + 1}/{count} {name}: {status}"
+        click.echo(f"\r{line.ljust(60)}" if sys.stderr.isatty() else line, err=True)
+
+    def body() -> None:
+        jobs = batching.load_jobs(inputs)
+        if not outdir.is_dir():
+            check_writable_folder(outdir)
+            outdir.mkdir()
+        result = batching.run_batch(
+            jobs,
+            outdir,
+            options,
+            force=force,
+            n_jobs=n_jobs,
+            memory_limit="available" if max_memory is None else max_memory,
+            progress=progress,
+        )
+        failed.extend(result.failed)
+        for job in result.failed:
+            click.echo(f"failed: {job.name} ({job.input}): {job.error}", err=True)
+        if not quiet:
+            c = result.counts()
+            click.echo(
+                f"{c['ok']} done, {c['skipped']} skipped, {c['failed']} failed; summary in "
+                f"{outdir / 'batch.json'}",
+                err=True,
+            )
+
+    _guard(ctx, body, quiet=quiet, verbose=verbose)
+    if failed:
+        ctx.exit(1)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,514 @@
+"""Many reconstructions in one call: a job list, resumable runs and a summary.
+
+A batch is a list of :class:`BatchJob` (one input each: a DICOM series folder, a NIfTI
+file, or image files) built by :func:`jobs_from_manifest` from a CSV manifest or by
+:func:`jobs_from_inputs` from paths and glob patterns. :func:`run_batch` runs them one
+after the other, each with :func:`fracrecon.pipeline.reconstruct` (its gaps on a
+process pool of ``jobs`` workers), and writes for each job ``NAME.stl`` (or the chosen
+mesh suffix), optionally ``NAME.nii.gz``, and ``NAME.json`` (the report of
+``fracrecon run --json`` plus the job's parameters) under the output folder, plus the
+summaries ``batch.json`` and ``batch.csv``.
+
+A job whose outputs exist and whose recorded parameters equal the new ones is skipped
+(unless ``force``); a job that fails is recorded with its error message and the next
+job runs. Each job's files are renamed into place only when the whole job succeeded.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import glob
+import io
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .errors import FracreconError, InputError, OutputError, ParameterError
+from .io import read_stack, write_volume
+from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
+from .mesh import phase_to_mesh, summarize, write_mesh
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
+from .segment import Segmentation
+from .solver import SolverParameters
+
+logger = logging.getLogger(__name__)
+
+MESH_FORMATS = ("stl", "obj", "ply")
+SUMMARY_NAMES = ("batch.json", "batch.csv")
+MANIFEST_COLUMNS = ("input", "output", "threshold", "label", "s", "nh", "method")
+SUMMARY_COLUMNS = ("name", "input", "status", "error", "iterations", "wall_time")
+
+#: Progress callback: ``progress(index, count, name, status)`` with ``status`` one of
+#: ``'running'``, ``'ok'``, ``'failed'``, ``'skipped'``.
+BatchProgress = Callable[[int, int, str, str], None]
+
+
+# ---- the report of one reconstruction, shared with ``fracrecon run --json`` ----------
+
+
+def result_report(
+    rec: Reconstruction,
+    mesh,
+    segmentation: Segmentation,
+    *,
+    label: int | None,
+    mesh_path: Path,
+    volume_path: Path | None = None,
+    preview_path: Path | None = None,
+) -> dict:
+    """One entry of the report's ``results``: method, segmentation, gaps, mesh figures."""
+    return {
+        "label": label,
+        "method": rec.method,
+        "window": list(rec.window),
+        "output": str(mesh_path),
+        "volume": None if volume_path is None else str(volume_path),
+        "preview": None if preview_path is None else str(preview_path),
+        "segmentation": {
+            "threshold_used": rec.segmentation.threshold_used,
+            "label_used": rec.segmentation.label_used,
+            "invert": segmentation.invert,
+            "foreground_fraction": rec.segmentation.foreground_fraction,
+            "empty_slices": list(rec.segmentation.empty_slices),
+        },
+        "converged": rec.converged,
+        "wall_time": rec.wall_time,
+        "gaps": rec.gap_records(),
+        "mesh": summarize(mesh).to_dict(),
+    }
+
+
+def run_report(inputs: Sequence, stack, params: SolverParameters, results: list[dict]) -> dict:
+    """The whole report of ``fracrecon run --json``: inputs, slices, parameters, results."""
+    return {
+        "fracrecon": __version__,
+        "inputs": [str(p) for p in inputs],
+        "slices": len(stack),
+        "slice_positions": stack.positions.tolist(),
+        "frame": stack.frame,
+        "parameters": params.to_dict(),
+        "converged": all(r["converged"] for r in results),
+        "results": results,
+    }
+
+
+# ---- job lists ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """One reconstruction of a batch.
+
+    Attributes
+    ----------
+    name : str
+        Output base name: ``NAME.stl``, ``NAME.json`` (and ``NAME.nii.gz``) in the folder.
+    inputs : tuple of Path
+        What :func:`fracrecon.io.read_stack` reads: one folder, one NIfTI file, or files.
+    overrides : dict
+        Manifest values (strings) replacing the batch defaults for this job: any of
+        ``threshold``, ``label``, ``s``, ``nh``, ``method``.
+    """
+
+    name: str
+    inputs: tuple[Path, ...]
+    overrides: dict = field(default_factory=dict)
+
+
+def default_name(path: str | os.PathLike) -> str:
+    """An output base name from an input path: the file name less its suffix."""
+    p = Path(path)
+    suffix = full_suffix(p) if p.suffix else ""
+    stem = p.name[: len(p.name) - len(suffix)] if suffix else p.name
+    return stem or "job"
+
+
+def _check_names(jobs: list[BatchJob]) -> list[BatchJob]:
+    seen: dict[str, BatchJob] = {}
+    for job in jobs:
+        if not job.name or "/" in job.name or job.name in (".", ".."):
+            raise InputError(f"output name {job.name!r} is not a plain file name")
+        if job.name == "batch":
+            raise InputError("output name 'batch' is taken by the summary; choose another")
+        if job.name in seen:
+            raise InputError(
+                f"two jobs write {job.name!r} ({seen[job.name].inputs[0]} and "
+                f"{job.inputs[0]}); give distinct names in the manifest's output column"
+            )
+        seen[job.name] = job
+    if not jobs:
+        raise InputError("no jobs: the manifest has no rows or the patterns match nothing")
+    return jobs
+
+
+def jobs_from_manifest(path: str | os.PathLike) -> list[BatchJob]:
+    """Read a CSV manifest: one row per job.
+
+    Parameters
+    ----------
+    path : path-like
+        A CSV file with a header row. Column ``input`` is required: a series folder,
+        a NIfTI file or an image file; relative paths are resolved against the
+        manifest's folder. Optional columns: ``output`` (the base name, default from
+        the input's name) and the per-row overrides ``threshold``, ``label``, ``s``,
+        ``nh``, ``method`` (an empty cell keeps the batch default).
+
+    Returns
+    -------
+    list of BatchJob
+
+    Raises
+    ------
+    InputError
+        The file is missing or unreadable, lacks the ``input`` column, has an unknown
+        column, or two rows write the same name.
+    """
+    manifest = Path(path)
+    try:
+        text = manifest.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise InputError(f"cannot read manifest {str(manifest)!r}: {exc.strerror}") from exc
+    reader = csv.DictReader(io.StringIO(text))
+    columns = [c.strip() for c in (reader.fieldnames or [])]
+    if "input" not in columns:
+        raise InputError(
+            f"manifest {str(manifest)!r} has no 'input' column; the header row needs "
+            f"input and may have {', '.join(MANIFEST_COLUMNS[1:])}"
+        )
+    unknown = [c for c in columns if c not in MANIFEST_COLUMNS]
+    if unknown:
+        raise InputError(
+            f"manifest {str(manifest)!r}: unknown column {unknown[0]!r}; the columns are "
+            f"{', '.join(MANIFEST_COLUMNS)}"
+        )
+    jobs = []
+    for row_number, raw in enumerate(reader, start=2):
+        row = {(k or "").strip(): (v or "").strip() for k, v in raw.items() if k is not None}
+        if not any(row.values()):
+            continue
+        if not row.get("input"):
+            raise InputError(f"manifest {str(manifest)!r} line {row_number}: empty input")
+        source = Path(row["input"])
+        if not source.is_absolute():
+            source = manifest.parent / source
+        overrides = {k: row[k] for k in MANIFEST_COLUMNS[2:] if row.get(k)}
+        name = row.get("output") or default_name(source)
+        jobs.append(BatchJob(name, (source,), overrides))
+    return _check_names(jobs)
+
+
+def jobs_from_inputs(inputs: Sequence[str | os.PathLike]) -> list[BatchJob]:
+    """One job per series folder or NIfTI file; glob patterns are expanded (sorted).
+
+    Raises
+    ------
+    InputError
+        A pattern matches nothing, or two inputs give the same name.
+    """
+    jobs = []
+    for item in inputs:
+        text = str(item)
+        if glob.has_magic(text):
+            matches = sorted(glob.glob(text))
+            if not matches:
+                raise InputError(f"pattern {text!r} matches no file or folder")
+        else:
+            matches = [text]
+        jobs.extend(BatchJob(default_name(m), (Path(m),)) for m in matches)
+    return _check_names(jobs)
+
+
+def load_jobs(inputs: Sequence[str | os.PathLike]) -> list[BatchJob]:
+    """A manifest (one ``.csv`` argument) or inputs and patterns, as jobs."""
+    if len(inputs) == 1 and str(inputs[0]).lower().endswith(".csv"):
+        return jobs_from_manifest(inputs[0])
+    return jobs_from_inputs(inputs)
+
+
+# ---- running ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """Defaults for every job of a batch (manifest columns override some per job)."""
+
+    params: SolverParameters = field(default_factory=SolverParameters)
+    threshold: float | str = "otsu"
+    invert: bool = False
+    label: int | str | None = None
+    method: str = "fch"
+    axis: int = 2
+    crop_margin: float | None = DEFAULT_CROP_MARGIN
+    mesh_format: str = "stl"
+    volume: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mesh_format not in MESH_FORMATS:
+            raise ParameterError(
+                f"mesh_format {self.mesh_format!r}: choose one of {', '.join(MESH_FORMATS)}"
+            )
+        if self.method not in METHODS:
+            raise ParameterError(f"method {self.method!r}: choose one of {', '.join(METHODS)}")
+
+
+@dataclass(frozen=True)
+class JobResult:
+    """What happened to one job: status ``'ok'``, ``'failed'`` or ``'skipped'``."""
+
+    name: str
+    input: str
+    status: str
+    error: str = ""
+    iterations: int | None = None
+    wall_time: float = 0.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Every job's result, in job order."""
+
+    jobs: list[JobResult]
+
+    @property
+    def failed(self) -> list[JobResult]:
+        return [j for j in self.jobs if j.status == "failed"]
+
+    def counts(self) -> dict[str, int]:
+        return {s: sum(j.status == s for j in self.jobs) for s in ("ok", "skipped", "failed")}
+
+
+def _parse_override(key: str, value: str):
+    try:
+        if key == "s":
+            return float(value)
+        if key == "nh":
+            return int(value)
+    except ValueError:
+        raise ParameterError(f"{key} {value!r} in the manifest is not a number") from None
+    if key == "threshold":
+        if value.lower() == "otsu":
+            return "otsu"
+        try:
+            number = float(value)
+        except ValueError:
+            raise ParameterError(f"threshold {value!r} is not a number or 'otsu'") from None
+        if not math.isfinite(number):
+            raise ParameterError(f"threshold {value!r} is not a finite number")
+        return number
+    if key == "label":
+        if value == "any":
+            return value
+        try:
+            return int(value)
+        except ValueError:
+            raise ParameterError(f"label {value!r} is not an integer or 'any'") from None
+    return value  # method: checked by BatchOptions
+
+
+def job_settings(job: BatchJob, options: BatchOptions) -> BatchOptions:
+    """The options of one job: the batch defaults with the job's overrides applied.
+
+    Raises
+    ------
+    ParameterError
+        An override is not a valid value.
+    """
+    values = {k: _parse_override(k, v) for k, v in job.overrides.items()}
+    params = options.params
+    solver = {k: values.pop(k) for k in ("s", "nh") if k in values}
+    if solver:
+        params = dataclasses.replace(params, **solver)
+    if "threshold" in values and "label" not in values:
+        values["label"] = None  # a row's threshold replaces a default label
+    elif "label" in values and "threshold" not in values:
+        values["threshold"] = "otsu"
+    if values.get("label") == "each" or options.label == "each":
+        raise ParameterError("label 'each' is not supported by batch; give N or any")
+    return dataclasses.replace(options, params=params, **values)
+
+
+def _recorded_parameters(job: BatchJob, settings: BatchOptions) -> dict:
+    """What decides a job's outputs, as plain JSON values (to compare with NAME.json)."""
+    record = {
+        "inputs": [os.path.abspath(p) for p in job.inputs],
+        "parameters": settings.params.to_dict(),
+        "threshold": settings.threshold,
+        "invert": settings.invert,
+        "label": settings.label,
+        "method": settings.method,
+        "axis": settings.axis,
+        "crop_margin": settings.crop_margin,
+        "format": settings.mesh_format,
+        "volume": settings.volume,
+    }
+    return json.loads(json.dumps(record))
+
+
+def job_paths(name: str, outdir: Path, settings: BatchOptions) -> dict[str, Path]:
+    """The files one job writes: ``mesh``, ``json`` and, with ``volume``, ``volume``."""
+    paths = {"mesh": outdir / f"{name}.{settings.mesh_format}", "json": outdir / f"{name}.json"}
+    if settings.volume:
+        paths["volume"] = outdir / f"{name}.nii.gz"
+    return paths
+
+
+def _is_done(paths: dict[str, Path], recorded: dict) -> bool:
+    if not all(p.is_file() for p in paths.values()):
+        return False
+    try:
+        report = json.loads(paths["json"].read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(report, dict) and report.get("batch") == recorded
+
+
+def _iterations(report: dict) -> int:
+    return sum(g.get("iterations", 0) for r in report["results"] for g in r["gaps"])
+
+
+def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, **kw) -> dict:
+    params = settings.params
+    stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
+    seg = Segmentation(threshold=settings.threshold, invert=settings.invert, label=settings.label)
+    with output_transaction():
+        rec = reconstruct(
+            stack,
+            params,
+            segmentation=seg,
+            method=settings.method,
+            crop_margin=settings.crop_margin,
+            **kw,
+        )
+        mesh = phase_to_mesh(
+            rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
+        )
+        write_mesh(mesh, paths["mesh"])
+        if "volume" in paths:
+            write_volume(paths["volume"], rec.full_phase("float32"), rec.plane_positions, stack)
+        result = result_report(
+            rec,
+            mesh,
+            seg,
+            label=None,
+            mesh_path=paths["mesh"],
+            volume_path=paths.get("volume"),
+        )
+        report = run_report(job.inputs, stack, params, [result])
+        report["batch"] = recorded
+        with atomic_output(paths["json"]) as tmp:
+            tmp.write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def write_summary(result: BatchResult, outdir: Path) -> None:
+    """Write ``batch.json`` and ``batch.csv`` in ``outdir`` (atomically)."""
+    rows = [j.to_dict() for j in result.jobs]
+    summary = {"fracrecon": __version__, "counts": result.counts(), "jobs": rows}
+    with atomic_output(outdir / "batch.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    with atomic_output(outdir / "batch.csv") as tmp:
+        tmp.write_text(buffer.getvalue())
+
+
+def run_batch(
+    jobs: Sequence[BatchJob],
+    outdir: str | os.PathLike,
+    options: BatchOptions | None = None,
+    *,
+    force: bool = False,
+    n_jobs: int = 1,
+    memory_limit: int | str | None = None,
+    progress: BatchProgress | None = None,
+) -> BatchResult:
+    """Run every job, skipping finished ones, and write the summaries.
+
+    Parameters
+    ----------
+    jobs : sequence of BatchJob
+    outdir : path-like
+        An existing, writable folder.
+    options : BatchOptions, optional
+        Defaults for every job.
+    force : bool
+        Redo jobs whose outputs and recorded parameters already match.
+    n_jobs : int
+        Gaps of one job solved at once in worker processes.
+    memory_limit : int or {'available'} or None
+        Passed to :func:`fracrecon.pipeline.reconstruct`.
+    progress : callable, optional
+        ``progress(index, count, name, status)``, called before and after each job.
+
+    Returns
+    -------
+    BatchResult
+        A failed job carries its one-line error message; the others still ran.
+
+    Raises
+    ------
+    OutputError
+        ``outdir`` is not a writable folder, or the summaries cannot be written.
+    """
+    options = options or BatchOptions()
+    folder = Path(outdir)
+    if not folder.is_dir():
+        raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
+    check_writable_folder(folder / "batch.json")
+    results: list[JobResult] = []
+    count = len(jobs)
+    for index, job in enumerate(jobs):
+        source = ";".join(str(p) for p in job.inputs)
+        if progress is not None:
+            progress(index, count, job.name, "running")
+        start = time.perf_counter()
+        try:
+            settings = job_settings(job, options)
+            paths = job_paths(job.name, folder, settings)
+            recorded = _recorded_parameters(job, settings)
+            if not force and _is_done(paths, recorded):
+                report = json.loads(paths["json"].read_text())
+                outcome = JobResult(job.name, source, "skipped", iterations=_iterations(report))
+            else:
+                report = _run_job(
+                    job, settings, paths, recorded, jobs=n_jobs, memory_limit=memory_limit
+                )
+                outcome = JobResult(
+                    job.name,
+                    source,
+                    "ok",
+                    iterations=_iterations(report),
+                    wall_time=round(time.perf_counter() - start, 3),
+                )
+        except Exception as exc:  # one failing job never stops the others
+            message = " ".join(str(exc).split()) or type(exc).__name__
+            if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
+                message = f"{exc.filename}: {message}"
+            elif not isinstance(exc, (FracreconError, OSError)):
+                message = f"{type(exc).__name__}: {message}"
+            logger.info("job %s failed: %s", job.name, message)
+            outcome = JobResult(
+                job.name,
+                source,
+                "failed",
+                error=message,
+                wall_time=round(time.perf_counter() - start, 3),
+            )
+        results.append(outcome)
+        if progress is not None:
+            progress(index, count, job.name, outcome.status)
+    batch = BatchResult(results)
+    write_summary(batch, folder)
+    return batch

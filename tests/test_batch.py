@@ -1,0 +1,175 @@
+"""fracrecon batch: manifests, globs, resume, --force, per-row overrides, failures."""
+
+import csv
+import json
+
+import nibabel as nib
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fracrecon.batch import BatchJob, BatchOptions, jobs_from_inputs, jobs_from_manifest, run_batch
+from fracrecon.cli import main
+from fracrecon.errors import InputError
+from fracrecon.solver import SolverParameters
+
+FAST = ("--nh", "3", "--jobs", "1", "--max-iter", "300")
+
+
+def _run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def _mask(path, radius):
+    """A tiny NIfTI mask: three 32x32 slices of a disc of ``radius`` pixels."""
+    yy, xx = np.mgrid[:32, :32]
+    disc = ((yy - 15.5) ** 2 + (xx - 15.5) ** 2 <= radius**2).astype(np.uint8)
+    data = np.stack([disc, disc, disc], axis=-1)
+    nib.save(nib.Nifti1Image(data, np.diag([1.0, 1.0, 3.0, 1.0])), path)
+    return path
+
+
+def _manifest(path, rows, header=("input", "output")):
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+    return path
+
+
+def _statuses(outdir):
+    summary = json.loads((outdir / "batch.json").read_text())
+    return {j["name"]: j["status"] for j in summary["jobs"]}
+
+
+@pytest.fixture
+def three_jobs(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    _mask(data / "a.nii.gz", 8)
+    _mask(data / "b.nii.gz", 10)
+    (data / "broken.nii.gz").write_bytes(b"not a nifti file")
+    manifest = _manifest(
+        data / "jobs.csv",
+        [["a.nii.gz", "alpha"], ["broken.nii.gz", ""], ["b.nii.gz", "beta"]],
+    )
+    return manifest, tmp_path / "out"
+
+
+def test_broken_job_is_reported_others_finish_and_rerun_skips(three_jobs):
+    manifest, out = three_jobs
+    first = _run("batch", manifest, "-o", out, *FAST)
+    assert first.exit_code == 1
+    assert "failed: broken" in first.stderr
+    assert _statuses(out) == {"alpha": "ok", "broken": "failed", "beta": "ok"}
+    summary = json.loads((out / "batch.json").read_text())
+    broken = next(j for j in summary["jobs"] if j["name"] == "broken")
+    assert broken["error"] and "broken.nii.gz" in broken["error"]
+    alpha = next(j for j in summary["jobs"] if j["name"] == "alpha")
+    assert alpha["iterations"] > 0 and alpha["wall_time"] > 0
+    for name in ("alpha", "beta"):
+        assert (out / f"{name}.stl").stat().st_size > 0
+        report = json.loads((out / f"{name}.json").read_text())
+        assert report["results"][0]["mesh"]["watertight"]
+    assert not (out / "broken.stl").exists()
+    rows = list(csv.DictReader((out / "batch.csv").open()))
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
+
+    done = [out / f"{n}.{ext}" for n in ("alpha", "beta") for ext in ("stl", "json")]
+    mtimes = [p.stat().st_mtime_ns for p in done]
+    second = _run("batch", manifest, "-o", out, *FAST)
+    assert second.exit_code == 1
+    assert _statuses(out) == {"alpha": "skipped", "broken": "failed", "beta": "skipped"}
+    assert [p.stat().st_mtime_ns for p in done] == mtimes
+
+
+def test_force_redoes_finished_jobs(three_jobs):
+    manifest, out = three_jobs
+    _run("batch", manifest, "-o", out, *FAST)
+    before = (out / "alpha.stl").stat().st_mtime_ns
+    again = _run("batch", manifest, "-o", out, "--force", *FAST)
+    assert again.exit_code == 1
+    assert _statuses(out) == {"alpha": "ok", "broken": "failed", "beta": "ok"}
+    assert (out / "alpha.stl").stat().st_mtime_ns != before
+
+
+def test_changed_parameters_redo_the_job(tmp_path):
+    _mask(tmp_path / "a.nii.gz", 8)
+    out = tmp_path / "out"
+    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST).exit_code == 0
+    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST).exit_code == 0
+    assert _statuses(out) == {"a": "skipped"}
+    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST, "--s", "1").exit_code == 0
+    assert _statuses(out) == {"a": "ok"}
+
+
+def test_per_row_overrides_take_effect(tmp_path):
+    _mask(tmp_path / "a.nii.gz", 8)
+    manifest = _manifest(
+        tmp_path / "jobs.csv",
+        [["a.nii.gz", "plain", "", ""], ["a.nii.gz", "classic", "1", "nearest"]],
+        header=("input", "output", "s", "method"),
+    )
+    out = tmp_path / "out"
+    result = _run("batch", manifest, "-o", out, *FAST, "--volume")
+    assert result.exit_code == 0, result.output
+    plain = json.loads((out / "plain.json").read_text())
+    classic = json.loads((out / "classic.json").read_text())
+    assert plain["parameters"]["s"] == 0.5 and plain["results"][0]["method"] == "fch"
+    assert classic["parameters"]["s"] == 1 and classic["batch"]["parameters"]["s"] == 1
+    assert classic["results"][0]["method"] == "nearest"
+    assert (out / "classic.nii.gz").exists()
+
+
+def test_bad_override_fails_only_its_row(tmp_path):
+    _mask(tmp_path / "a.nii.gz", 8)
+    manifest = _manifest(
+        tmp_path / "jobs.csv",
+        [["a.nii.gz", "good", ""], ["a.nii.gz", "bad", "7"]],
+        header=("input", "output", "s"),
+    )
+    out = tmp_path / "out"
+    result = _run("batch", manifest, "-o", out, *FAST)
+    assert result.exit_code == 1
+    assert _statuses(out) == {"good": "ok", "bad": "failed"}
+    assert "failed: bad" in result.stderr
+
+
+def test_glob_patterns_are_expanded_sorted(tmp_path):
+    for name, radius in (("c", 6), ("a", 8), ("b", 9)):
+        _mask(tmp_path / f"{name}.nii.gz", radius)
+    out = tmp_path / "out"
+    result = _run("batch", str(tmp_path / "*.nii.gz"), "-o", out, *FAST, "--format", "obj")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "batch.json").read_text())
+    assert [j["name"] for j in summary["jobs"]] == ["a", "b", "c"]
+    assert all((out / f"{n}.obj").exists() for n in "abc")
+
+
+def test_pattern_matching_nothing_is_an_error(tmp_path):
+    result = _run("batch", str(tmp_path / "*.nii.gz"), "-o", tmp_path / "out")
+    assert result.exit_code == 1 and "matches no file" in result.stderr
+
+
+def test_manifest_errors_name_the_problem(tmp_path):
+    bad = _manifest(tmp_path / "a.csv", [["x"]], header=("path",))
+    with pytest.raises(InputError, match="no 'input' column"):
+        jobs_from_manifest(bad)
+    dup = _manifest(tmp_path / "b.csv", [["x.nii.gz", "same"], ["y.nii.gz", "same"]])
+    with pytest.raises(InputError, match="two jobs write 'same'"):
+        jobs_from_manifest(dup)
+    with pytest.raises(InputError, match="'batch' is taken"):
+        jobs_from_inputs([tmp_path / "batch.nii.gz"])
+
+
+def test_library_run_batch(tmp_path):
+    path = _mask(tmp_path / "m.nii.gz", 8)
+    out = tmp_path / "out"
+    out.mkdir()
+    seen = []
+    options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
+    result = run_batch(
+        [BatchJob("m", (path,))], out, options, progress=lambda *a: seen.append(a[3])
+    )
+    assert [j.status for j in result.jobs] == ["ok"] and seen == ["running", "ok"]
+    assert json.loads((out / "m.json").read_text())["batch"]["inputs"] == [str(path)]
