@@ -433,6 +433,7 @@ def run_batch(
     n_jobs: int = 1,
     memory_limit: int | str | None = None,
     progress: BatchProgress | None = None,
+    executor=None,
 ) -> BatchResult:
     """Run every job, skipping finished ones, and write the summaries.
 
@@ -446,7 +447,10 @@ def run_batch(
     force : bool
         Redo jobs whose outputs and recorded parameters already match.
     n_jobs : int
-        Gaps of one job solved at once in worker processes.
+        Gaps of one job solved at once in worker processes (or in flight on ``executor``).
+    executor : concurrent.futures.Executor, optional
+        Where the gaps run instead of a local pool, e.g. a Dask cluster's
+        ``Client.get_executor()`` (see :func:`fracrecon.pipeline.reconstruct`).
     memory_limit : int or {'available'} or None
         Passed to :func:`fracrecon.pipeline.reconstruct`.
     progress : callable, optional
@@ -483,7 +487,13 @@ def run_batch(
                 outcome = JobResult(job.name, source, "skipped", iterations=_iterations(report))
             else:
                 report = _run_job(
-                    job, settings, paths, recorded, jobs=n_jobs, memory_limit=memory_limit
+                    job,
+                    settings,
+                    paths,
+                    recorded,
+                    jobs=n_jobs,
+                    memory_limit=memory_limit,
+                    executor=executor,
                 )
                 outcome = JobResult(
                     job.name,

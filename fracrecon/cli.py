@@ -316,6 +316,28 @@ def _options(*decorators):
     return apply
 
 
+@contextlib.contextmanager
+def _scheduler_executor(address: str | None) -> Iterator[object]:
+    """A Dask cluster's executor for ``--scheduler ADDRESS``, or None (local processes)."""
+    if address is None:
+        yield None
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise FracreconError(
+            "--scheduler needs Dask distributed: pip install 'fracrecon[dask]'"
+        ) from None
+    try:
+        client = Client(address, timeout=10)
+    except (OSError, TimeoutError) as exc:
+        raise FracreconError(f"cannot reach the Dask scheduler {address!r}: {exc}") from exc
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="fracrecon")
 @click.option("--debug", is_flag=True, help="Show the Python traceback of an error.")
@@ -1238,6 +1260,13 @@ Examples:
 @click.option(
     "--max-memory", type=_ByteSize(), default=None, metavar="SIZE", help="As for run, per job."
 )
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="tcp://HOST:PORT",
+    help="Run the gaps on this Dask distributed scheduler instead of local processes "
+    "(needs fracrecon[dask]).",
+)
 @click.option("--force", is_flag=True, help="Redo jobs that are already done.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress, only failures and errors.")
 @click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped.")
@@ -1267,6 +1296,7 @@ def batch(
     crop_margin,
     no_crop,
     max_memory,
+    scheduler,
     force,
     quiet,
     verbose,
@@ -1331,15 +1361,17 @@ def batch(
         if not outdir.is_dir():
             check_writable_folder(outdir)
             outdir.mkdir()
-        result = batching.run_batch(
-            jobs,
-            outdir,
-            options,
-            force=force,
-            n_jobs=n_jobs,
-            memory_limit="available" if max_memory is None else max_memory,
-            progress=progress,
-        )
+        with _scheduler_executor(scheduler) as executor:
+            result = batching.run_batch(
+                jobs,
+                outdir,
+                options,
+                force=force,
+                n_jobs=n_jobs,
+                memory_limit="available" if max_memory is None else max_memory,
+                progress=progress,
+                executor=executor,
+            )
         failed.extend(result.failed)
         for job in result.failed:
             click.echo(f"failed: {job.name} ({job.input}): {job.error}", err=True)

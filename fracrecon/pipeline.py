@@ -249,19 +249,29 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable) -> None:
-    """Run gap tasks on ``jobs`` processes, at most ``2 jobs`` in flight (bounded memory)."""
+def _drive(executor, tasks: Iterator[tuple], in_flight: int, on_result: Callable) -> None:
+    """Submit gap tasks to ``executor``, at most ``in_flight`` at once (bounded memory)."""
+    pending = {executor.submit(_solve_task, *t) for t in itertools.islice(tasks, in_flight)}
+    while pending:
+        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for future in done:
+            on_result(*future.result())
+            for task in itertools.islice(tasks, 1):
+                pending.add(executor.submit(_solve_task, *task))
+
+
+def _run_in_pool(
+    tasks: Iterator[tuple], jobs: int, on_result: Callable, executor=None
+) -> None:
+    """Run gap tasks on ``jobs`` processes (or on ``executor``), ``2 jobs`` in flight."""
+    if executor is not None:  # someone else's executor (a Dask cluster): not ours to stop
+        _drive(executor, tasks, 2 * jobs, on_result)
+        return
     with ProcessPoolExecutor(
         max_workers=jobs, mp_context=_pool_context(), initializer=_ignore_interrupts
     ) as pool:
         try:
-            pending = {pool.submit(_solve_task, *t) for t in itertools.islice(tasks, 2 * jobs)}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    on_result(*future.result())
-                    for task in itertools.islice(tasks, 1):
-                        pending.add(pool.submit(_solve_task, *task))
+            _drive(pool, tasks, 2 * jobs, on_result)
         except BaseException:
             # interrupted or failed: stop the running solves instead of waiting for them;
             # the process list must be taken before shutdown() forgets it
@@ -283,6 +293,7 @@ def reconstruct(
     workers: int | None = None,
     progress: Progress | None = None,
     memory_limit: int | str | None = None,
+    executor=None,
 ) -> Reconstruction:
     """Segment the slices of ``stack`` and reconstruct every gap between them.
 
@@ -308,6 +319,10 @@ def reconstruct(
     progress : callable, optional
         ``progress(gap_index, gap_count, iteration, update)``: during the solves when
         ``jobs == 1``, once per finished gap otherwise.
+    executor : concurrent.futures.Executor, optional
+        Run the gaps there instead of on a local pool, ``2 jobs`` in flight: for example
+        ``distributed.Client(address).get_executor()`` for a Dask cluster. The same task
+        function runs, so the results are the same.
     memory_limit : int or 'available' or None
         Before solving, refuse (ResourceError) a run whose :func:`estimate_memory` for
         the crop window exceeds this many bytes, or the memory available now; None does
@@ -353,7 +368,7 @@ def reconstruct(
             1:-1, ya - y0 : yb - y0, xa - x0 : xb - x0
         ]
         reports[i] = report
-        if jobs > 1 and progress is not None:
+        if (jobs > 1 or executor is not None) and progress is not None:
             progress(i, count, report.iterations, report.final_update)
 
     def tasks() -> Iterator[tuple]:
@@ -366,8 +381,8 @@ def reconstruct(
             top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
             yield i, bottom, top, params, method, stack.spacing
 
-    if jobs > 1 and count > 1:
-        _run_in_pool(tasks(), jobs, paste)
+    if executor is not None or (jobs > 1 and count > 1):
+        _run_in_pool(tasks(), jobs, paste, executor=executor)
     else:
         for i, bottom, top, *_ in tasks():
             callback = None

@@ -173,3 +173,48 @@ def test_library_run_batch(tmp_path):
     )
     assert [j.status for j in result.jobs] == ["ok"] and seen == ["running", "ok"]
     assert json.loads((out / "m.json").read_text())["batch"]["inputs"] == [str(path)]
+
+
+def test_dask_local_cluster_gives_the_local_pool_outputs(tmp_path):
+    # the same gap task runs on a two-worker cluster on loopback: byte-identical meshes
+    distributed = pytest.importorskip("distributed")
+    yy, xx = np.mgrid[:32, :32]
+    inputs = []
+    for k, radii in enumerate([(5, 8, 6, 9), (7, 5, 8, 6)]):
+        discs = [((yy - 15.5) ** 2 + (xx - 14.5 - j) ** 2 <= r**2) for j, r in enumerate(radii)]
+        path = tmp_path / f"series{k}.nii.gz"
+        data = np.stack(discs, axis=-1).astype(np.uint8)
+        nib.save(nib.Nifti1Image(data, np.diag([1.0, 1.0, 3.0, 1.0])), path)
+        inputs.append(str(path))
+    common = ["--nh", "3", "-q"]
+    local = tmp_path / "local"
+    result = CliRunner().invoke(main, ["batch", *inputs, "-o", str(local), "--jobs", "2", *common])
+    assert result.exit_code == 0, result.output
+    with distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        host="127.0.0.1",
+        dashboard_address=None,
+        processes=True,
+    ) as cluster:
+        remote = tmp_path / "remote"
+        result = CliRunner().invoke(
+            main,
+            ["batch", *inputs, "-o", str(remote), "--scheduler", cluster.scheduler_address]
+            + common,
+        )
+        assert result.exit_code == 0, result.output
+    meshes = sorted(p.name for p in local.glob("*.stl"))
+    assert len(meshes) == 2 and meshes == sorted(p.name for p in remote.glob("*.stl"))
+    for name in meshes:
+        assert (local / name).read_bytes() == (remote / name).read_bytes()
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path):
+    pytest.importorskip("distributed")
+    path = _mask(tmp_path / "a.nii.gz", 6)
+    result = CliRunner().invoke(
+        main, ["batch", str(path), "-o", str(tmp_path / "o"), "--scheduler", "tcp://127.0.0.1:9"]
+    )
+    assert result.exit_code == 1
+    assert "Dask scheduler" in result.output
