@@ -16,6 +16,7 @@ job runs. Each job's files are renamed into place only when the whole job succee
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import glob
@@ -34,7 +35,7 @@ from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io import read_stack, write_volume
 from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import phase_to_mesh, summarize, write_mesh
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, gap_pool, reconstruct
 from .segment import Segmentation
 from .solver import SolverParameters
 
@@ -473,52 +474,56 @@ def run_batch(
     check_writable_folder(folder / "batch.json")
     results: list[JobResult] = []
     count = len(jobs)
-    for index, job in enumerate(jobs):
-        source = ";".join(str(p) for p in job.inputs)
-        if progress is not None:
-            progress(index, count, job.name, "running")
-        start = time.perf_counter()
-        try:
-            settings = job_settings(job, options)
-            paths = job_paths(job.name, folder, settings)
-            recorded = _recorded_parameters(job, settings)
-            if not force and _is_done(paths, recorded):
-                report = json.loads(paths["json"].read_text())
-                outcome = JobResult(job.name, source, "skipped", iterations=_iterations(report))
-            else:
-                report = _run_job(
-                    job,
-                    settings,
-                    paths,
-                    recorded,
-                    jobs=n_jobs,
-                    memory_limit=memory_limit,
-                    executor=executor,
-                )
+    with contextlib.ExitStack() as keep:
+        if executor is None and n_jobs > 1:
+            # one pool for the whole batch: workers start once, not once per job
+            executor = keep.enter_context(gap_pool(n_jobs))
+        for index, job in enumerate(jobs):
+            source = ";".join(str(p) for p in job.inputs)
+            if progress is not None:
+                progress(index, count, job.name, "running")
+            start = time.perf_counter()
+            try:
+                settings = job_settings(job, options)
+                paths = job_paths(job.name, folder, settings)
+                recorded = _recorded_parameters(job, settings)
+                if not force and _is_done(paths, recorded):
+                    report = json.loads(paths["json"].read_text())
+                    outcome = JobResult(job.name, source, "skipped", iterations=_iterations(report))
+                else:
+                    report = _run_job(
+                        job,
+                        settings,
+                        paths,
+                        recorded,
+                        jobs=n_jobs,
+                        memory_limit=memory_limit,
+                        executor=executor,
+                    )
+                    outcome = JobResult(
+                        job.name,
+                        source,
+                        "ok",
+                        iterations=_iterations(report),
+                        wall_time=round(time.perf_counter() - start, 3),
+                    )
+            except Exception as exc:  # one failing job never stops the others
+                message = " ".join(str(exc).split()) or type(exc).__name__
+                if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
+                    message = f"{exc.filename}: {message}"
+                elif not isinstance(exc, (FracreconError, OSError)):
+                    message = f"{type(exc).__name__}: {message}"
+                logger.info("job %s failed: %s", job.name, message)
                 outcome = JobResult(
                     job.name,
                     source,
-                    "ok",
-                    iterations=_iterations(report),
+                    "failed",
+                    error=message,
                     wall_time=round(time.perf_counter() - start, 3),
                 )
-        except Exception as exc:  # one failing job never stops the others
-            message = " ".join(str(exc).split()) or type(exc).__name__
-            if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
-                message = f"{exc.filename}: {message}"
-            elif not isinstance(exc, (FracreconError, OSError)):
-                message = f"{type(exc).__name__}: {message}"
-            logger.info("job %s failed: %s", job.name, message)
-            outcome = JobResult(
-                job.name,
-                source,
-                "failed",
-                error=message,
-                wall_time=round(time.perf_counter() - start, 3),
-            )
-        results.append(outcome)
-        if progress is not None:
-            progress(index, count, job.name, outcome.status)
+            results.append(outcome)
+            if progress is not None:
+                progress(index, count, job.name, outcome.status)
     batch = BatchResult(results)
     write_summary(batch, folder)
     return batch

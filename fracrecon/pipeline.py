@@ -9,6 +9,7 @@ that gap, so uneven slice spacing is kept.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
@@ -33,6 +34,7 @@ __all__ = [
     "METHODS",
     "Reconstruction",
     "crop_window",
+    "gap_pool",
     "interface_width",
     "reconstruct",
     "solve_one_gap",
@@ -260,26 +262,35 @@ def _drive(executor, tasks: Iterator[tuple], in_flight: int, on_result: Callable
                 pending.add(executor.submit(_solve_task, *task))
 
 
-def _run_in_pool(
-    tasks: Iterator[tuple], jobs: int, on_result: Callable, executor=None
-) -> None:
-    """Run gap tasks on ``jobs`` processes (or on ``executor``), ``2 jobs`` in flight."""
-    if executor is not None:  # someone else's executor (a Dask cluster): not ours to stop
-        _drive(executor, tasks, 2 * jobs, on_result)
-        return
+@contextlib.contextmanager
+def gap_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
+    """A local pool of ``jobs`` worker processes for gap solves (one FFT thread each).
+
+    Pass it as ``executor`` to several :func:`reconstruct` calls to keep the workers
+    between them. On an interrupt or an error the running solves are stopped instead of
+    awaited.
+    """
     with ProcessPoolExecutor(
         max_workers=jobs, mp_context=_pool_context(), initializer=_ignore_interrupts
     ) as pool:
         try:
-            _drive(pool, tasks, 2 * jobs, on_result)
+            yield pool
         except BaseException:
-            # interrupted or failed: stop the running solves instead of waiting for them;
             # the process list must be taken before shutdown() forgets it
             processes = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
             for process in processes:
                 process.terminate()
             raise
+
+
+def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable, executor=None) -> None:
+    """Run gap tasks on ``jobs`` processes (or on ``executor``), ``2 jobs`` in flight."""
+    if executor is not None:  # the caller's executor: not ours to stop
+        _drive(executor, tasks, 2 * jobs, on_result)
+        return
+    with gap_pool(jobs) as pool:
+        _drive(pool, tasks, 2 * jobs, on_result)
 
 
 def reconstruct(
