@@ -302,6 +302,18 @@ _DTYPE = click.option(
 )
 
 
+_CROP = (
+    click.option(
+        "--crop-margin",
+        type=click.FloatRange(min=0),
+        default=DEFAULT_CROP_MARGIN,
+        show_default=True,
+        help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
+    ),
+    click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice."),
+)
+
+
 def _options(*decorators):
     """Apply option decorators (or tuples of them) in the order given, top to bottom."""
     flat = []
@@ -452,14 +464,7 @@ Examples:
     "DX = DY = 1 and DZ = nh (cubic cells, as in the paper).",
 )
 @_JOBS
-@click.option(
-    "--crop-margin",
-    type=click.FloatRange(min=0),
-    default=DEFAULT_CROP_MARGIN,
-    show_default=True,
-    help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
-)
-@click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice.")
+@_options(_CROP)
 @click.option(
     "--nan-as-background",
     is_flag=True,
@@ -1249,14 +1254,7 @@ Examples:
 @click.option("--label", default=None, metavar="N|any", help="Label maps: label N, or any.")
 @_AXIS
 @_JOBS
-@click.option(
-    "--crop-margin",
-    type=click.FloatRange(min=0),
-    default=DEFAULT_CROP_MARGIN,
-    show_default=True,
-    help="As for run.",
-)
-@click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice.")
+@_options(_CROP)
 @click.option(
     "--max-memory", type=_ByteSize(), default=None, metavar="SIZE", help="As for run, per job."
 )
