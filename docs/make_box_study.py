@@ -57,8 +57,21 @@ def main() -> None:
                 bodies = ndimage.label(sol.phase > 0)[1]
                 mid = int((sol.phase[nh // 2] > 0).sum())
                 rows.append(
-                    (name, nh, nz, s, r.iterations, r.stopped_by, bodies, r.min_cross_section,
-                     mid, slice_area, 1e3 * elapsed / r.iterations, elapsed, nz == box_planes(nh))
+                    (
+                        name,
+                        nh,
+                        nz,
+                        s,
+                        r.iterations,
+                        r.stopped_by,
+                        bodies,
+                        r.min_cross_section,
+                        mid,
+                        slice_area,
+                        1e3 * elapsed / r.iterations,
+                        elapsed,
+                        nz == box_planes(nh),
+                    )
                 )
                 print(*rows[-1][:9], f"{rows[-1][10]:.2f} ms/step", flush=True)
     lines = [

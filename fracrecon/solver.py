@@ -72,6 +72,9 @@ PAPER_CELL = 1.0 / 64.0
 #: Starts of the iteration.
 INITS = ("linear", "sdf")
 
+#: Cells transformed per scipy.fft call in the structured step (a 256x256 plane).
+_CHUNK_CELLS = 2**16
+
 #: float32 solves stop when ||phi^{n+1} - phi^n||_inf falls below this: 32 float32 epsilons.
 FLOAT32_FLOOR = 32 * float(np.finfo(np.float32).eps)
 
@@ -311,23 +314,44 @@ class SpectralCH:
         # hat(phi^{n+1}) = keep * hat(phi^n) + push * hat(phi^3 - 3 phi)
         self.keep = (1.0 / denom).astype(self.dtype)
         self.push = (-params.dt * k2 / denom).astype(self.dtype)
-        self._nonlinear = np.empty(self.shape, dtype=self.dtype)
+        self._nonlinear: np.ndarray | None = None  # the plain step's, made on first use
+        # buffers of the structured step, reused by every step: a fresh box-sized array
+        # per transform costs page faults that are a sixth of a 512x512 step
+        spectrum_dtype = np.result_type(self.dtype, np.complex64)
+        self._phi_hat = np.empty(k2.shape, dtype=spectrum_dtype)
+        self._nl_hat = np.empty(k2.shape, dtype=spectrum_dtype)
+        # planes transformed per call: one for big planes (cache-sized work, no box-sized
+        # temporaries), the whole slab for small ones (the per-call cost dominates there)
+        self._chunk = max(1, _CHUNK_CELLS // (self.shape[1] * self.shape[2]))
+        self._planes = np.empty((min(self._chunk, self.shape[0]), *self.shape[1:]), self.dtype)
 
-    def step(self, phi: np.ndarray, *, slab: tuple[int, int] | None = None) -> np.ndarray:
-        """One step of the scheme on the periodic box; returns a new array.
+    def step(
+        self,
+        phi: np.ndarray,
+        *,
+        slab: tuple[int, int] | None = None,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """One step of the scheme on the periodic box.
+
+        Without ``slab`` it is the plain step on the whole box and returns a new array.
 
         ``slab=(kb, kt)`` says every plane below ``kb`` equals plane ``kb`` and every
         plane above ``kt`` equals plane ``kt`` (the dummy space), and that the caller
         overwrites the slice planes and the dummy space after the step (the slice
-        reset). The step then uses that structure: the cubic term is computed on the
-        slab and copied out; the forward transforms do the in-plane FFTs of the slab
-        planes only and copy their spectra to the dummy planes before the z transform;
-        the inverse transform fills only the planes the reset reads (``kb + 1 .. kt - 1``,
-        and ``kb`` when ``nh = 2``). The other planes of the result are left
-        uninitialised. Without ``slab`` it is the plain step on the whole box.
+        reset). The step then uses that structure: the in-plane FFTs of phi and of the
+        cubic term are done plane by plane on the slab only (the cubic term of a plane is
+        formed just before its transform, while the plane is in cache) and copied to the
+        dummy planes before the z transform; the inverse transform fills only the planes
+        the reset reads (``kb + 1 .. kt - 1``, and ``kb`` when ``nh = 2``). The result is
+        written to ``out`` (a new array if None; it must not be ``phi``), whose other
+        planes are left as they were. The spectra live in buffers kept by this object,
+        so no box-sized array is allocated per step.
         """
-        nl = self._nonlinear
         if slab is None:
+            if self._nonlinear is None:
+                self._nonlinear = np.empty(self.shape, dtype=self.dtype)
+            nl = self._nonlinear
             np.multiply(phi, phi, out=nl)
             nl -= 3.0
             nl *= phi  # phi^3 - 3 phi
@@ -338,31 +362,53 @@ class SpectralCH:
             phi_hat += nl_hat
             return scipy.fft.irfftn(phi_hat, s=self.shape, workers=self.workers, overwrite_x=True)
         kb, kt = slab
-        part, src = nl[kb : kt + 1], phi[kb : kt + 1]
-        np.multiply(src, src, out=part)
-        part -= 3.0
-        part *= src  # phi^3 - 3 phi, on the slab: the dummy planes repeat the slice planes
-        phi_hat = self._forward_with_dummy(phi, kb, kt)
-        nl_hat = self._forward_with_dummy(nl, kb, kt)
-        phi_hat *= self.keep
-        nl_hat *= self.push
-        phi_hat += nl_hat
-        # inverse: z first, then the in-plane inverse of the planes the reset reads
+        if out is None:
+            out = np.empty(self.shape, dtype=self.dtype)
+        elif out is phi or out.shape != self.shape:
+            raise ParameterError(f"out must be a separate array of shape {self.shape}")
+        phi_hat, nl_hat = self._phi_hat, self._nl_hat
+        workers, chunk = self.workers, self._chunk
+        for k in range(kb, kt + 1, chunk):
+            end = min(k + chunk, kt + 1)
+            src, cubic = phi[k:end], self._planes[: end - k]
+            phi_hat[k:end] = scipy.fft.rfft2(src, workers=workers)
+            np.multiply(src, src, out=cubic)
+            np.subtract(cubic, 3.0, out=cubic)
+            np.multiply(cubic, src, out=cubic)  # phi^3 - 3 phi
+            nl_hat[k:end] = scipy.fft.rfft2(cubic, workers=workers, overwrite_x=True)
+        for spectrum in (phi_hat, nl_hat):
+            spectrum[:kb] = spectrum[kb]
+            spectrum[kt + 1 :] = spectrum[kt]
+            # in place: a contiguous complex array with overwrite_x
+            _inplace(scipy.fft.fft(spectrum, axis=0, workers=workers, overwrite_x=True), spectrum)
+        np.multiply(phi_hat, self.keep, out=phi_hat)
+        np.multiply(nl_hat, self.push, out=nl_hat)
+        np.add(phi_hat, nl_hat, out=phi_hat)
+        _inplace(scipy.fft.ifft(phi_hat, axis=0, workers=workers, overwrite_x=True), phi_hat)
+        # inverse: the in-plane inverse of the planes the reset reads
         lo = kb if kt - kb == 2 else kb + 1
-        mixed = scipy.fft.ifft(phi_hat, axis=0, workers=self.workers, overwrite_x=True)
-        new = np.empty(self.shape, dtype=self.dtype)
-        new[lo:kt] = scipy.fft.irfft2(
-            mixed[lo:kt], s=self.shape[1:], workers=self.workers, overwrite_x=True
-        )
-        return new
+        shape2 = self.shape[1:]
+        for k in range(lo, kt, chunk):
+            end = min(k + chunk, kt)
+            out[k:end] = scipy.fft.irfft2(
+                phi_hat[k:end], s=shape2, workers=workers, overwrite_x=True
+            )
+        return out
 
-    def _forward_with_dummy(self, field: np.ndarray, kb: int, kt: int) -> np.ndarray:
-        """``rfftn`` of a field whose planes below kb / above kt repeat planes kb / kt."""
-        slab = scipy.fft.rfft2(field[kb : kt + 1], workers=self.workers)
-        below = np.broadcast_to(slab[:1], (kb, *slab.shape[1:]))
-        above = np.broadcast_to(slab[-1:], (self.shape[0] - kt - 1, *slab.shape[1:]))
-        spectrum = np.concatenate([below, slab, above])
-        return scipy.fft.fft(spectrum, axis=0, workers=self.workers, overwrite_x=True)
+
+def _inplace(result: np.ndarray, buffer: np.ndarray) -> None:
+    """Copy an FFT result into its buffer unless scipy already wrote it there.
+
+    scipy.fft transforms a contiguous complex array in place with ``overwrite_x`` and
+    returns a view of it; the copy is the fallback for a scipy that does not.
+    """
+    same = (
+        result.ctypes.data == buffer.ctypes.data
+        and result.shape == buffer.shape
+        and result.strides == buffer.strides
+    )
+    if not same:
+        buffer[...] = result
 
 
 def initial_phase(
@@ -456,8 +502,9 @@ def solve_gap(
     change = math.nan
     stopped_by = "max_iter"
     iterations = 0
+    spare = np.empty_like(phi)  # the step writes into it; the two arrays swap every step
     for n in range(1, params.max_iter + 1):
-        new = ch.step(phi, slab=(kb, kt))
+        new = ch.step(phi, slab=(kb, kt), out=spare)
         # slice planes: weighted average of the data and the linear extrapolation
         new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
         new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom
@@ -466,7 +513,7 @@ def solve_gap(
         # copies are implied and not written.
         np.subtract(new[kb : kt + 1], phi[kb : kt + 1], out=diff)
         update = float(max(diff.max(), -diff.min()))
-        phi = new
+        phi, spare = new, phi
         iterations = n
         if n > 1:
             change = abs(update - update_prev)

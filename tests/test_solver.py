@@ -274,3 +274,27 @@ def test_slab_step_equals_the_plain_step_on_the_planes_the_reset_reads(nz, kb, n
     structured = ch.step(phi, slab=(kb, kt))
     lo = kb if nh == 2 else kb + 1
     np.testing.assert_allclose(structured[lo:kt], plain[lo:kt], atol=1e-13)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_slab_step_plane_by_plane_on_big_planes_equals_the_plain_step(dtype):
+    # 256x256 planes are transformed one per call into reused buffers; two steps in a row
+    # into the same out array must each match the plain step
+    nz, kb, nh = 8, 2, 3
+    kt = kb + nh
+    rng = np.random.default_rng(7)
+    phi = rng.uniform(-1, 1, (nz, 256, 256)).astype(dtype)
+    phi[:kb] = phi[kb]
+    phi[kt + 1 :] = phi[kt]
+    ch = SpectralCH(phi.shape, SolverParameters(s=0.5, nh=nh, nz=nz, dtype=dtype))
+    assert ch._chunk == 1
+    out = np.full(phi.shape, 7.0, dtype=dtype)
+    atol = 1e-12 if dtype == "float64" else 2e-5
+    for _ in range(2):
+        structured = ch.step(phi, slab=(kb, kt), out=out)
+        assert structured is out and structured.dtype == np.dtype(dtype)
+        np.testing.assert_allclose(structured[kb + 1 : kt], ch.step(phi)[kb + 1 : kt], atol=atol)
+    # the planes the step does not fill are left as they were
+    assert np.all(out[: kb + 1] == 7.0) and np.all(out[kt:] == 7.0)
+    with pytest.raises(ParameterError, match="out must be"):
+        ch.step(phi, slab=(kb, kt), out=phi)
