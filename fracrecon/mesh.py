@@ -24,7 +24,14 @@ from .errors import OutputError, SolverError
 from .io.atomic import atomic_output, full_suffix
 from .stack import SliceStack
 
-__all__ = ["MESH_SUFFIXES", "MeshSummary", "phase_to_mesh", "summarize", "write_mesh"]
+__all__ = [
+    "MESH_SUFFIXES",
+    "MeshSummary",
+    "phase_to_mesh",
+    "signed_volume",
+    "summarize",
+    "write_mesh",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -95,7 +102,8 @@ def phase_to_mesh(
     trimesh.Trimesh
         Outward-wound, watertight mesh in world mm.
     """
-    phase = np.asarray(phase, dtype=np.float64)
+    # marching cubes works in float32: pad in float32, so no float64 copy is made
+    phase = np.asarray(phase, dtype=np.float32)
     positions = np.asarray(plane_positions, dtype=np.float64)
     if phase.ndim != 3 or phase.shape[0] < 2:
         raise SolverError(f"a phase volume of at least two planes is needed, got {phase.shape}")
@@ -116,9 +124,29 @@ def phase_to_mesh(
     cols = verts[:, 2] - 1.0 + offset[1]
     xyp = np.column_stack([cols, rows, z])
     mesh = trimesh.Trimesh(vertices=geometry.to_world(xyp), faces=faces, process=True)
-    if mesh.volume < 0:
+    if signed_volume(mesh.vertices, mesh.faces) < 0:
         mesh.invert()
     return mesh
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16) -> float:
+    """Volume enclosed by a closed triangle mesh, > 0 when its faces wind outward.
+
+    The divergence theorem, ``sum(v0 . (v1 x v2)) / 6`` over the faces, taken ``chunk``
+    faces at a time: the same number as ``trimesh.Trimesh.volume`` without its
+    per-face float64 arrays (about 480 bytes a face at the peak, the largest cost of
+    meshing a long series).
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    # relative to one vertex: the sum does not change for a closed mesh, and it is
+    # more accurate far from the origin (patient coordinates)
+    centre = vertices.mean(axis=0) if len(vertices) else np.zeros(3)
+    total = 0.0
+    for start in range(0, len(faces), chunk):
+        tri = vertices[faces[start : start + chunk]] - centre  # (n, 3, 3)
+        total += float(np.einsum("ij,ij->", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])))
+    return total / 6.0
 
 
 def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
@@ -127,11 +155,53 @@ def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
         vertices=int(len(mesh.vertices)),
         faces=int(len(mesh.faces)),
         watertight=bool(mesh.is_watertight),
-        volume=float(mesh.volume),
-        area=float(mesh.area),
+        volume=signed_volume(mesh.vertices, mesh.faces),
+        area=_area(mesh.vertices, mesh.faces),
         bodies=int(mesh.body_count),
         bounds=np.asarray(mesh.bounds, dtype=float).tolist(),
     )
+
+
+def _area(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16) -> float:
+    """Surface area of a triangle mesh, ``chunk`` faces at a time."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    total = 0.0
+    for start in range(0, len(faces), chunk):
+        tri = vertices[faces[start : start + chunk]]
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        total += float(np.sqrt(np.einsum("ij,ij->i", cross, cross)).sum())
+    return total / 2.0
+
+
+_STL_FACET = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def _write_binary_stl(
+    vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike, *, chunk: int = 2**16
+) -> None:
+    """Binary STL, ``chunk`` facets at a time; the bytes of trimesh's binary export.
+
+    An 80-byte zero header, the facet count, then per facet the unit normal of
+    ``(v1 - v0) x (v2 - v1)`` (zero for a degenerate facet) and the three vertices in
+    float32. Written in chunks, so the export costs a chunk of memory instead of about
+    260 bytes a face.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    with open(path, "wb") as fh:
+        fh.write(bytes(80))
+        fh.write(np.uint32(len(faces)).tobytes())
+        for start in range(0, len(faces), chunk):
+            tri = vertices[faces[start : start + chunk]]
+            normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1])
+            length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
+            valid = length > 1e-12
+            normal[valid] /= length[valid, None]
+            normal[~valid] = 0.0
+            packed = np.zeros(len(tri), dtype=_STL_FACET)
+            packed["normal"] = normal
+            packed["vertices"] = tri
+            fh.write(packed.tobytes())
 
 
 def check_mesh_path(path: str | os.PathLike) -> str:
@@ -150,7 +220,10 @@ def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
     file_type = check_mesh_path(path)
     with atomic_output(path) as tmp:
         try:
-            mesh.export(str(tmp), file_type=file_type)
+            if file_type == "stl":
+                _write_binary_stl(mesh.vertices, mesh.faces, tmp)
+            else:
+                mesh.export(str(tmp), file_type=file_type)
         except OSError as exc:
             raise OutputError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from exc
     logger.info("wrote %s (%d faces)", path, len(mesh.faces))

@@ -64,8 +64,10 @@ class Reconstruction:
 
     Attributes
     ----------
-    window_phase : (P, wy, wx) ndarray of float64
-        Phase field on the window, +1 inside; ``P = (Z - 1) * nh + 1`` planes.
+    window_phase : (P, wy, wx) ndarray of float32
+        Phase field on the window, +1 inside; ``P = (Z - 1) * nh + 1`` planes. float32
+        whatever the solve dtype: it is what marching cubes and the NIfTI output use,
+        and it halves the one array that grows with the series.
     window : (y0, y1, x0, x1) tuple of int
         Rows ``y0:y1`` and columns ``x0:x1`` of the slices the window covers.
     plane_positions : (P,) ndarray
@@ -368,7 +370,7 @@ def reconstruct(
     if memory_limit is not None:
         limit = None if memory_limit == "available" else int(memory_limit)
         check_memory(stack.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0))
-    volume = np.full(((len(stack) - 1) * nh + 1, gy1 - gy0, gx1 - gx0), -1.0)
+    volume = np.full(((len(stack) - 1) * nh + 1, gy1 - gy0, gx1 - gx0), -1.0, dtype=np.float32)
     gap_windows = [crop_window(mask[i : i + 2], margin) for i in range(count)]
     reports: list[GapReport | None] = [None] * count
 
@@ -419,7 +421,8 @@ def reconstruct(
                 stack.sources[i + 1],
                 params.max_iter,
             )
-    volume[::nh] = np.where(mask[:, gy0:gy1, gx0:gx1], 1.0, -1.0)
+    for k in range(len(stack)):  # slice by slice: no stack-sized temporary
+        volume[k * nh] = np.where(mask[k, gy0:gy1, gx0:gx1], 1.0, -1.0)
     return Reconstruction(
         window_phase=volume,
         window=window,
@@ -438,31 +441,34 @@ def reconstruct(
 #
 # Calibrated with tracemalloc (which sees numpy's buffers) on real runs of reconstruct()
 # with crop_margin=None and jobs=1, then phase_to_mesh() and write_mesh(), for stacks of
-# 2..30 slices of 64x64..384x384 pixels, nh 6..20, nz 15..128, float64 and float32 (RSS
-# growth, ru_maxrss, agreed with tracemalloc within 5 % on three of them). Estimate over
-# measured peak: 1.00-1.02 where the gap solve dominates (e.g. 897 vs 896 MiB for 2 slices
-# of 384x384, nz 128), 0.60-1.06 where meshing dominates, because the face count is a
-# guess from the shape alone (e.g. 106 vs 176 MiB for 20 slices of 128x128 whose disk
-# radius alternates, a surface with more faces than one smooth body).
+# 2..40 slices of 96x96..512x512 pixels, nh 6..10, nz 15..128, float64 and float32 (RSS
+# growth, ru_maxrss, agreed with tracemalloc within 5 % on three of them in the first
+# calibration). Estimate over measured peak: 0.97-1.06 for a gap solve alone; where
+# meshing dominates it depends on how good the face count guess is (1.2-2.2 for the
+# disks of the calibration, whose surfaces have fewer faces than the guess; 0.6 for 20
+# slices of 128x128 whose disk radius alternates, a surface with more faces than one
+# smooth body).
 #
-# - a gap solve holds about 4 real arrays of the (nz, Y, X) box and 2 complex half-spectra
-#   (nz, Y, X // 2 + 1) in the solve dtype (phi, the new phi, the nonlinear term and the
-#   two real symbols; hat phi, hat nonlinear term), plus its (nh + 1, Y, X) float64
-#   result: solve_gap alone measured 6.13 boxes at 256x256, nz 128 (model 6.12) and 6.56
-#   at 384x384, nz 24 (model 6.49), in float64 and float32 alike;
-# - the stitched volume, (Z - 1) nh + 1 planes of float64, lives from the first solve
-#   to the end; the masks and the +1/-1 slice phases cost about 3 float64 stacks;
-# - meshing pads the volume (1.05-1.1 volumes) and marching cubes, trimesh and the
-#   export cost about 520 bytes per triangle (measured 514-525 B): with the volume
-#   itself, 2.2 volumes + 520 B per face. The face count is guessed for one smooth body
-#   spanning the slices, 4 P (Y + X) + 2 Y X; a ragged, many-bodied surface has more.
+# - a gap solve holds 3 real arrays of the (nz, Y, X) box and 2 complex half-spectra
+#   (nz, Y, X // 2 + 1) in the solve dtype (phi and the array the step writes into; the
+#   two real symbols, half a box each; hat phi and hat nonlinear term, reused every step),
+#   plus 2 float64 (nh + 1, Y, X) slabs (the start and the result): solve_gap alone
+#   measured 5.1-6.1 boxes plus a slab at 96x96..512x512, nz 15..128, model 0.97-1.06;
+# - the stitched volume, (Z - 1) nh + 1 planes of float32 on the window, lives from the
+#   first solve to the end; the masks cost 1 byte a pixel of the stack and segmenting
+#   another byte for a moment; a gap's two +1/-1 slice phases are float64 on its window;
+# - meshing pads the volume in float32 (1.05-1.1 volumes) and marching cubes, trimesh
+#   and the export cost about 540 bytes per triangle (least squares over the runs: 2.0
+#   volumes + 540 B per face, 518-535 B each). The face count is guessed for one smooth
+#   body spanning the slices, 4 P (Y + X) + 2 Y X; a ragged, many-bodied surface has more.
 # - a worker process (jobs > 1) costs about 100 MiB before it solves anything (RSS of
 #   an interpreter with numpy, scipy.fft and fracrecon imported: 98 MB).
-_SOLVER_BOXES = 4  # real (nz, Y, X) arrays of the solve dtype
+_SOLVER_BOXES = 3  # real (nz, Y, X) arrays of the solve dtype
 _SOLVER_HALF_SPECTRA = 2  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
-_SLICE_COPIES = 3  # float64 (Z, Y, X) arrays for masks and slice phases
-_MESH_VOLUMES = 2.2  # the volume, its padded copy and marching cubes' scratch
-_MESH_BYTES_PER_FACE = 520
+_SOLVER_SLABS = 2  # float64 (nh + 1, Y, X) arrays
+_MASK_BYTES = 2  # bytes per stack pixel while segmenting (the mask and a finite check)
+_MESH_VOLUMES = 2.0  # the float32 volume, its padded copy and marching cubes' scratch
+_MESH_BYTES_PER_FACE = 540
 _WORKER_BYTES = 100 * 2**20
 
 
@@ -501,15 +507,15 @@ def estimate_memory(
     box = nz * wy * wx * item
     half_spectrum = nz * wy * (wx // 2 + 1) * 2 * item
     slab = (params.nh + 1) * wy * wx * 8
-    gap = _SOLVER_BOXES * box + _SOLVER_HALF_SPECTRA * half_spectrum + slab
+    gap = _SOLVER_BOXES * box + _SOLVER_HALF_SPECTRA * half_spectrum + _SOLVER_SLABS * slab
     planes = max(z - 1, 1) * params.nh + 1
-    volume = planes * wy * wx * 8
-    slices = _SLICE_COPIES * z * y * x * 8
+    volume = planes * wy * wx * 4
+    slices = _MASK_BYTES * z * y * x + 2 * wy * wx * 8
     parallel = max(1, min(int(jobs), z - 1))
     workers = parallel * _WORKER_BYTES if parallel > 1 else 0
     solve = volume + slices + parallel * gap + workers
     faces = 4 * planes * (wy + wx) + 2 * wy * wx
-    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * faces
+    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * faces + z * y * x
     return int(max(solve, mesh))
 
 

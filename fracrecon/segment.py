@@ -274,7 +274,9 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
         else:
             threshold_used = float(seg.threshold)
             rule = f"threshold {threshold_used:g}"
-        mask = images > threshold_used
+        # compare in float64 (a strong scalar), so a float32 stack is cut exactly where
+        # the same values in float64 would be
+        mask = images > np.float64(threshold_used)
     if seg.invert:
         mask = ~mask
         rule += ", inverted"

@@ -263,7 +263,7 @@ def wavenumbers_squared(shape: tuple[int, ...], cell: float, dtype=np.float64) -
             k = 2.0 * np.pi * scipy.fft.fftfreq(n, d=cell)
         view = [1] * ndim
         view[axis] = k.size
-        k2 = k2 + (k.astype(dtype) ** 2).reshape(view)
+        k2 += (k.astype(dtype) ** 2).reshape(view)
     return k2
 
 
@@ -310,16 +310,27 @@ class SpectralCH:
         self.workers = workers
         self.dtype = np.dtype(params.dtype)
         k2 = wavenumbers_squared(self.shape, params.cell, dtype=np.float64)
-        denom = 1.0 + params.dt * k2 * (2.0 + params.eps**2 * k2**params.s)
+        # denom = 1 + dt K2 (2 + eps^2 K2^s), in place: two float64 half-spectra at most
+        denom = k2**params.s
+        denom *= params.eps**2
+        denom += 2.0
+        denom *= k2
+        denom *= params.dt
+        denom += 1.0
+        np.divide(1.0, denom, out=denom)
+        k2 *= -params.dt
+        k2 *= denom
         # hat(phi^{n+1}) = keep * hat(phi^n) + push * hat(phi^3 - 3 phi)
-        self.keep = (1.0 / denom).astype(self.dtype)
-        self.push = (-params.dt * k2 / denom).astype(self.dtype)
+        self.keep = denom.astype(self.dtype)  # 1 / denom
+        self.push = k2.astype(self.dtype)  # -dt K2 / denom
+        shape_half = k2.shape
+        del k2, denom
         self._nonlinear: np.ndarray | None = None  # the plain step's, made on first use
         # buffers of the structured step, reused by every step: a fresh box-sized array
         # per transform costs page faults that are a sixth of a 512x512 step
         spectrum_dtype = np.result_type(self.dtype, np.complex64)
-        self._phi_hat = np.empty(k2.shape, dtype=spectrum_dtype)
-        self._nl_hat = np.empty(k2.shape, dtype=spectrum_dtype)
+        self._phi_hat = np.empty(shape_half, dtype=spectrum_dtype)
+        self._nl_hat = np.empty(shape_half, dtype=spectrum_dtype)
         # planes transformed per call: one for big planes (cache-sized work, no box-sized
         # temporaries), the whole slab for small ones (the per-call cost dominates there)
         self._chunk = max(1, _CHUNK_CELLS // (self.shape[1] * self.shape[2]))

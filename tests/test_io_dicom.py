@@ -70,7 +70,7 @@ def check_against_truth(stack, truth):
     names = list(truth)  # written in the true order of positions
     assert stack.sources == tuple(names)
     assert stack.frame == "LPS"
-    assert stack.images.dtype == np.float64
+    assert stack.images.dtype == np.float32
     assert stack.spacing == PIXEL_SPACING
     np.testing.assert_allclose(stack.axes, np.column_stack([ROW_COSINE, COL_COSINE, NORMAL]))
     ipps = np.array([truth[n][1] for n in names])
@@ -259,3 +259,38 @@ def test_ct_small_in_hounsfield_units():
     stack = read_series(get_testdata_file("CT_small.dcm"))
     raw = pydicom.dcmread(get_testdata_file("CT_small.dcm")).pixel_array
     assert stack.images[0, 0, 0] == raw[0, 0] - 1024.0  # slope 1, intercept -1024
+
+
+def _read_peak(folder):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        stack = read_series(folder)
+        return stack, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_series_is_read_one_file_at_a_time_into_a_float32_stack(tmp_path):
+    # Two 24-file series that differ only in image size: the peak grows by the float32
+    # stack and a few slices in flight, about 4 bytes a pixel. Decoding every file first
+    # and stacking float64 copies (the old way) cost about 20 bytes a pixel.
+    peaks, pixels = [], []
+    uid = generate_uid()
+    for size in (64, 192):
+        folder = tmp_path / f"s{size}"
+        folder.mkdir()
+        for k in range(24):
+            ds, _, _ = make_slice(k, uid)
+            ds.Rows, ds.Columns = size, size
+            ds.PixelData = np.full((size, size), k, dtype=np.int16).tobytes()
+            ds.save_as(folder / f"s{k:02d}.dcm")
+        stack, peak = _read_peak(folder)
+        assert stack.images.dtype == np.float32 and stack.images.shape == (24, size, size)
+        # exact HU (raw k * slope + intercept), in position order
+        np.testing.assert_array_equal(stack.images[:, -1, -1], np.arange(24) * SLOPE + INTERCEPT)
+        peaks.append(peak)
+        pixels.append(24 * size * size)
+    per_pixel = (peaks[1] - peaks[0]) / (pixels[1] - pixels[0])
+    assert 4.0 <= per_pixel < 6.0, per_pixel

@@ -124,3 +124,33 @@ def test_bad_outputs_are_refused(tmp_path):
         write_mesh(mesh, tmp_path / "missing" / "out.stl")
     with pytest.raises(SolverError, match="nothing to mesh"):
         phase_to_mesh(-np.ones((2, 4, 4)), np.arange(2.0), _geometry((4, 4)))
+
+
+def test_chunked_volume_and_area_are_exact_on_a_box_and_follow_the_winding():
+    from fracrecon.mesh import _area, signed_volume
+
+    box = trimesh.creation.box(extents=(2.0, 3.0, 5.0))
+    box.apply_translation([400.0, -300.0, 1200.0])  # far from the origin, as in LPS mm
+    assert signed_volume(box.vertices, box.faces, chunk=5) == pytest.approx(30.0, rel=1e-12)
+    assert _area(box.vertices, box.faces, chunk=5) == pytest.approx(62.0, rel=1e-12)
+    flipped = box.faces[:, ::-1]
+    assert signed_volume(box.vertices, flipped) == pytest.approx(-30.0, rel=1e-12)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=7.0)
+    assert signed_volume(sphere.vertices, sphere.faces, chunk=97) == pytest.approx(
+        sphere.volume, rel=1e-12
+    )
+
+
+def test_stl_writer_gives_trimesh_bytes_in_chunks(tmp_path):
+    from fracrecon.mesh import _write_binary_stl
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=11.0)
+    mesh.apply_translation([-50.0, 20.0, 300.0])
+    path = tmp_path / "a.stl"
+    _write_binary_stl(mesh.vertices, mesh.faces, path, chunk=7)
+    assert path.read_bytes() == trimesh.exchange.stl.export_stl(mesh)
+    # a degenerate facet gets a zero normal, as in trimesh
+    vertices = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    _write_binary_stl(vertices, np.array([[0, 1, 2]]), path)
+    facet = np.frombuffer(path.read_bytes()[84:], dtype=np.float32, count=12)
+    assert np.all(facet[:3] == 0) and np.array_equal(facet[3:], vertices.ravel())

@@ -96,6 +96,9 @@ def test_full_phase_is_minus_one_outside_the_window():
     full = rec.phase
     y0, y1, x0, x1 = rec.window
     assert full.shape == (7, 128, 128)
+    # the stitched volume is float32 (what marching cubes and the NIfTI use); phase is
+    # its float64 copy on the whole slice
+    assert rec.window_phase.dtype == np.float32 and full.dtype == np.float64
     np.testing.assert_array_equal(full[:, y0:y1, x0:x1], rec.window_phase)
     outside = np.ones(full.shape[1:], bool)
     outside[y0:y1, x0:x1] = False

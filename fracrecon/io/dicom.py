@@ -15,7 +15,11 @@ SliceLocation, then to InstanceNumber times SpacingBetweenSlices (or SliceThickn
 or 1 mm); the axes are then the identity unless every slice has an orientation.
 
 Pixel values go through the modality LUT (RescaleSlope/RescaleIntercept or a Modality
-LUT Sequence), so CT slices are in Hounsfield units, as float64.
+LUT Sequence), so CT slices are in Hounsfield units, stored as float32 (exact for the
+integer HU of CT; 4 bytes a pixel instead of 8). The pixels are decoded one file at a
+time into the stack and each file's pixel data is let go once converted, so reading
+a series holds the float32 stack and one slice in flight, not every file's pixel
+data as well.
 """
 
 from __future__ import annotations
@@ -306,10 +310,33 @@ def _pixels(s: _Slice) -> np.ndarray:
         raise InputError(
             f"cannot apply the modality LUT of {str(s.path)!r}: {_reason(exc)}"
         ) from exc
-    values = np.asarray(values, dtype=np.float64)
+    values = np.asarray(values)
     if values.ndim != 2:
         raise InputError(f"{str(s.path)!r} holds pixel data of shape {values.shape}, not 2D")
+    # the decoded pixels are copied into the stack: let the file's pixel data (and
+    # pydicom's cached array, which goes with it) go
+    with warnings_logged(s.path, logger):
+        for keyword in _PIXEL_KEYWORDS:
+            if keyword in s.ds:
+                del s.ds[keyword]
     return values
+
+
+def _read_pixels(slices: list[_Slice]) -> np.ndarray:
+    """The slices' pixels after the modality LUT, one file at a time, as (Z, Y, X) float32."""
+    first = _pixels(slices[0])
+    images = np.empty((len(slices), *first.shape), dtype=np.float32)
+    images[0] = first
+    for k, s in enumerate(slices[1:], start=1):
+        values = _pixels(s)
+        if values.shape != first.shape:
+            raise InputError(
+                f"{str(s.path)!r} holds {values.shape[0]}x{values.shape[1]} pixels but "
+                f"{str(slices[0].path)!r} holds {first.shape[0]}x{first.shape[1]}; "
+                "a series needs one image size"
+            )
+        images[k] = values
+    return images
 
 
 def _report_gaps(positions: np.ndarray, names: list[str]) -> None:
@@ -352,7 +379,7 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
     Returns
     -------
     SliceStack
-        ``images`` (Z, Y, X) float64 after the modality LUT (HU for CT), ``positions``
+        ``images`` (Z, Y, X) float32 after the modality LUT (HU for CT), ``positions``
         along the slice normal in mm, ``spacing`` from PixelSpacing, ``origin`` and
         ``axes`` in LPS patient coordinates, ``frame='LPS'``, ``sources`` the file names.
 
@@ -410,7 +437,7 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
     if rule == "ImagePositionPatient":
         _check_in_plane_offsets(slices, origin, positions, normal, float(spacing.min()))
 
-    images = np.stack([_pixels(s) for s in slices])
+    images = _read_pixels(slices)
     return SliceStack(
         images=images,
         positions=positions,
