@@ -35,7 +35,14 @@ from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io import read_stack, write_volume
 from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import phase_to_mesh, summarize, write_mesh
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, gap_pool, reconstruct
+from .pipeline import (
+    DEFAULT_CROP_MARGIN,
+    METHODS,
+    Reconstruction,
+    gap_pool,
+    reconstruct,
+    segment_to_mask_stack,
+)
 from .segment import Segmentation
 from .solver import SolverParameters
 
@@ -381,11 +388,13 @@ def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict,
     params = settings.params
     stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
     seg = Segmentation(threshold=settings.threshold, invert=settings.invert, label=settings.label)
+    # keep the mask instead of the pixels while solving and meshing (1 byte a pixel)
+    stack, segmented = segment_to_mask_stack(stack, seg)
     with output_transaction():
         rec = reconstruct(
             stack,
             params,
-            segmentation=seg,
+            segmentation=segmented,
             method=settings.method,
             crop_margin=settings.crop_margin,
             **kw,

@@ -29,7 +29,13 @@ from .io import read_stack, write_volume
 from .io._common import check_spacing
 from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
 from .mesh import check_mesh_path, phase_to_mesh, summarize, write_mesh
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS, Reconstruction, reconstruct
+from .pipeline import (
+    DEFAULT_CROP_MARGIN,
+    METHODS,
+    Reconstruction,
+    reconstruct,
+    segment_to_mask_stack,
+)
 from .preview import (
     DEFAULT_AZIM,
     DEFAULT_ELEV,
@@ -213,12 +219,18 @@ def _mesh_line(path: Path, m: dict) -> str:
     )
 
 
-def _run_one(stack, params, seg, job: _Job, progress: _ProgressLine, **options) -> dict:
-    """Reconstruct one job; ``options`` go to :func:`fracrecon.pipeline.reconstruct`."""
+def _run_one(
+    stack, params, seg, job: _Job, progress: _ProgressLine, *, segmented=None, **options
+) -> dict:
+    """Reconstruct one job; ``options`` go to :func:`fracrecon.pipeline.reconstruct`.
+
+    ``segmented``: the masks of ``seg``, already made (the stack may hold them instead
+    of the pixels).
+    """
     progress.label = "" if job.label is None else f"label {job.label}: "
     try:
         rec: Reconstruction = reconstruct(
-            stack, params, segmentation=seg, progress=progress, **options
+            stack, params, segmentation=segmented or seg, progress=progress, **options
         )
     finally:
         progress.close()
@@ -576,6 +588,11 @@ def run(
             for lab in labels
         ]
         _check_outputs(jobs, json_path, force)
+        segmented = None
+        if len(jobs) == 1:
+            # one job: segment now and keep the mask instead of the pixels (1 byte a
+            # pixel instead of 4 or 8 while solving and meshing)
+            stack, segmented = segment_to_mask_stack(stack, seg)
         show = not quiet and sys.stderr.isatty()
         results = []
         for job in jobs:
@@ -592,7 +609,18 @@ def run(
                 "crop_margin": None if no_crop else crop_margin,
                 "memory_limit": "available" if max_memory is None else max_memory,
             }
-            results.append(_run_one(stack, params, job_seg, job, progress, jobs=n_jobs, **options))
+            results.append(
+                _run_one(
+                    stack,
+                    params,
+                    job_seg,
+                    job,
+                    progress,
+                    segmented=segmented,
+                    jobs=n_jobs,
+                    **options,
+                )
+            )
         report = run_report(inputs, stack, params, results)
         if not quiet:
             to_stderr = json_path == "-"

@@ -37,6 +37,7 @@ __all__ = [
     "gap_pool",
     "interface_width",
     "reconstruct",
+    "segment_to_mask_stack",
     "solve_one_gap",
     "stitch_positions",
 ]
@@ -295,11 +296,24 @@ def _run_in_pool(tasks: Iterator[tuple], jobs: int, on_result: Callable, executo
         _drive(pool, tasks, 2 * jobs, on_result)
 
 
+def segment_to_mask_stack(
+    stack: SliceStack, segmentation: Segmentation | None = None
+) -> tuple[SliceStack, SegmentResult]:
+    """Segment ``stack`` and give the same geometry holding the masks instead of the pixels.
+
+    The returned stack's images are the mask as uint8 (a view, no copy): one byte a
+    pixel instead of the 4 or 8 of the pixels, which can then be let go. Pass both to
+    :func:`reconstruct` (``segmentation=`` the result).
+    """
+    result = segment(stack.images, segmentation)
+    return stack.replace_images(result.mask.view(np.uint8)), result
+
+
 def reconstruct(
     stack: SliceStack,
     params: SolverParameters | None = None,
     *,
-    segmentation: Segmentation | None = None,
+    segmentation: Segmentation | SegmentResult | None = None,
     method: str = "fch",
     crop_margin: float | None = DEFAULT_CROP_MARGIN,
     jobs: int = 1,
@@ -315,8 +329,11 @@ def reconstruct(
     stack : SliceStack
         At least two slices, sorted by position.
     params : SolverParameters, optional
-    segmentation : Segmentation, optional
-        How to turn images into masks (default: Otsu).
+    segmentation : Segmentation or SegmentResult, optional
+        How to turn images into masks (default: Otsu), or masks already made by
+        :func:`fracrecon.segment.segment` from ``stack.images``; the stack's images are
+        then not read, so a caller may drop the pixels first
+        (``stack.replace_images(result.mask.view(np.uint8))``) and keep one byte a pixel.
     method : {'fch', 'nearest', 'sdf'}
         ``'fch'``: the fractional Cahn–Hilliard solve (its start is ``params.init``);
         the others are the baselines of :mod:`fracrecon.baselines`.
@@ -359,7 +376,14 @@ def reconstruct(
             f"({', '.join(stack.sources)})"
         )
     started = time.perf_counter()
-    seg = segment(stack.images, segmentation)
+    if isinstance(segmentation, SegmentResult):
+        seg = segmentation
+        if seg.mask.shape != stack.shape:
+            raise ParameterError(
+                f"the segmentation's mask has shape {seg.mask.shape}, the stack {stack.shape}"
+            )
+    else:
+        seg = segment(stack.images, segmentation)
     mask = seg.mask
     nh = params.nh
     count = len(stack) - 1

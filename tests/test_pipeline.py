@@ -154,3 +154,20 @@ def test_memory_check_uses_the_crop_window():
         reconstruct(
             stack, params, segmentation=Segmentation(label=1), memory_limit=limit, crop_margin=None
         )
+
+
+def test_a_mask_stack_with_its_segmentation_gives_the_pixel_run():
+    from fracrecon.pipeline import segment_to_mask_stack
+
+    stack = _scattered_stack().replace_images(_scattered_stack().images * 100.0 + 7.0)
+    params = SolverParameters(nh=3, max_iter=30)
+    seg = Segmentation(threshold=50.0)
+    direct = reconstruct(stack, params, segmentation=seg)
+    masks, result = segment_to_mask_stack(stack, seg)
+    assert masks.images.dtype == np.uint8 and np.shares_memory(masks.images, result.mask)
+    assert masks.images.nbytes * 8 == stack.images.nbytes  # 1 byte a pixel, not 8
+    via_masks = reconstruct(masks, params, segmentation=result)
+    np.testing.assert_array_equal(via_masks.window_phase, direct.window_phase)
+    assert via_masks.segmentation.threshold_used == 50.0
+    with pytest.raises(ParameterError, match="mask has shape"):
+        reconstruct(_scattered_stack(n=64), params, segmentation=result)
