@@ -27,6 +27,7 @@ from .stack import SliceStack
 __all__ = [
     "MESH_SUFFIXES",
     "MeshSummary",
+    "edge_topology",
     "phase_to_mesh",
     "signed_volume",
     "summarize",
@@ -113,7 +114,10 @@ def phase_to_mesh(
         raise SolverError(f"cap_offset must be in (0, 1], got {cap_offset}")
     if not np.any(phase > level):
         raise SolverError("the reconstructed phase has no inside anywhere: nothing to mesh")
-    padded = np.pad(phase, 1, mode="constant", constant_values=min(-1.0, level - 1.0))
+    fill = min(-1.0, level - 1.0)
+    padded = _padding_around(phase, fill)
+    if padded is None:
+        padded = np.pad(phase, 1, mode="constant", constant_values=fill)
     ends = cap_offset * (positions[1] - positions[0]), cap_offset * (positions[-1] - positions[-2])
     padded_positions = np.concatenate(
         [[positions[0] - ends[0]], positions, [positions[-1] + ends[1]]]
@@ -127,6 +131,26 @@ def phase_to_mesh(
     if signed_volume(mesh.vertices, mesh.faces) < 0:
         mesh.invert()
     return mesh
+
+
+def _padding_around(phase: np.ndarray, fill: float) -> np.ndarray | None:
+    """The array ``phase`` is the interior of, when its border already holds ``fill``.
+
+    :class:`fracrecon.pipeline.Reconstruction` keeps its volume inside such a border,
+    so meshing it needs no padded copy (half a float32 volume less at the peak). None
+    when ``phase`` is not such a view: the caller pads a copy.
+    """
+    base = phase.base
+    if not isinstance(base, np.ndarray) or base.dtype != phase.dtype or base.ndim != 3:
+        return None
+    if base.shape != tuple(n + 2 for n in phase.shape) or base.strides != phase.strides:
+        return None
+    if phase.ctypes.data != base.ctypes.data + sum(base.strides):
+        return None
+    faces = (base[[0, -1]], base[1:-1, [0, -1]], base[1:-1, 1:-1, [0, -1]])
+    if not all(np.all(f == fill) for f in faces):
+        return None
+    return base
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16) -> float:
@@ -150,16 +174,48 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16
 
 
 def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
-    """Vertices, faces, watertightness, volume, area and number of bodies of ``mesh``."""
+    """Vertices, faces, watertightness, volume, area and number of bodies of ``mesh``.
+
+    Computed from the face array directly, not through trimesh's cached properties
+    (``is_watertight`` and ``body_count`` keep about 140 bytes a face cached on the mesh
+    and peak at about 330): the same answers at a fraction of the memory.
+    """
+    watertight, bodies = edge_topology(mesh.faces, len(mesh.vertices))
     return MeshSummary(
         vertices=int(len(mesh.vertices)),
         faces=int(len(mesh.faces)),
-        watertight=bool(mesh.is_watertight),
+        watertight=watertight,
         volume=signed_volume(mesh.vertices, mesh.faces),
         area=_area(mesh.vertices, mesh.faces),
-        bodies=int(mesh.body_count),
+        bodies=bodies,
         bounds=np.asarray(mesh.bounds, dtype=float).tolist(),
     )
+
+
+def edge_topology(faces: np.ndarray, vertices: int) -> tuple[bool, int]:
+    """``(watertight, bodies)`` of a triangle mesh of ``vertices`` vertices.
+
+    Watertight: every edge is shared by exactly two faces. Bodies: connected groups of
+    vertices joined by edges (an unused vertex is a group of its own). Both are
+    trimesh's rules (``is_watertight``, ``body_count``).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return False, int(vertices)
+    start = faces.reshape(-1)  # edge k of face f runs from vertex 3f + k ...
+    end = np.roll(faces, -1, axis=1).reshape(-1)  # ... to the next vertex of the face
+    graph = coo_matrix((np.ones(start.size, dtype=np.int8), (start, end)), (vertices,) * 2)
+    bodies = int(connected_components(graph, directed=False)[0])
+    del graph
+    key = np.minimum(start, end) * vertices + np.maximum(start, end)
+    del start, end
+    key.sort()
+    pairs = key.size % 2 == 0 and bool(np.all(key[0::2] == key[1::2]))
+    watertight = pairs and bool(np.all(key[1:-1:2] != key[2::2]))
+    return watertight, bodies
 
 
 def _area(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16) -> float:

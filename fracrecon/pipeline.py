@@ -68,7 +68,9 @@ class Reconstruction:
     window_phase : (P, wy, wx) ndarray of float32
         Phase field on the window, +1 inside; ``P = (Z - 1) * nh + 1`` planes. float32
         whatever the solve dtype: it is what marching cubes and the NIfTI output use,
-        and it halves the one array that grows with the series.
+        and it halves the one array that grows with the series. It is the interior of
+        an array with a border of -1, which :func:`fracrecon.mesh.phase_to_mesh` uses
+        as its padding instead of a copy.
     window : (y0, y1, x0, x1) tuple of int
         Rows ``y0:y1`` and columns ``x0:x1`` of the slices the window covers.
     plane_positions : (P,) ndarray
@@ -394,7 +396,11 @@ def reconstruct(
     if memory_limit is not None:
         limit = None if memory_limit == "available" else int(memory_limit)
         check_memory(stack.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0))
-    volume = np.full(((len(stack) - 1) * nh + 1, gy1 - gy0, gx1 - gx0), -1.0, dtype=np.float32)
+    # inside a border of -1 planes, rows and columns: meshing uses it as its padding
+    padded = np.full(
+        ((len(stack) - 1) * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32
+    )
+    volume = padded[1:-1, 1:-1, 1:-1]
     gap_windows = [crop_window(mask[i : i + 2], margin) for i in range(count)]
     reports: list[GapReport | None] = [None] * count
 
@@ -468,10 +474,10 @@ def reconstruct(
 # 2..40 slices of 96x96..512x512 pixels, nh 6..10, nz 15..128, float64 and float32 (RSS
 # growth, ru_maxrss, agreed with tracemalloc within 5 % on three of them in the first
 # calibration). Estimate over measured peak: 0.97-1.06 for a gap solve alone; where
-# meshing dominates it depends on how good the face count guess is (1.2-2.2 for the
-# disks of the calibration, whose surfaces have fewer faces than the guess; 0.6 for 20
-# slices of 128x128 whose disk radius alternates, a surface with more faces than one
-# smooth body).
+# meshing dominates it depends on how good the face count guess is: 1.07-1.62 for the
+# disks of the calibration, which have fewer faces than the guess (1.09 for 40 slices
+# of 512x512, cropped); a surface with more faces than one smooth body (a disk whose
+# radius alternates along the stack) can come out below 1.
 #
 # - a gap solve holds 3 real arrays of the (nz, Y, X) box and 2 complex half-spectra
 #   (nz, Y, X // 2 + 1) in the solve dtype (phi and the array the step writes into; the
@@ -481,18 +487,19 @@ def reconstruct(
 # - the stitched volume, (Z - 1) nh + 1 planes of float32 on the window, lives from the
 #   first solve to the end; the masks cost 1 byte a pixel of the stack and segmenting
 #   another byte for a moment; a gap's two +1/-1 slice phases are float64 on its window;
-# - meshing pads the volume in float32 (1.05-1.1 volumes) and marching cubes, trimesh
-#   and the export cost about 540 bytes per triangle (least squares over the runs: 2.0
-#   volumes + 540 B per face, 518-535 B each). The face count is guessed for one smooth
-#   body spanning the slices, 4 P (Y + X) + 2 Y X; a ragged, many-bodied surface has more.
+# - meshing uses the volume's own -1 border as its padding (no copy); marching cubes,
+#   trimesh, the summary and the export cost about 185 bytes per triangle at the peak
+#   (least squares over the runs: 0.97 volumes + 183 B per face). The face count is
+#   guessed for one smooth body spanning the slices, 4 P (Y + X) + 2 Y X; a ragged,
+#   many-bodied surface has more.
 # - a worker process (jobs > 1) costs about 100 MiB before it solves anything (RSS of
 #   an interpreter with numpy, scipy.fft and fracrecon imported: 98 MB).
 _SOLVER_BOXES = 3  # real (nz, Y, X) arrays of the solve dtype
 _SOLVER_HALF_SPECTRA = 2  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
 _SOLVER_SLABS = 2  # float64 (nh + 1, Y, X) arrays
 _MASK_BYTES = 2  # bytes per stack pixel while segmenting (the mask and a finite check)
-_MESH_VOLUMES = 2.0  # the float32 volume, its padded copy and marching cubes' scratch
-_MESH_BYTES_PER_FACE = 540
+_MESH_VOLUMES = 1.0  # the float32 volume (its border is the padding)
+_MESH_BYTES_PER_FACE = 185
 _WORKER_BYTES = 100 * 2**20
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gzip
 import json
 import os
+import re
 import tracemalloc
 
 import imageio.v3 as iio
@@ -710,7 +711,7 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, m
     # the check runs inside reconstruct, once the crop window is known, before any solve
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
     line = _one_error_line(_run("run", *pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST))
-    assert "the run needs about" in line and "MiB" in line
+    assert re.search(r"the run needs about \d+(\.\d+)? [KMG]iB for 2 slices", line), line
     assert "more than the --max-memory limit (100 KiB)" in line
     for cure in ("--dtype float32", "--nz", "--nh"):
         assert cure in line

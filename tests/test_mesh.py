@@ -154,3 +154,55 @@ def test_stl_writer_gives_trimesh_bytes_in_chunks(tmp_path):
     _write_binary_stl(vertices, np.array([[0, 1, 2]]), path)
     facet = np.frombuffer(path.read_bytes()[84:], dtype=np.float32, count=12)
     assert np.all(facet[:3] == 0) and np.array_equal(facet[3:], vertices.ravel())
+
+
+def test_edge_topology_matches_trimesh_on_closed_open_and_split_meshes():
+    from fracrecon.mesh import edge_topology
+
+    box = trimesh.creation.box()
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    sphere.apply_translation([5.0, 0, 0])
+    two = trimesh.util.concatenate([box, sphere])
+    opened = trimesh.Trimesh(box.vertices, box.faces[1:], process=False)
+    # two boxes sharing one vertex only: one body (vertex connectivity, as in trimesh)
+    corner = trimesh.creation.box()
+    corner.apply_translation(box.bounds[1] - corner.bounds[0])  # its min corner on box's max
+    touching = trimesh.Trimesh(
+        np.vstack([box.vertices, corner.vertices]),
+        np.vstack([box.faces, corner.faces + 8]),
+        process=True,
+    )
+    for mesh, truth in [
+        (box, (True, 1)),
+        (two, (True, 2)),
+        (opened, (False, 1)),
+        (touching, (True, 1)),
+    ]:
+        assert edge_topology(mesh.faces, len(mesh.vertices)) == truth
+        assert truth == (mesh.is_watertight, mesh.body_count)
+
+
+def test_a_phase_inside_a_minus_one_border_is_meshed_without_a_copy_and_alike():
+    from fracrecon.mesh import _padding_around
+
+    positions = np.linspace(0.0, 12.0, 7)
+    phase = _cylinder_phase(positions, (20, 24), (1.0, 1.0), (12.0, 10.0), 6.0).astype(np.float32)
+    phase[0, 10, 12] = 0.0  # a vertex exactly on the level, on the end plane
+    base = np.full((9, 22, 26), -1.0, dtype=np.float32)
+    base[1:-1, 1:-1, 1:-1] = phase
+    view = base[1:-1, 1:-1, 1:-1]
+    assert _padding_around(view, -1.0) is base
+    geometry = _geometry((20, 24))
+    a = phase_to_mesh(view, positions, geometry, offset=(3, 4))
+    b = phase_to_mesh(phase.copy(), positions, geometry, offset=(3, 4))
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    # not a usable border: a +1 on it, another pad value, another view: padded as a copy
+    base[0, 5, 5] = 1.0
+    assert _padding_around(view, -1.0) is None
+    base[0, 5, 5] = -1.0
+    assert _padding_around(view, -2.0) is None
+    assert _padding_around(base[1:-1, 1:-1, 2:], -1.0) is None
+    assert _padding_around(base[:-2, 1:-1, 1:-1], -1.0) is None
+    c = phase_to_mesh(base[1:-1, 1:-1, :-2], positions, geometry)
+    assert c.is_watertight
