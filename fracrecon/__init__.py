@@ -12,43 +12,47 @@ Quick start::
 The command line ``fracrecon run`` does the same; see ``fracrecon run --help``.
 """
 
-from .errors import (
-    FracreconError,
-    InputError,
-    OutputError,
-    ParameterError,
-    SegmentationError,
-    SolverError,
-)
-from .io import read_stack, write_volume
-from .mesh import MeshSummary, phase_to_mesh, summarize, write_mesh
-from .pipeline import Reconstruction, reconstruct
-from .segment import Segmentation, segment
-from .solver import GapReport, SolverParameters, solve_gap
-from .stack import SliceStack
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "__version__",
-    "FracreconError",
-    "InputError",
-    "OutputError",
-    "ParameterError",
-    "SegmentationError",
-    "SolverError",
-    "SliceStack",
-    "read_stack",
-    "write_volume",
-    "Segmentation",
-    "segment",
-    "SolverParameters",
-    "GapReport",
-    "solve_gap",
-    "Reconstruction",
-    "reconstruct",
-    "MeshSummary",
-    "phase_to_mesh",
-    "summarize",
-    "write_mesh",
-]
+#: Public names and the module each comes from. They are imported on first use
+#: (PEP 562), so ``import fracrecon.solver`` (as a gap worker process does) does not
+#: load trimesh, scikit-image and the readers: about 45 MiB and 0.4 s less per worker.
+_EXPORTS = {
+    "FracreconError": "errors",
+    "InputError": "errors",
+    "OutputError": "errors",
+    "ParameterError": "errors",
+    "SegmentationError": "errors",
+    "SolverError": "errors",
+    "SliceStack": "stack",
+    "read_stack": "io",
+    "write_volume": "io",
+    "Segmentation": "segment",
+    "segment": "segment",
+    "SolverParameters": "solver",
+    "GapReport": "solver",
+    "solve_gap": "solver",
+    "Reconstruction": "pipeline",
+    "reconstruct": "pipeline",
+    "MeshSummary": "mesh",
+    "phase_to_mesh": "mesh",
+    "summarize": "mesh",
+    "write_mesh": "mesh",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fracrecon' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
