@@ -213,8 +213,8 @@ def write_phantom_series(folder: Path, slices: int, n: int) -> None:
         ds.save_as(folder / f"im{file_no:04d}.dcm")
 
 
-def _tree_rss(pid: int) -> int:
-    """Resident bytes of a process and all its descendants (Linux /proc)."""
+def _tree_pids(pid: int) -> list[int]:
+    """A process and all its descendants (Linux /proc)."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -225,31 +225,50 @@ def _tree_rss(pid: int) -> int:
         except (OSError, ValueError, IndexError):
             continue
         children.setdefault(ppid, []).append(int(entry))
-    total, todo = 0, [pid]
+    pids, todo = [], [pid]
     while todo:
         p = todo.pop()
+        pids.append(p)
+        todo.extend(children.get(p, []))
+    return pids
+
+
+def _tree_memory(pid: int) -> tuple[int, int]:
+    """(RSS, PSS) bytes summed over a process tree. RSS counts pages shared between the
+    processes (the libraries of the worker processes) once per process; PSS splits them."""
+    rss = pss = 0
+    for p in _tree_pids(pid):
         try:
-            with open(f"/proc/{p}/statm") as fh:
-                total += int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+            with open(f"/proc/{p}/smaps_rollup") as fh:
+                for line in fh:
+                    if line.startswith("Rss:"):
+                        rss += int(line.split()[1]) * 1024
+                    elif line.startswith("Pss:"):
+                        pss += int(line.split()[1]) * 1024
         except (OSError, ValueError):
             pass
-        todo.extend(children.get(p, []))
-    return total
+    return rss, pss
 
 
 def run_measured(args: list[str]) -> dict:
-    """Run a command; wall time and peak RSS of its whole process tree (sampled 20 Hz)."""
+    """Run a command; wall time and peak RSS and PSS of its process tree (sampled 20 Hz)."""
     started = time.perf_counter()
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    peak = 0
+    peak_rss = peak_pss = 0
     while proc.poll() is None:
-        peak = max(peak, _tree_rss(proc.pid))
+        rss, pss = _tree_memory(proc.pid)
+        peak_rss, peak_pss = max(peak_rss, rss), max(peak_pss, pss)
         time.sleep(0.05)
     out, err = proc.communicate()
     wall = time.perf_counter() - started
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed ({proc.returncode}): {err.strip()}")
-    return {"wall_s": wall, "peak_rss_mib": peak / 2**20, "report": json.loads(out)}
+    return {
+        "wall_s": wall,
+        "peak_rss_mib": peak_rss / 2**20,
+        "peak_pss_mib": peak_pss / 2**20,
+        "report": json.loads(out),
+    }
 
 
 def _mesh_difference(path_a: str, path_b: str) -> dict:
@@ -300,6 +319,7 @@ def bench_series(quick: bool) -> dict:
                     "options": extra,
                     "wall_s": result["wall_s"],
                     "peak_rss_mib": result["peak_rss_mib"],
+                    "peak_pss_mib": result["peak_pss_mib"],
                     "gaps": len(iterations),
                     "iterations_median": float(np.median(iterations)),
                     "window": res["window"],
@@ -349,6 +369,7 @@ def bench_series(quick: bool) -> dict:
             " ".join(r["options"]),
             f"{r['wall_s']:.1f}",
             f"{r['peak_rss_mib']:.0f}",
+            f"{r['peak_pss_mib']:.0f}",
             f"{r['iterations_median']:.0f}",
             "x".join(
                 str(v) for v in (r["window"][1] - r["window"][0], r["window"][3] - r["window"][2])
@@ -364,6 +385,7 @@ def bench_series(quick: bool) -> dict:
             "options",
             "wall s",
             "peak RSS MiB",
+            "peak PSS MiB",
             "median iterations",
             "window",
             "bodies",
@@ -396,6 +418,117 @@ def bench_series(quick: bool) -> dict:
         "uncropped_estimate_s": estimate_uncropped,
         "table": text,
     }
+
+
+# ------------------------------------------------------- 2b. memory against length
+
+
+def _stage_peaks(folder: Path) -> list[list]:
+    """tracemalloc peak of each stage of `fracrecon run` (as the CLI does it, jobs 1)."""
+    import tracemalloc
+
+    from fracrecon.io import read_stack
+    from fracrecon.mesh import phase_to_mesh, summarize, write_mesh
+    from fracrecon.pipeline import reconstruct, segment_to_mask_stack
+    from fracrecon.segment import Segmentation
+
+    rows = []
+    tracemalloc.start()
+
+    def mark(stage: str) -> None:
+        current, peak = tracemalloc.get_traced_memory()
+        rows.append([stage, f"{peak / 2**20:.0f}", f"{current / 2**20:.0f}"])
+        tracemalloc.reset_peak()
+
+    try:
+        stack = read_stack([folder])
+        mark("read (float32 HU)")
+        stack, seg = segment_to_mask_stack(stack, Segmentation(threshold=110))
+        mark("segment (pixels dropped, mask kept)")
+        rec = reconstruct(stack, segmentation=seg, jobs=1)
+        mark("solve and stitch")
+        mesh = phase_to_mesh(
+            rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
+        )
+        mark("marching cubes")
+        with tempfile.TemporaryDirectory() as tmp:
+            write_mesh(mesh, Path(tmp) / "a.stl")
+        mark("write STL")
+        summarize(mesh)
+        mark("summary")
+    finally:
+        tracemalloc.stop()
+    return rows
+
+
+def bench_memory(quick: bool) -> dict:
+    """Peak memory of `fracrecon run` against the number of slices, jobs 1 and 2."""
+    lengths, n = ((5, 10, 20), 256) if quick else ((10, 20, 40, 80), 512)
+    fracrecon = [sys.executable, "-m", "fracrecon.cli"]
+    records = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for slices in lengths:
+            folder = Path(tmp) / f"series{slices}"
+            folder.mkdir()
+            write_phantom_series(folder, slices, n)
+            for jobs in (1, 2):
+                result = run_measured(
+                    [
+                        *fracrecon,
+                        "run",
+                        str(folder),
+                        "--threshold",
+                        "110",
+                        "--json",
+                        "-",
+                        "-q",
+                        "--force",
+                    ]
+                    + ["--jobs", str(jobs), "-o", str(Path(tmp) / "out.stl")]
+                )
+                res = result["report"]["results"][0]
+                records.append(
+                    {
+                        "slices": slices,
+                        "jobs": jobs,
+                        "wall_s": result["wall_s"],
+                        "peak_rss_mib": result["peak_rss_mib"],
+                        "peak_pss_mib": result["peak_pss_mib"],
+                        "faces": res["mesh"]["faces"],
+                    }
+                )
+                print(
+                    f"  memory {slices} slices jobs {jobs}: {result['peak_rss_mib']:.0f} MiB",
+                    file=sys.stderr,
+                )
+            (Path(tmp) / "out.stl").unlink()
+        stages = _stage_peaks(Path(tmp) / f"series{lengths[-2]}")
+    rows = [
+        [
+            r["slices"],
+            r["jobs"],
+            f"{r['wall_s']:.1f}",
+            f"{r['peak_rss_mib']:.0f}",
+            f"{r['peak_pss_mib']:.0f}",
+            r["faces"],
+        ]
+        for r in records
+    ]
+    text = table(["slices", "jobs", "wall s", "peak RSS MiB", "peak PSS MiB", "faces"], rows)
+    slopes = {}
+    for jobs in (1, 2):
+        a, b = (r for r in records if r["jobs"] == jobs and r["slices"] in lengths[-2:])
+        slopes[jobs] = (b["peak_pss_mib"] - a["peak_pss_mib"]) / (b["slices"] - a["slices"])
+    text += (
+        f"\n\nGrowth from {lengths[-2]} to {lengths[-1]} slices ({n}x{n}): "
+        f"{slopes[1]:.2f} MiB of PSS per slice with `--jobs 1`, {slopes[2]:.2f} with "
+        "`--jobs 2`.\n\n"
+        f"Where the memory goes, {lengths[-2]} slices, `--jobs 1`, in one process "
+        "(tracemalloc, which sees numpy's buffers; the interpreter and libraries are not "
+        "counted):\n\n"
+    )
+    text += table(["stage", "peak MiB", "held after MiB"], stages)
+    return {"records": records, "slopes_pss_mib_per_slice": slopes, "stages": stages, "table": text}
 
 
 # ----------------------------------------------------------------------- 3. scaling
@@ -458,10 +591,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller, fewer repeats")
     parser.add_argument("--json", type=Path, help="write the numbers to this file")
-    parser.add_argument("--only", choices=["step", "series", "scaling"], action="append")
+    parser.add_argument("--only", choices=["step", "series", "memory", "scaling"], action="append")
     parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
     args = parser.parse_args()
-    only = set(args.only or ["step", "series", "scaling"])
+    only = set(args.only or ["step", "series", "memory", "scaling"])
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -476,17 +609,19 @@ def main() -> None:
         "step": "1. Step cost over the three-FFT floor",
         "fft": "1b. FFT backends",
         "series": "2. CT-like series",
+        "memory": "2b. Memory against series length",
         "scaling": "3. Scaling",
     }
     benches = {
         "step": bench_step,
         "fft": bench_fft_backends,
         "series": bench_series,
+        "memory": bench_memory,
         "scaling": bench_scaling,
     }
     if "step" in only:
         only.add("fft")
-    for key in ("step", "fft", "series", "scaling"):
+    for key in ("step", "fft", "series", "memory", "scaling"):
         if key in only:
             print(f"running {key}...", file=sys.stderr)
             results[key] = benches[key](args.quick)
@@ -513,7 +648,7 @@ def render_docs(results: dict, titles: dict) -> str:
         "across runs.",
         "",
     ]
-    for key in ("step", "fft", "series", "scaling"):
+    for key in ("step", "fft", "series", "memory", "scaling"):
         if key in results:
             lines += [f"## {titles[key]}", "", results[key]["table"], ""]
             lines += EXPLAIN.get(key, [])
@@ -524,10 +659,18 @@ EXPLAIN = {
     "step": [
         "Every step of the scheme needs two forward real FFTs (phi and the cubic term) and one "
         "inverse; the floor is those three transforms of the same box and dtype, timed in the "
-        "same process with one thread. The rest of a step is the cubic term (computed on the "
-        "slab only: the dummy planes are copies of the slice planes, so their cubic term is "
-        "copied), two multiplications by symbols computed once per box, the slice-plane reset, "
-        "the dummy copies and the update norm (on the slab only, for the same reason).",
+        "same process with one thread, each returning a fresh array as scipy.fft does. The "
+        "step uses the structure of the box: the dummy planes are copies of the slice planes, "
+        "so only the slab's planes are transformed in-plane (their spectra are copied to the "
+        "dummy planes before the z transform) and only the planes the slice reset reads are "
+        "transformed back. The cubic term is formed plane by plane just before its transform. "
+        "On 512x512 planes the in-plane transforms go one plane per call into spectra kept "
+        "from step to step, and the z transforms run in place: no box-sized array is "
+        "allocated per step. That buffering took the 512x512 step from 1.19 (float64) and "
+        "1.40 (float32) times the floor to below 1.1: a fresh 15x512x512 array per transform "
+        "costs page faults worth about a sixth of a step. The rest of a step is two "
+        "multiplications by symbols computed once per box, the slice-plane reset and the "
+        "update norm (on the slab only).",
         "",
     ],
     "fft": [
@@ -537,12 +680,35 @@ EXPLAIN = {
     ],
     "series": [
         "End to end means the `fracrecon run` command on a DICOM folder: read, segment "
-        "(`--threshold 110` HU), solve every gap, stitch, mesh and write the STL. Peak RSS is "
-        "the sum over the process and its workers, sampled at 20 Hz. Each gap is solved on "
-        "the bounding box of its two slices' foreground plus 4 interface widths (16 cells), "
-        "rounded up to fast FFT sizes, instead of the whole 512x512 slice; the stitched volume "
-        "is kept on the window holding every slice's foreground, so memory grows with the "
-        "window and the gaps in flight (`--jobs`), not with the slice size.",
+        "(`--threshold 110` HU), solve every gap, stitch, mesh and write the STL. Peak RSS and "
+        "PSS are summed over the process and its workers, sampled at 20 Hz (RSS counts the "
+        "libraries shared by the worker processes once per process, PSS splits them). Each gap "
+        "is solved on the bounding box of its two slices' foreground plus 4 interface widths "
+        "(16 cells), rounded up to fast FFT sizes, instead of the whole 512x512 slice; the "
+        "stitched volume is kept on the window holding every slice's foreground.",
+        "",
+    ],
+    "memory": [
+        "What grows with the series, and what does not:",
+        "",
+        "- The gap solves are bounded by the gaps in flight: one box per `--jobs` worker "
+        "(3 real arrays of the box, 2 half spectra and 2 slabs), whatever the series length.",
+        "- The input is read one DICOM file at a time into a float32 stack (4 bytes a pixel; "
+        "before: every file's pixel data decoded first, then float64 copies stacked, about 20 "
+        "bytes a pixel at the peak). After segmenting, `run` and `batch` drop the pixels and "
+        "keep the mask, 1 byte a pixel.",
+        "- The outputs grow with the series by nature: the stitched volume (float32, "
+        "`(Z - 1) nh + 1` planes of the crop window, inside a -1 border that marching cubes "
+        "uses as its padding instead of a copy) and the mesh. The mesh summary (watertight, "
+        "bodies, volume, area) and the STL export are computed from the face array in chunks "
+        "instead of through trimesh's cached properties, about 185 bytes a face at the peak "
+        "instead of 540.",
+        "- `--jobs 2` adds a fork server and two worker interpreters with numpy and scipy "
+        "loaded (the PSS column counts their shared pages once).",
+        "",
+        "For comparison, the version before these changes (commit 8029872) peaked on the "
+        "40-slice series at 384 MiB RSS with `--jobs 1` and 493 MiB with `--jobs 2`, and grew "
+        "by about 6.7 MiB per slice (177, 242 and 377 MiB for 10, 20 and 40 slices).",
         "",
     ],
 }
