@@ -298,6 +298,10 @@ def bench_series(quick: bool) -> dict:
             ("fch, cropped", ["--jobs", "1"]),
             ("fch, cropped", ["--jobs", "2"]),
             ("fch, cropped, float32", ["--jobs", "2", "--dtype", "float32"]),
+            (
+                "fch, cropped, with --volume",
+                ["--jobs", "1", "--volume", str(Path(tmp) / "v.nii.gz")],
+            ),
             ("sdf baseline", ["--method", "sdf", "--jobs", "1"]),
         ]
         try:
@@ -366,7 +370,7 @@ def bench_series(quick: bool) -> dict:
     rows = [
         [
             r["run"],
-            " ".join(r["options"]),
+            " ".join(Path(o).name if os.sep in o else o for o in r["options"]),
             f"{r['wall_s']:.1f}",
             f"{r['peak_rss_mib']:.0f}",
             f"{r['peak_pss_mib']:.0f}",
@@ -447,9 +451,7 @@ def _stage_peaks(folder: Path) -> list[list]:
         mark("segment (pixels dropped, mask kept)")
         rec = reconstruct(stack, segmentation=seg, jobs=1)
         mark("solve and stitch")
-        mesh = phase_to_mesh(
-            rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-        )
+        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
         mark("marching cubes")
         with tempfile.TemporaryDirectory() as tmp:
             write_mesh(mesh, Path(tmp) / "a.stl")
@@ -685,7 +687,10 @@ EXPLAIN = {
         "libraries shared by the worker processes once per process, PSS splits them). Each gap "
         "is solved on the bounding box of its two slices' foreground plus 4 interface widths "
         "(16 cells), rounded up to fast FFT sizes, instead of the whole 512x512 slice; the "
-        "stitched volume is kept on the window holding every slice's foreground.",
+        "stitched volume is kept on the window holding every slice's foreground. `--volume` "
+        "writes the full-size NIfTI plane by plane from that window (before, a full-size "
+        "float32 copy and its transpose were built first: 969 MiB RSS and 15.3 s for this "
+        "series with `--jobs 1`, measured once on this machine before the change).",
         "",
     ],
     "memory": [

@@ -399,12 +399,12 @@ def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict,
             crop_margin=settings.crop_margin,
             **kw,
         )
-        mesh = phase_to_mesh(
-            rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-        )
+        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
         write_mesh(mesh, paths["mesh"])
         if "volume" in paths:
-            write_volume(paths["volume"], rec.full_phase("float32"), rec.plane_positions, stack)
+            write_volume(
+                paths["volume"], rec.window_phase, rec.plane_positions, stack, offset=rec.offset
+            )
         result = result_report(
             rec,
             mesh,

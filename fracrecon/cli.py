@@ -234,12 +234,12 @@ def _run_one(
         )
     finally:
         progress.close()
-    mesh = phase_to_mesh(
-        rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-    )
+    mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
     write_mesh(mesh, job.mesh_path)
     if job.volume_path is not None:
-        write_volume(job.volume_path, rec.full_phase("float32"), rec.plane_positions, stack)
+        write_volume(
+            job.volume_path, rec.window_phase, rec.plane_positions, stack, offset=rec.offset
+        )
     if job.preview_path is not None:
         render_reconstruction(rec, job.preview_path, mesh=mesh)
     return result_report(
@@ -1224,9 +1224,7 @@ def preview(
                 )
             finally:
                 progress.close()
-            mesh = phase_to_mesh(
-                rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-            )
+            mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
             render_reconstruction(rec, output, mesh=mesh, contours=contours is not False, **view)
         if not quiet:
             m = summarize(mesh)

@@ -109,6 +109,11 @@ class Reconstruction:
         """(P, Y, X) full-size phase field (float64; allocated on every access)."""
         return self.full_phase()
 
+    @property
+    def offset(self) -> tuple[int, int]:
+        """Slice pixel (row, column) of ``window_phase[:, 0, 0]``."""
+        return self.window[0], self.window[2]
+
     def full_phase(self, dtype=np.float64) -> np.ndarray:
         """The phase on the whole slice area, -1 outside the window."""
         y0, y1, x0, x1 = self.window

@@ -360,8 +360,6 @@ def render_reconstruction(
     """
     check_preview_path(path)
     if mesh is None:
-        mesh = phase_to_mesh(
-            rec.window_phase, rec.plane_positions, rec.stack, offset=(rec.window[0], rec.window[2])
-        )
+        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset)
     lines = slice_contours(rec.segmentation.mask, rec.stack) if contours else None
     return render_mesh(mesh, path, contours=lines, **view)

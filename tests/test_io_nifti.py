@@ -224,3 +224,37 @@ def test_write_volume_rejects_bad_arguments(tmp_path):
     with pytest.raises(OutputError, match="does not exist"):
         write_volume(tmp_path / "no" / "out.nii", np.zeros((2, 3, 4)), [0.0, 1.0], stack)
     assert not list(tmp_path.iterdir())
+
+
+def test_write_volume_from_a_window_equals_the_full_volume_and_streams(tmp_path):
+    import tracemalloc
+
+    rng = np.random.default_rng(3)
+    axes = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    stack = SliceStack(
+        images=np.zeros((3, 160, 200)),
+        positions=[0.0, 10.0, 20.5],
+        spacing=(0.7, 0.5),
+        origin=[10.0, -20.0, 30.0],
+        axes=axes,
+        frame="LPS",
+    )
+    positions = np.append(np.arange(20.0), 20.5)  # uneven: resampled plane by plane
+    window = rng.uniform(-1, 1, (21, 40, 30)).astype(np.float32)
+    full = np.full((21, 160, 200), -1.0, dtype=np.float32)
+    full[:, 100:140, 20:50] = window
+    a = write_volume(tmp_path / "full.nii.gz", full, positions, stack)
+    tracemalloc.start()
+    try:
+        b = write_volume(tmp_path / "win.nii.gz", window, positions, stack, offset=(100, 20))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    ia, ib = nib.load(a), nib.load(b)
+    np.testing.assert_array_equal(ia.affine, ib.affine)
+    np.testing.assert_array_equal(ia.get_fdata(), ib.get_fdata())
+    assert ib.shape == (200, 160, 22)  # 0..20.5 mm at about the smallest spacing, 1 mm
+    # a few slice-sized planes at a time, not the full (22, 160, 200) float32 volume
+    assert peak < 0.25 * 22 * 160 * 200 * 4, peak
+    with pytest.raises(ParameterError, match="does not fit"):
+        write_volume(tmp_path / "bad.nii", window, positions, stack, offset=(130, 20))

@@ -258,11 +258,12 @@ def read_nifti(
     )
 
 
-def _resample_uniform(volume: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear resampling along axis 0 onto an even grid from the first to the last plane.
+def _uniform_grid(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An even grid from the first to the last plane, and how to interpolate onto it.
 
     The grid step is the smallest plane spacing, shrunk just enough that the grid ends
-    exactly on the last plane.
+    exactly on the last plane. Returns the grid, the lower plane of each grid point and
+    its linear weight on the upper plane.
     """
     span = positions[-1] - positions[0]
     step = float(np.diff(positions).min())
@@ -270,9 +271,7 @@ def _resample_uniform(volume: np.ndarray, positions: np.ndarray) -> tuple[np.nda
     grid = np.linspace(positions[0], positions[-1], count)
     lower = np.clip(np.searchsorted(positions, grid, side="right") - 1, 0, len(positions) - 2)
     t = (grid - positions[lower]) / (positions[lower + 1] - positions[lower])
-    t = t.astype(volume.dtype)[:, None, None]
-    resampled = (1 - t) * volume[lower] + t * volume[lower + 1]
-    return resampled.astype(np.float32), grid
+    return grid, lower, t
 
 
 def write_volume(
@@ -280,6 +279,9 @@ def write_volume(
     volume: np.ndarray,
     plane_positions: np.ndarray,
     stack: SliceStack,
+    *,
+    offset: tuple[int, int] = (0, 0),
+    fill: float = -1.0,
 ) -> Path:
     """Write a (Z, Y, X) volume as a NIfTI file in the world frame of ``stack``.
 
@@ -287,14 +289,19 @@ def write_volume(
     ----------
     path : path-like
         Target ``.nii`` or ``.nii.gz``; written atomically (temporary file, rename).
-    volume : (Z, Y, X) ndarray
-        Values on planes with the in-plane grid of ``stack``; stored as float32.
+    volume : (Z, wy, wx) ndarray
+        Values on planes of the in-plane grid of ``stack`` (the whole slice), or of a
+        window of it whose first row and column are ``offset``; stored as float32.
     plane_positions : (Z,) array of float
         Stacking position (mm, as ``stack.positions``) of each plane, strictly
         increasing. Uneven planes are resampled linearly onto an even grid from the
         first to the last position with (about) the smallest plane spacing.
     stack : SliceStack
-        Supplies spacing, origin, axes and frame.
+        Supplies spacing, origin, axes and frame; the file covers its whole slices.
+    offset : (row, column) tuple of int
+        Slice pixel of ``volume[:, 0, 0]`` when ``volume`` covers a window.
+    fill : float
+        Value of the voxels outside the window.
 
     Returns
     -------
@@ -307,6 +314,12 @@ def write_volume(
         be a qform, so then only the sform is set (qform code 0). The affine is stored
         in float32, as NIfTI-1 requires (about 1e-5 mm at 100 mm from the origin).
 
+    Notes
+    -----
+    The file is written one plane at a time (a NIfTI file's data, ``x`` fastest, is the
+    planes of a (Z, Y, X) C-order array one after the other), so writing costs one
+    slice-sized plane of memory, not a full-size copy of the volume.
+
     Raises
     ------
     ParameterError
@@ -314,35 +327,48 @@ def write_volume(
     OutputError
         The suffix is not .nii/.nii.gz or the file cannot be written.
     """
+    import gzip
+
     import nibabel as nib
 
     path = Path(path)
-    if full_suffix(path) not in SUFFIXES:
+    suffix = full_suffix(path)
+    if suffix not in SUFFIXES:
         raise OutputError(f"cannot write {str(path)!r}: a volume is written as .nii or .nii.gz")
     volume = np.asarray(volume)
-    if volume.ndim != 3 or volume.shape[1:] != stack.shape[1:]:
+    rows, cols = stack.shape[1:]
+    y0, x0 = (int(v) for v in offset)
+    if volume.ndim != 3 or ((y0, x0) == (0, 0) and volume.shape[1:] != (rows, cols)):
         raise ParameterError(
-            f"volume must have shape (Z, {stack.shape[1]}, {stack.shape[2]}) to match the "
-            f"stack's slices, got {volume.shape}"
+            f"volume must have shape (Z, {rows}, {cols}) to match the stack's slices, got "
+            f"{volume.shape} (pass offset= for a volume on a window of the slices)"
+        )
+    if min(y0, x0) < 0 or y0 + volume.shape[1] > rows or x0 + volume.shape[2] > cols:
+        raise ParameterError(
+            f"a {volume.shape[1]}x{volume.shape[2]} window at offset {(y0, x0)} does not fit "
+            f"in {rows}x{cols} slices"
         )
     positions = np.asarray(plane_positions, dtype=np.float64).reshape(-1)
     if positions.shape[0] != volume.shape[0]:
         raise ParameterError(f"{volume.shape[0]} planes but {positions.shape[0]} plane positions")
     if not np.all(np.isfinite(positions)) or not np.all(np.diff(positions) > 0):
         raise ParameterError("plane positions must be finite and strictly increasing")
-    volume = volume.astype(np.float32, copy=False)
 
+    # the planes to write: the input planes, or their linear blend on an even grid
+    source = np.arange(positions.size)
+    weights = np.zeros(positions.size)
     if positions.size > 1:
         gaps = np.diff(positions)
         if (gaps.max() - gaps.min()) > _UNIFORM_REL * gaps.mean():
-            volume, positions = _resample_uniform(volume, positions)
+            grid, source, weights = _uniform_grid(positions)
             logger.info(
                 "planes unevenly spaced (%.4g..%.4g mm): resampled to %d planes %.4g mm apart",
                 gaps.min(),
                 gaps.max(),
-                positions.size,
-                positions[1] - positions[0],
+                grid.size,
+                grid[1] - grid[0],
             )
+            positions = grid
         dz = float(positions[-1] - positions[0]) / (positions.size - 1)
     else:
         dz = float(stack.slice_spacings.min()) if len(stack) > 1 else 1.0
@@ -356,8 +382,10 @@ def write_volume(
     if stack.frame == "LPS":
         affine = _LPS_TO_RAS @ affine
 
-    data = np.ascontiguousarray(volume.transpose(2, 1, 0))
-    img = nib.Nifti1Image(data, affine)
+    # the header nibabel would write for the whole (X, Y, K) float32 array
+    img = nib.Nifti1Image(np.zeros((1, 1, 1), dtype=np.float32), affine)
+    header = img.header
+    header.set_data_shape((cols, rows, positions.size))
     img.set_sform(affine, code=XFORM_CODE)
     directions = affine[:3, :3] / np.linalg.norm(affine[:3, :3], axis=0)
     if np.allclose(directions.T @ directions, np.eye(3), atol=1e-6):
@@ -365,10 +393,27 @@ def write_volume(
     else:
         logger.info("%s: sheared affine, written as sform only (qform code 0)", path.name)
         img.set_qform(affine, code=0)
-    img.header.set_xyzt_units(xyz="mm")
+    header.set_xyzt_units(xyz="mm")
+    header["vox_offset"] = 352  # 348-byte header and the 4-byte extension flag
+
+    def plane(k: int) -> np.ndarray:
+        full = np.full((rows, cols), fill, dtype=np.float32)
+        window = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
+        i, t = int(source[k]), float(weights[k])
+        window[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
+        return full
+
     try:
         with atomic_output(path) as tmp:
-            nib.save(img, tmp)
+            if suffix == ".nii.gz":
+                fh = gzip.GzipFile(tmp, "wb", compresslevel=1, mtime=0)
+            else:
+                fh = open(tmp, "wb")  # noqa: SIM115 - closed below
+            with fh:
+                fh.write(header.binaryblock)
+                fh.write(bytes(4))  # no extensions
+                for k in range(positions.size):
+                    fh.write(plane(k).astype("<f4", copy=False).tobytes())
     except OutputError:
         raise
     except OSError as exc:
