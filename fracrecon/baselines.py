@@ -87,11 +87,36 @@ def signed_distance(mask: np.ndarray, spacing: tuple[float, float] = (1.0, 1.0))
 def sdf_blend(
     bottom: np.ndarray, top: np.ndarray, nh: int, spacing: tuple[float, float] = (1.0, 1.0)
 ) -> np.ndarray:
-    """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap."""
+    """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap.
+
+    When one slice is empty (the shape ends in this gap), its distance map is taken as
+    the constant ``-max(d_other)`` instead of minus the image diagonal: the blend then
+    erodes the other slice's shape evenly and closes it at the middle of the gap, where
+    nearest-slice interpolation puts the end too. (Minus the diagonal would erase the
+    shape within the first plane or two of the gap: on a 64x64 slice the diagonal is 90
+    pixels, so one tenth of the way the shape has already lost 9 pixels all round.) A
+    full slice next to a partial one is treated the same way with the signs swapped.
+    """
+    bottom = np.asarray(bottom, dtype=bool)
+    top = np.asarray(top, dtype=bool)
     d_bottom = signed_distance(bottom, spacing)
     d_top = signed_distance(top, spacing)
+    d_bottom, d_top = _end_distance(bottom, d_bottom, d_top), _end_distance(top, d_top, d_bottom)
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     return (1.0 - theta) * d_bottom[None] + theta * d_top[None]
+
+
+def _end_distance(mask: np.ndarray, distance: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """``distance`` of ``mask``, or the end-of-shape constant when ``mask`` is empty or
+    full and the other slice is neither (see :func:`sdf_blend`)."""
+    other_uniform = bool(np.all(other == other.flat[0]))
+    if other_uniform:
+        return distance
+    if not mask.any():
+        return np.full(mask.shape, -float(other.max()))
+    if mask.all():
+        return np.full(mask.shape, -float(other.min()))
+    return distance
 
 
 def mci_gap(bottom: np.ndarray, top: np.ndarray, nh: int) -> np.ndarray:

@@ -98,3 +98,29 @@ def test_constant_gaps_are_not_solved():
     assert rec.gaps[0].stopped_by == "constant" and rec.gaps[0].iterations == 0
     assert np.all(rec.phase[:4] == -1.0)
     assert rec.gaps[1].stopped_by == "tol" and rec.gaps[1].iterations > 1
+
+
+@pytest.mark.parametrize("empty_end", ["top", "bottom"])
+def test_sdf_closes_a_shape_at_the_middle_of_a_gap_to_an_empty_slice(empty_end):
+    # the empty slice's distance is -R, R = max(d_disk): the blend of the disk's
+    # d = r - rho with -R is > 0 for rho < r - R theta / (1 - theta), an even erosion,
+    # and nothing is left from the middle of the gap on (where R theta / (1 - theta) >= R)
+    r = 16.0
+    disk, empty = _disk(96, (47.5, 47.5), r), np.zeros((96, 96), bool)
+    big = signed_distance(disk).max()
+    nh = 8
+    pair = (disk, empty) if empty_end == "top" else (empty, disk)
+    planes = interpolate_gap(*pair, nh, method="sdf")
+    if empty_end == "bottom":
+        planes = planes[::-1]
+    for k in range(1, nh // 2):
+        theta = k / nh
+        radius = r - big * theta / (1 - theta)
+        assert math.sqrt((planes[k] > 0).sum() / math.pi) == pytest.approx(radius, abs=0.75)
+    assert not np.any(planes[nh // 2 :] > 0)
+    # a full slice against the disk: the outside shrinks the same way, the last of it
+    # (the farthest corner) closing in the middle of the gap
+    full = np.ones_like(disk)
+    planes = interpolate_gap(disk, full, nh, method="sdf")
+    assert np.all(planes[nh // 2 + 1 :] > 0) and np.any(planes[nh // 2 - 1] <= 0)
+    assert (planes[nh // 2] <= 0).sum() <= 4
