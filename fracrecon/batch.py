@@ -268,7 +268,9 @@ class BatchOptions:
 
 @dataclass(frozen=True)
 class JobResult:
-    """What happened to one job: status ``'ok'``, ``'failed'`` or ``'skipped'``."""
+    """What happened to one job: status ``'ok'``, ``'failed'`` or ``'skipped'``; in the
+    summary of an interrupted batch also ``'interrupted'`` (the job that was running) and
+    ``'pending'`` (jobs not started)."""
 
     name: str
     input: str
@@ -292,7 +294,11 @@ class BatchResult:
         return [j for j in self.jobs if j.status == "failed"]
 
     def counts(self) -> dict[str, int]:
-        return {s: sum(j.status == s for j in self.jobs) for s in ("ok", "skipped", "failed")}
+        """Jobs per status: ``ok``, ``skipped``, ``failed`` always, and ``interrupted`` and
+        ``pending`` when a batch was stopped."""
+        statuses = ["ok", "skipped", "failed"]
+        statuses += [s for s in ("interrupted", "pending") if any(j.status == s for j in self.jobs)]
+        return {s: sum(j.status == s for j in self.jobs) for s in statuses}
 
 
 def _parse_override(key: str, value: str):
@@ -487,52 +493,68 @@ def run_batch(
         if executor is None and n_jobs > 1:
             # one pool for the whole batch: workers start once, not once per job
             executor = keep.enter_context(gap_pool(n_jobs))
-        for index, job in enumerate(jobs):
-            source = ";".join(str(p) for p in job.inputs)
-            if progress is not None:
-                progress(index, count, job.name, "running")
-            start = time.perf_counter()
-            try:
-                settings = job_settings(job, options)
-                paths = job_paths(job.name, folder, settings)
-                recorded = _recorded_parameters(job, settings)
-                if not force and _is_done(paths, recorded):
-                    report = json.loads(paths["json"].read_text())
-                    outcome = JobResult(job.name, source, "skipped", iterations=_iterations(report))
-                else:
-                    report = _run_job(
-                        job,
-                        settings,
-                        paths,
-                        recorded,
-                        jobs=n_jobs,
-                        memory_limit=memory_limit,
-                        executor=executor,
-                    )
+        try:
+            for index, job in enumerate(jobs):
+                source = ";".join(str(p) for p in job.inputs)
+                if progress is not None:
+                    progress(index, count, job.name, "running")
+                start = time.perf_counter()
+                try:
+                    settings = job_settings(job, options)
+                    paths = job_paths(job.name, folder, settings)
+                    recorded = _recorded_parameters(job, settings)
+                    if not force and _is_done(paths, recorded):
+                        report = json.loads(paths["json"].read_text())
+                        outcome = JobResult(
+                            job.name, source, "skipped", iterations=_iterations(report)
+                        )
+                    else:
+                        report = _run_job(
+                            job,
+                            settings,
+                            paths,
+                            recorded,
+                            jobs=n_jobs,
+                            memory_limit=memory_limit,
+                            executor=executor,
+                        )
+                        outcome = JobResult(
+                            job.name,
+                            source,
+                            "ok",
+                            iterations=_iterations(report),
+                            wall_time=round(time.perf_counter() - start, 3),
+                        )
+                except Exception as exc:  # one failing job never stops the others
+                    message = " ".join(str(exc).split()) or type(exc).__name__
+                    if (
+                        isinstance(exc, OSError)
+                        and exc.filename
+                        and str(exc.filename) not in message
+                    ):
+                        message = f"{exc.filename}: {message}"
+                    elif not isinstance(exc, (FracreconError, OSError)):
+                        message = f"{type(exc).__name__}: {message}"
+                    logger.info("job %s failed: %s", job.name, message)
                     outcome = JobResult(
                         job.name,
                         source,
-                        "ok",
-                        iterations=_iterations(report),
+                        "failed",
+                        error=message,
                         wall_time=round(time.perf_counter() - start, 3),
                     )
-            except Exception as exc:  # one failing job never stops the others
-                message = " ".join(str(exc).split()) or type(exc).__name__
-                if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
-                    message = f"{exc.filename}: {message}"
-                elif not isinstance(exc, (FracreconError, OSError)):
-                    message = f"{type(exc).__name__}: {message}"
-                logger.info("job %s failed: %s", job.name, message)
-                outcome = JobResult(
-                    job.name,
-                    source,
-                    "failed",
-                    error=message,
-                    wall_time=round(time.perf_counter() - start, 3),
-                )
-            results.append(outcome)
-            if progress is not None:
-                progress(index, count, job.name, outcome.status)
+                results.append(outcome)
+                if progress is not None:
+                    progress(index, count, job.name, outcome.status)
+        except BaseException:
+            # interrupted (Ctrl-C, SIGTERM): the summary says what finished, which job
+            # was cut short and which did not start; then the interrupt goes on
+            for k, job in enumerate(jobs[len(results) :]):
+                source = ";".join(str(p) for p in job.inputs)
+                results.append(JobResult(job.name, source, "interrupted" if k == 0 else "pending"))
+            with contextlib.suppress(Exception):
+                write_summary(BatchResult(results), folder)
+            raise
     batch = BatchResult(results)
     write_summary(batch, folder)
     return batch

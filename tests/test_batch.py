@@ -218,3 +218,37 @@ def test_unreachable_scheduler_is_one_line(tmp_path):
     )
     assert result.exit_code == 1
     assert "Dask scheduler" in result.output
+
+
+def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypatch):
+    import fracrecon.batch as batch_module
+
+    data = tmp_path / "data"
+    data.mkdir()
+    jobs = [
+        BatchJob(name, (_mask(data / f"{name}.nii.gz", r),))
+        for name, r in (("one", 8), ("two", 9), ("three", 10))
+    ]
+    out = tmp_path / "out"
+    out.mkdir()
+    options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
+    real = batch_module._run_job
+    calls = []
+
+    def interrupted_second(job, *args, **kwargs):
+        calls.append(job.name)
+        if job.name == "two":
+            raise KeyboardInterrupt
+        return real(job, *args, **kwargs)
+
+    monkeypatch.setattr(batch_module, "_run_job", interrupted_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(jobs, out, options)
+    assert _statuses(out) == {"one": "ok", "two": "interrupted", "three": "pending"}
+    summary = json.loads((out / "batch.json").read_text())
+    assert summary["counts"] == {"ok": 1, "skipped": 0, "failed": 0, "interrupted": 1, "pending": 1}
+    assert not (out / "two.stl").exists()
+    monkeypatch.setattr(batch_module, "_run_job", real)
+    result = run_batch(jobs, out, options)
+    assert [j.status for j in result.jobs] == ["skipped", "ok", "ok"]
+    assert _statuses(out) == {"one": "skipped", "two": "ok", "three": "ok"}
