@@ -754,3 +754,30 @@ def test_memory_estimate_matches_a_measured_solve():
     assert f32 < estimate_memory((2, 96, 96), params)
     assert estimate_memory((2, 96, 96), params, jobs=4) == estimate_memory((2, 96, 96), params)
     assert estimate_memory((9, 96, 96), params, jobs=4) > estimate_memory((9, 96, 96), params)
+
+
+def test_temporary_files_of_killed_runs_are_removed_by_the_next_write(tmp_path):
+    import subprocess
+    import sys
+
+    from fracrecon.io.atomic import _owner, atomic_output
+
+    host = _owner().rsplit("-", 1)[0]
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    dead_pid = int(dead.stdout)
+    stale = tmp_path / f".out.stl.{host}-{dead_pid}.k2j4h1xz.tmp.stl"
+    live = tmp_path / f".out.stl.{host}-1.a8d7f6s5.tmp.stl"  # pid 1 is always running
+    elsewhere = tmp_path / f".out.stl.otherhost-{dead_pid}.q1w2e3r4.tmp.stl"
+    other_target = tmp_path / f".other.stl.{host}-{dead_pid}.z9x8c7v6.tmp.stl"
+    for p in (stale, live, elsewhere, other_target):
+        p.write_bytes(b"partial")
+    with atomic_output(tmp_path / "out.stl") as tmp:
+        tmp.write_bytes(b"solid")
+    assert (tmp_path / "out.stl").read_bytes() == b"solid"
+    assert not stale.exists()
+    assert live.exists() and elsewhere.exists() and other_target.exists()

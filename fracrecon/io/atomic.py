@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import os
+import re
+import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -52,9 +54,11 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     if not folder.is_dir():
         raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
     suffix = full_suffix(target)
+    owner = _owner()
+    _remove_stale(folder, target.name, suffix)
     try:
         fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=f".tmp{suffix}", dir=folder
+            prefix=f".{target.name}.{owner}.", suffix=f".tmp{suffix}", dir=folder
         )
     except OSError as exc:
         raise OutputError(f"cannot write in {str(folder)!r}: {exc.strerror}") from exc
@@ -72,6 +76,45 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _owner() -> str:
+    """``HOST-PID`` of this process, as it appears in its temporary file names."""
+    host = "".join(c if c.isalnum() or c in "-_" else "_" for c in socket.gethostname())
+    return f"{host or 'host'}-{os.getpid()}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process, or no permission to ask: assume alive
+        return True
+    return True
+
+
+def _remove_stale(folder: Path, name: str, suffix: str) -> None:
+    """Remove temporary files of ``name`` left by dead processes of this host.
+
+    A process killed outright (SIGKILL, power loss) cannot remove its temporary file;
+    the next write of the same target does. Only files whose ``HOST-PID`` names this
+    host and a process that no longer exists are removed, so a concurrent writer (or one
+    on another machine sharing the folder) is never touched.
+    """
+    host = _owner().rsplit("-", 1)[0]
+    pattern = re.compile(
+        rf"^\.{re.escape(name)}\.{re.escape(host)}-(\d+)\..+\.tmp{re.escape(suffix)}$"
+    )
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return
+    for entry in entries:
+        match = pattern.match(entry.name)
+        if match and int(match.group(1)) != os.getpid() and not _alive(int(match.group(1))):
+            with contextlib.suppress(OSError):
+                os.unlink(entry.path)
 
 
 def _remove(paths: list[Path]) -> None:
