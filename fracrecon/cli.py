@@ -815,7 +815,7 @@ Examples:
     metavar="INTEGER|min",
     help="Planes of the z box [default: nh + 3 rounded up to a fast FFT size]; 'min' is nh + 3.",
 )
-@_options(_SOLVER, _DTYPE)
+@_options(_SOLVER, _DTYPE, _JOBS, _CROP)
 @click.option(
     "--label", default=None, metavar="N|any", help="Label map: score voxels equal to N, or any."
 )
@@ -852,6 +852,9 @@ def evaluate(
     tol,
     max_iter,
     dtype,
+    n_jobs,
+    crop_margin,
+    no_crop,
     label,
     axis,
     spacing,
@@ -917,6 +920,8 @@ def evaluate(
                 nz=box,
                 segmentation=seg,
                 progress=progress,
+                jobs=n_jobs,
+                crop_margin=None if no_crop else crop_margin,
             )
         except ParameterError as exc:
             raise _usage_error(exc) from None

@@ -28,6 +28,7 @@ solve from the signed-distance start, ``init='sdf'``), and the baselines ``neare
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -48,7 +49,7 @@ from .io import dicom as dicom_io
 from .io import images as image_io
 from .io import read_stack
 from .metrics import score
-from .pipeline import reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, gap_pool, reconstruct
 from .segment import Segmentation, segment
 from .solver import SolverParameters, box_planes
 from .stack import SliceStack
@@ -269,6 +270,8 @@ def evaluate(
     nz: int | str | None = None,
     segmentation: Segmentation | None = None,
     progress: Progress | None = None,
+    jobs: int = 1,
+    crop_margin: float | None = DEFAULT_CROP_MARGIN,
 ) -> Evaluation:
     """Keep every ``keep_every``-th slice of ``stack``, reconstruct, score the removed ones.
 
@@ -294,6 +297,11 @@ def evaluate(
         kept slices are reconstructed from that same mask.
     progress : callable, optional
         ``progress(method, s)`` before each reconstruction.
+    jobs : int
+        Gaps solved at once in worker processes (scores do not depend on it).
+    crop_margin : float or None
+        Solve each gap on its foreground box grown by this many interface widths; None
+        solves on the whole slice (see :func:`fracrecon.pipeline.reconstruct`).
 
     Returns
     -------
@@ -346,49 +354,57 @@ def evaluate(
     scored_positions = stack.positions[scored]
     scored_truth = truth[scored]
     records = []
-    for method, s_value, init in _runs(method_names, s_values):
-        run_params = checked[(method, s_value)]
-        if progress is not None:
-            progress(method, s_value)
-        started = time.perf_counter()
-        rec = reconstruct(
-            kept_stack,
-            run_params,
-            segmentation=Segmentation(label=1),
-            method="fch" if method in FCH_METHODS else method,
-        )
-        wall_time = time.perf_counter() - started
-        planes, on_planes = phase_at(rec.phase, rec.plane_positions, scored_positions)
-        scores = score(planes > 0, scored_truth, spacing=stack.spacing, positions=scored_positions)
-        records.append(
-            EvaluationRecord(
-                method=method,
-                s=s_value,
-                init=init,
-                keep_every=int(keep_every),
-                nh=nh,
-                nz=box,
-                dice=scores.dice,
-                jaccard=scores.jaccard,
-                hd95=scores.hd95,
-                hausdorff=scores.hausdorff,
-                assd=scores.assd,
-                rel_volume_error=scores.rel_volume_error,
-                wall_time=wall_time,
-                iterations=int(sum(g.iterations for g in rec.gaps)),
-                converged=rec.converged,
-                scored_slices=int(scored.size),
-                on_planes=on_planes,
+    with contextlib.ExitStack() as keep:
+        # one worker pool serves every reconstruction of the evaluation
+        pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
+        for method, s_value, init in _runs(method_names, s_values):
+            run_params = checked[(method, s_value)]
+            if progress is not None:
+                progress(method, s_value)
+            started = time.perf_counter()
+            rec = reconstruct(
+                kept_stack,
+                run_params,
+                segmentation=Segmentation(label=1),
+                method="fch" if method in FCH_METHODS else method,
+                jobs=jobs,
+                crop_margin=crop_margin,
+                executor=pool,
             )
-        )
-        logger.info(
-            "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
-            method,
-            s_value,
-            scores.dice,
-            scores.hd95,
-            wall_time,
-        )
+            wall_time = time.perf_counter() - started
+            planes, on_planes = phase_at(rec.phase, rec.plane_positions, scored_positions)
+            scores = score(
+                planes > 0, scored_truth, spacing=stack.spacing, positions=scored_positions
+            )
+            records.append(
+                EvaluationRecord(
+                    method=method,
+                    s=s_value,
+                    init=init,
+                    keep_every=int(keep_every),
+                    nh=nh,
+                    nz=box,
+                    dice=scores.dice,
+                    jaccard=scores.jaccard,
+                    hd95=scores.hd95,
+                    hausdorff=scores.hausdorff,
+                    assd=scores.assd,
+                    rel_volume_error=scores.rel_volume_error,
+                    wall_time=wall_time,
+                    iterations=int(sum(g.iterations for g in rec.gaps)),
+                    converged=rec.converged,
+                    scored_slices=int(scored.size),
+                    on_planes=on_planes,
+                )
+            )
+            logger.info(
+                "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
+                method,
+                s_value,
+                scores.dice,
+                scores.hd95,
+                wall_time,
+            )
     return Evaluation(
         records=tuple(records),
         keep_every=int(keep_every),

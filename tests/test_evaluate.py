@@ -256,3 +256,18 @@ def test_a_folder_of_png_slices_is_read_in_natural_order(tmp_path):
     stack = read_truth([tmp_path])
     assert len(stack) == 11
     assert [int((s > 0).sum()) for s in stack.images] == [4 * (1 + k % 6) for k in range(11)]
+
+
+def test_scores_do_not_depend_on_jobs_and_the_crop_can_be_turned_off(tube):
+    args = dict(keep_every=2, methods=["fch", "sdf"], s=0.5, params=FAST)
+    one = evaluate(tube.stack, **args)
+    two = evaluate(tube.stack, **args, jobs=2)
+    whole = evaluate(tube.stack, **args, crop_margin=None)
+    fields = ("dice", "jaccard", "hd95", "assd", "rel_volume_error", "iterations")
+    for a, b in zip(one.records, two.records, strict=True):
+        assert [getattr(a, f) for f in fields] == [getattr(b, f) for f in fields]
+    # the crop changes the fch solve a little (docs/method.md), the sdf baseline not at all
+    assert [getattr(whole.records[1], f) for f in fields] == [
+        getattr(one.records[1], f) for f in fields
+    ]
+    assert abs(whole.records[0].dice - one.records[0].dice) < 0.05
