@@ -708,8 +708,11 @@ EXPLAIN = {
         "bodies, volume, area) and the STL export are computed from the face array in chunks "
         "instead of through trimesh's cached properties, about 185 bytes a face at the peak "
         "instead of 540.",
-        "- `--jobs 2` adds a fork server and two worker interpreters with numpy and scipy "
-        "loaded (the PSS column counts their shared pages once).",
+        "- `--jobs 2` adds a fork server and two worker interpreters. They import numpy, "
+        "scipy.fft and the solver only: trimesh and scikit-image are imported where meshes "
+        "are made, and the package's names on first use, so a worker no longer loads them "
+        "(that took `--jobs 2` on the 40-slice series from 393 to about 262 MiB RSS). The "
+        "PSS column counts the pages they share once.",
         "",
         "For comparison, the version before these changes (commit 8029872) peaked on the "
         "40-slice series at 384 MiB RSS with `--jobs 1` and 493 MiB with `--jobs 2`, and grew "

@@ -41,14 +41,17 @@ import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from .errors import InputError, ParameterError
 from .io.atomic import full_suffix
 from .mesh import MESH_SUFFIXES, phase_to_mesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "Comparison",
@@ -203,6 +206,8 @@ def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
             f"({', '.join(MESH_SUFFIXES)}) or a NIfTI volume ({', '.join(VOLUME_SUFFIXES)})"
         )
     try:
+        import trimesh
+
         mesh = trimesh.load(str(path), force="mesh")
     except Exception as exc:  # trimesh raises many types on bad files
         raise InputError(f"cannot read {str(path)!r} as a mesh: {exc}") from exc
@@ -247,6 +252,8 @@ def _distances(
     points: np.ndarray, target: trimesh.Trimesh, samples: np.ndarray, owners: np.ndarray
 ) -> np.ndarray:
     """Distance from each point to ``target``: exact to the triangles of the nearest samples."""
+    from trimesh.triangles import closest_point
+
     tree = cKDTree(samples)
     k = min(_NEIGHBOURS, len(samples))
     sample_distance, index = tree.query(points, k=k)
@@ -256,7 +263,7 @@ def _distances(
     best = sample_distance[:, 0].copy()
     for column in range(k):
         faces = owners[index[:, column]]
-        closest = trimesh.triangles.closest_point(triangles[faces], points)
+        closest = closest_point(triangles[faces], points)
         best = np.minimum(best, np.linalg.norm(closest - points, axis=1))
     return best
 

@@ -15,14 +15,16 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
-from skimage.measure import marching_cubes
 
 from .errors import OutputError, SolverError
 from .io.atomic import atomic_output, full_suffix
 from .stack import SliceStack
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -122,6 +124,9 @@ def phase_to_mesh(
     padded_positions = np.concatenate(
         [[positions[0] - ends[0]], positions, [positions[-1] + ends[1]]]
     )
+    import trimesh  # imported here: gap worker processes never load it
+    from skimage.measure import marching_cubes
+
     verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
     z = np.interp(verts[:, 0], np.arange(padded_positions.size), padded_positions)
     rows = verts[:, 1] - 1.0 + offset[0]

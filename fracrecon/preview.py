@@ -24,15 +24,17 @@ import logging
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
-from skimage.measure import find_contours
 
 from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io.atomic import atomic_output, full_suffix
 from .mesh import MESH_SUFFIXES, phase_to_mesh
 from .stack import SliceStack
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "CONTOUR_COLOR",
@@ -114,6 +116,8 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     if not path.is_file():
         raise InputError(f"mesh {str(path)!r} does not exist")
     try:
+        import trimesh
+
         mesh = trimesh.load(str(path), force="mesh")
     except Exception as exc:  # trimesh raises many kinds on a corrupt file
         raise InputError(f"cannot read the mesh {str(path)!r}: {exc}") from exc
@@ -156,6 +160,8 @@ def decimate(mesh: trimesh.Trimesh, max_faces: int = MAX_FACES) -> trimesh.Trime
             break
         cell *= 1.25
     logger.info("decimated the mesh from %d to %d faces to draw it", len(faces), len(new_faces))
+    import trimesh
+
     return trimesh.Trimesh(vertices=merged, faces=new_faces, process=False)
 
 
@@ -186,6 +192,8 @@ def slice_contours(
         Closed polylines (first point repeated last) in world mm, along the boundary
         between inside and outside pixels, where the mesh's surface crosses the slice.
     """
+    from skimage.measure import find_contours
+
     masks = np.asarray(masks, dtype=bool)
     positions = geometry.positions if positions is None else np.asarray(positions, dtype=float)
     if masks.ndim != 3 or positions.shape != (masks.shape[0],):
