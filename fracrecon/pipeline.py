@@ -497,15 +497,17 @@ def reconstruct(
 #   (least squares over the runs: 0.97 volumes + 183 B per face). The face count is
 #   guessed for one smooth body spanning the slices, 4 P (Y + X) + 2 Y X; a ragged,
 #   many-bodied surface has more.
-# - a worker process (jobs > 1) costs about 100 MiB before it solves anything (RSS of
-#   an interpreter with numpy, scipy.fft and fracrecon imported: 98 MB).
+# - a worker process (jobs > 1) costs about 45 MiB before it solves anything: on the
+#   40-slice 512x512 series --jobs 2 peaks 84 MiB RSS (34 MiB PSS) above --jobs 1, for a
+#   fork server and two workers with numpy, scipy.fft and the solver imported (trimesh
+#   and scikit-image are not loaded there).
 _SOLVER_BOXES = 3  # real (nz, Y, X) arrays of the solve dtype
 _SOLVER_HALF_SPECTRA = 2  # complex (nz, Y, X // 2 + 1) arrays of the solve dtype
 _SOLVER_SLABS = 2  # float64 (nh + 1, Y, X) arrays
 _MASK_BYTES = 2  # bytes per stack pixel while segmenting (the mask and a finite check)
 _MESH_VOLUMES = 1.0  # the float32 volume (its border is the padding)
 _MESH_BYTES_PER_FACE = 185
-_WORKER_BYTES = 100 * 2**20
+_WORKER_BYTES = 45 * 2**20
 
 
 def estimate_memory(
