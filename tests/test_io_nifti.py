@@ -88,8 +88,8 @@ def test_scaling_applied_when_set(tmp_path):
     img.header.set_slope_inter(2.0, 0.5)
     nib.save(img, tmp_path / "scaled.nii")
     stack = read_nifti(tmp_path / "scaled.nii")
-    assert stack.images.dtype == np.float64
-    np.testing.assert_allclose(stack.images[3], data[:, :, 3].T * 2.0 + 0.5)
+    assert stack.images.dtype == np.float32
+    np.testing.assert_array_equal(stack.images[3], data[:, :, 3].T * 2.0 + 0.5)
 
 
 def test_2d_is_one_slice(tmp_path):

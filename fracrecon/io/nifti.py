@@ -181,11 +181,12 @@ def _load_checked(nib, path: Path, volume_index: int | None) -> tuple[np.ndarray
     slope = float(getattr(proxy, "slope", 1.0))
     inter = float(getattr(proxy, "inter", 0.0))
     scaled = not (slope == 1.0 and inter == 0.0)
+    # scaled data in float32, like DICOM after its modality LUT (half of float64's memory)
     if len(shape) == 4:
         data = np.asanyarray(proxy[(slice(None),) * 3 + (volume_index,)])
-        data = data.astype(np.float64) if scaled else data
+        data = data.astype(np.float32) if scaled else data
     else:
-        data = img.get_fdata() if scaled else np.asanyarray(proxy)
+        data = img.get_fdata(dtype=np.float32) if scaled else np.asanyarray(proxy)
     data = np.asarray(data).reshape(shape[:3])
     affine = np.asarray(img.affine, dtype=np.float64)
     return data, affine
@@ -211,7 +212,7 @@ def read_nifti(
     -------
     SliceStack
         ``images`` (Z, Y, X) in the file's dtype (integer label maps stay integer;
-        float64 when the header sets a scaling), geometry from the affine in RAS mm
+        float32 when the header sets a scaling), geometry from the affine in RAS mm
         (see the module docstring), ``frame='RAS'``, ``sources`` ``"name[k]"``.
 
     Raises
