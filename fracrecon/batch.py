@@ -27,6 +27,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -390,21 +391,28 @@ def _iterations(report: dict) -> int:
     return sum(g.get("iterations", 0) for r in report["results"] for g in r["gaps"])
 
 
-def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, **kw) -> dict:
+def _solve_job(job: BatchJob, settings: BatchOptions, **kw):
+    """Read, segment and reconstruct one job (the gaps go to the pool); nothing is written."""
     params = settings.params
     stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
     seg = Segmentation(threshold=settings.threshold, invert=settings.invert, label=settings.label)
     # keep the mask instead of the pixels while solving and meshing (1 byte a pixel)
     stack, segmented = segment_to_mask_stack(stack, seg)
+    rec = reconstruct(
+        stack,
+        params,
+        segmentation=segmented,
+        method=settings.method,
+        crop_margin=settings.crop_margin,
+        **kw,
+    )
+    return rec, stack, seg
+
+
+def _finish_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, solved) -> dict:
+    """Mesh one solved job and write its files, all or none."""
+    rec, stack, seg = solved
     with output_transaction():
-        rec = reconstruct(
-            stack,
-            params,
-            segmentation=segmented,
-            method=settings.method,
-            crop_margin=settings.crop_margin,
-            **kw,
-        )
         mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
         write_mesh(mesh, paths["mesh"])
         if "volume" in paths:
@@ -419,11 +427,30 @@ def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict,
             mesh_path=paths["mesh"],
             volume_path=paths.get("volume"),
         )
-        report = run_report(job.inputs, stack, params, [result])
+        report = run_report(job.inputs, stack, settings.params, [result])
         report["batch"] = recorded
         with atomic_output(paths["json"]) as tmp:
             tmp.write_text(json.dumps(report, indent=2) + "\n")
     return report
+
+
+def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, **kw) -> dict:
+    """Solve and finish one job in this thread."""
+    return _finish_job(job, settings, paths, recorded, _solve_job(job, settings, **kw))
+
+
+def _since(start: float) -> float:
+    return round(time.perf_counter() - start, 3)
+
+
+def _error_message(exc: BaseException) -> str:
+    """One line for a failed job."""
+    message = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
+        message = f"{exc.filename}: {message}"
+    elif not isinstance(exc, (FracreconError, OSError)):
+        message = f"{type(exc).__name__}: {message}"
+    return message
 
 
 def write_summary(result: BatchResult, outdir: Path) -> None:
@@ -489,10 +516,47 @@ def run_batch(
     check_writable_folder(folder / "batch.json")
     results: list[JobResult] = []
     count = len(jobs)
+    # with a pool, a job's meshing and writing (in one thread) overlaps the next job's
+    # gaps (in the pool), so the pool does not idle while the parent meshes
+    pending = None  # (index, job, source, start, future) of the job being finished
+
+    def record(index: int, job: BatchJob, outcome: JobResult) -> None:
+        results.append(outcome)
+        if progress is not None:
+            progress(index, count, job.name, outcome.status)
+
+    def failed(job: BatchJob, source: str, start: float, exc: Exception) -> JobResult:
+        message = _error_message(exc)
+        logger.info("job %s failed: %s", job.name, message)
+        return JobResult(job.name, source, "failed", error=message, wall_time=_since(start))
+
+    def settle() -> None:
+        """Wait for the job being finished and record it (results stay in job order)."""
+        nonlocal pending
+        if pending is None:
+            return
+        index, job, source, start, future = pending
+        try:
+            report = future.result()
+        except Exception as exc:  # one failing job never stops the others
+            outcome = failed(job, source, start, exc)
+        else:
+            outcome = JobResult(
+                job.name, source, "ok", iterations=_iterations(report), wall_time=_since(start)
+            )
+        pending = None
+        record(index, job, outcome)
+
     with contextlib.ExitStack() as keep:
         if executor is None and n_jobs > 1:
             # one pool for the whole batch: workers start once, not once per job
             executor = keep.enter_context(gap_pool(n_jobs))
+        finisher = None
+        if executor is not None:
+            finisher = keep.enter_context(
+                ThreadPoolExecutor(max_workers=1, thread_name_prefix="fracrecon-finish")
+            )
+        solve = {"jobs": n_jobs, "memory_limit": memory_limit, "executor": executor}
         try:
             for index, job in enumerate(jobs):
                 source = ";".join(str(p) for p in job.inputs)
@@ -508,47 +572,33 @@ def run_batch(
                         outcome = JobResult(
                             job.name, source, "skipped", iterations=_iterations(report)
                         )
-                    else:
-                        report = _run_job(
-                            job,
-                            settings,
-                            paths,
-                            recorded,
-                            jobs=n_jobs,
-                            memory_limit=memory_limit,
-                            executor=executor,
-                        )
+                    elif finisher is None:
+                        report = _run_job(job, settings, paths, recorded, **solve)
                         outcome = JobResult(
                             job.name,
                             source,
                             "ok",
                             iterations=_iterations(report),
-                            wall_time=round(time.perf_counter() - start, 3),
+                            wall_time=_since(start),
                         )
+                    else:
+                        solved = _solve_job(job, settings, **solve)
+                        settle()  # the previous job's files first
+                        future = finisher.submit(
+                            _finish_job, job, settings, paths, recorded, solved
+                        )
+                        pending = (index, job, source, start, future)
+                        continue
                 except Exception as exc:  # one failing job never stops the others
-                    message = " ".join(str(exc).split()) or type(exc).__name__
-                    if (
-                        isinstance(exc, OSError)
-                        and exc.filename
-                        and str(exc.filename) not in message
-                    ):
-                        message = f"{exc.filename}: {message}"
-                    elif not isinstance(exc, (FracreconError, OSError)):
-                        message = f"{type(exc).__name__}: {message}"
-                    logger.info("job %s failed: %s", job.name, message)
-                    outcome = JobResult(
-                        job.name,
-                        source,
-                        "failed",
-                        error=message,
-                        wall_time=round(time.perf_counter() - start, 3),
-                    )
-                results.append(outcome)
-                if progress is not None:
-                    progress(index, count, job.name, outcome.status)
+                    outcome = failed(job, source, start, exc)
+                settle()
+                record(index, job, outcome)
+            settle()
         except BaseException:
             # interrupted (Ctrl-C, SIGTERM): the summary says what finished, which job
             # was cut short and which did not start; then the interrupt goes on
+            with contextlib.suppress(BaseException):
+                settle()  # a job being written completes (its files are whole)
             for k, job in enumerate(jobs[len(results) :]):
                 source = ";".join(str(p) for p in job.inputs)
                 results.append(JobResult(job.name, source, "interrupted" if k == 0 else "pending"))

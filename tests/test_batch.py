@@ -252,3 +252,55 @@ def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypat
     result = run_batch(jobs, out, options)
     assert [j.status for j in result.jobs] == ["skipped", "ok", "ok"]
     assert _statuses(out) == {"one": "skipped", "two": "ok", "three": "ok"}
+
+
+def test_pooled_batch_overlaps_jobs_and_keeps_their_order_outputs_and_failures(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    names = ["a", "broken", "b", "c"]
+    for name, r in (("a", 8), ("b", 9), ("c", 10)):
+        _mask(data / f"{name}.nii.gz", r)
+    (data / "broken.nii.gz").write_bytes(b"not a nifti file")
+    jobs = [BatchJob(n, (data / f"{n}.nii.gz",)) for n in names]
+    options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
+    outs = {}
+    for n_jobs in (1, 2):
+        out = tmp_path / f"out{n_jobs}"
+        out.mkdir()
+        seen = []
+        result = run_batch(
+            jobs,
+            out,
+            options,
+            n_jobs=n_jobs,
+            progress=lambda i, c, n, s, seen=seen: seen.append((n, s)),
+        )
+        assert [j.name for j in result.jobs] == names
+        assert [j.status for j in result.jobs] == ["ok", "failed", "ok", "ok"]
+        assert sorted(n for n, s in seen if s != "running") == sorted(names)
+        outs[n_jobs] = out
+    for name in ("a", "b", "c"):
+        assert (outs[1] / f"{name}.stl").read_bytes() == (outs[2] / f"{name}.stl").read_bytes()
+
+
+def test_an_interrupt_while_the_previous_job_is_written_keeps_that_job(tmp_path, monkeypatch):
+    import fracrecon.batch as batch_module
+
+    data = tmp_path / "data"
+    data.mkdir()
+    jobs = [BatchJob(n, (_mask(data / f"{n}.nii.gz", r),)) for n, r in (("one", 8), ("two", 9))]
+    out = tmp_path / "out"
+    out.mkdir()
+    real = batch_module._solve_job
+
+    def interrupted_second(job, *args, **kwargs):
+        if job.name == "two":
+            raise KeyboardInterrupt
+        return real(job, *args, **kwargs)
+
+    monkeypatch.setattr(batch_module, "_solve_job", interrupted_second)
+    options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(jobs, out, options, n_jobs=2)
+    assert _statuses(out) == {"one": "ok", "two": "interrupted"}
+    assert (out / "one.stl").is_file() and (out / "one.json").is_file()
