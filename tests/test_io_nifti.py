@@ -258,3 +258,14 @@ def test_write_volume_from_a_window_equals_the_full_volume_and_streams(tmp_path)
     assert peak < 0.25 * 22 * 160 * 200 * 4, peak
     with pytest.raises(ParameterError, match="does not fit"):
         write_volume(tmp_path / "bad.nii", window, positions, stack, offset=(130, 20))
+
+
+def test_write_volume_takes_a_window_at_the_slice_corner(tmp_path):
+    # a crop window starting at row 0, column 0 (foreground near the corner) is a window
+    # like any other, not a full-size volume of the wrong shape
+    stack = SliceStack(images=np.zeros((2, 10, 12)), positions=[0.0, 1.0])
+    window = np.arange(2 * 4 * 5, dtype=np.float32).reshape(2, 4, 5)
+    out = write_volume(tmp_path / "corner.nii", window, [0.0, 1.0], stack, offset=(0, 0))
+    data = nib.load(out).get_fdata().transpose(2, 1, 0)
+    np.testing.assert_array_equal(data[:, :4, :5], window)
+    assert np.all(data[:, 4:, :] == -1) and np.all(data[:, :, 5:] == -1)

@@ -339,15 +339,16 @@ def write_volume(
     volume = np.asarray(volume)
     rows, cols = stack.shape[1:]
     y0, x0 = (int(v) for v in offset)
-    if volume.ndim != 3 or ((y0, x0) == (0, 0) and volume.shape[1:] != (rows, cols)):
+    if (
+        volume.ndim != 3
+        or min(y0, x0) < 0
+        or y0 + volume.shape[1] > rows
+        or x0 + volume.shape[2] > cols
+    ):
         raise ParameterError(
-            f"volume must have shape (Z, {rows}, {cols}) to match the stack's slices, got "
-            f"{volume.shape} (pass offset= for a volume on a window of the slices)"
-        )
-    if min(y0, x0) < 0 or y0 + volume.shape[1] > rows or x0 + volume.shape[2] > cols:
-        raise ParameterError(
-            f"a {volume.shape[1]}x{volume.shape[2]} window at offset {(y0, x0)} does not fit "
-            f"in {rows}x{cols} slices"
+            f"a volume of shape {volume.shape} at offset {(y0, x0)} does not fit in the "
+            f"stack's {rows}x{cols} slices; give (Z, {rows}, {cols}) planes, or a window of "
+            "them with its offset"
         )
     positions = np.asarray(plane_positions, dtype=np.float64).reshape(-1)
     if positions.shape[0] != volume.shape[0]:
