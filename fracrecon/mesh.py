@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
@@ -167,15 +168,21 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16
     meshing a long series).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    # relative to one vertex: the sum does not change for a closed mesh, and it is
+    # relative to the centroid: the sum does not change for a closed mesh, and it is
     # more accurate far from the origin (patient coordinates)
     centre = vertices.mean(axis=0) if len(vertices) else np.zeros(3)
     total = 0.0
-    for start in range(0, len(faces), chunk):
-        tri = vertices[faces[start : start + chunk]] - centre  # (n, 3, 3)
+    for tri in _triangles(vertices - centre, faces, chunk):
         total += float(np.einsum("ij,ij->", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])))
     return total / 6.0
+
+
+def _triangles(vertices: np.ndarray, faces: np.ndarray, chunk: int) -> Iterator[np.ndarray]:
+    """``(n, 3, 3)`` float64 corner coordinates of ``chunk`` faces at a time."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    for start in range(0, len(faces), chunk):
+        yield vertices[faces[start : start + chunk]]
 
 
 def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
@@ -225,10 +232,8 @@ def edge_topology(faces: np.ndarray, vertices: int) -> tuple[bool, int]:
 
 def _area(vertices: np.ndarray, faces: np.ndarray, *, chunk: int = 2**16) -> float:
     """Surface area of a triangle mesh, ``chunk`` faces at a time."""
-    vertices = np.asarray(vertices, dtype=np.float64)
     total = 0.0
-    for start in range(0, len(faces), chunk):
-        tri = vertices[faces[start : start + chunk]]
+    for tri in _triangles(vertices, faces, chunk):
         cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         total += float(np.sqrt(np.einsum("ij,ij->i", cross, cross)).sum())
     return total / 2.0
@@ -247,13 +252,10 @@ def _write_binary_stl(
     float32. Written in chunks, so the export costs a chunk of memory instead of about
     260 bytes a face.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
     with open(path, "wb") as fh:
         fh.write(bytes(80))
         fh.write(np.uint32(len(faces)).tobytes())
-        for start in range(0, len(faces), chunk):
-            tri = vertices[faces[start : start + chunk]]
+        for tri in _triangles(vertices, faces, chunk):
             normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1])
             length = np.sqrt(np.einsum("ij,ij->i", normal, normal))
             valid = length > 1e-12
