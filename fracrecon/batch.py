@@ -525,6 +525,11 @@ def run_batch(
         if progress is not None:
             progress(index, count, job.name, outcome.status)
 
+    def succeeded(job: BatchJob, source: str, start: float, report: dict) -> JobResult:
+        return JobResult(
+            job.name, source, "ok", iterations=_iterations(report), wall_time=_since(start)
+        )
+
     def failed(job: BatchJob, source: str, start: float, exc: Exception) -> JobResult:
         message = _error_message(exc)
         logger.info("job %s failed: %s", job.name, message)
@@ -541,9 +546,7 @@ def run_batch(
         except Exception as exc:  # one failing job never stops the others
             outcome = failed(job, source, start, exc)
         else:
-            outcome = JobResult(
-                job.name, source, "ok", iterations=_iterations(report), wall_time=_since(start)
-            )
+            outcome = succeeded(job, source, start, report)
         pending = None
         record(index, job, outcome)
 
@@ -574,13 +577,7 @@ def run_batch(
                         )
                     elif finisher is None:
                         report = _run_job(job, settings, paths, recorded, **solve)
-                        outcome = JobResult(
-                            job.name,
-                            source,
-                            "ok",
-                            iterations=_iterations(report),
-                            wall_time=_since(start),
-                        )
+                        outcome = succeeded(job, source, start, report)
                     else:
                         solved = _solve_job(job, settings, **solve)
                         settle()  # the previous job's files first
