@@ -342,13 +342,10 @@ def evaluate(
             f"the kept slices (every {keep_every}th) hold no foreground: every method would "
             "reconstruct nothing; use a smaller keep_every"
         )
-    kept_stack = SliceStack(
+    kept_stack = dataclasses.replace(
+        stack,
         images=truth[kept].astype(np.uint8),
         positions=stack.positions[kept],
-        spacing=stack.spacing,
-        origin=stack.origin,
-        axes=stack.axes,
-        frame=stack.frame,
         sources=tuple(stack.sources[k] for k in kept),
     )
     scored_positions = stack.positions[scored]

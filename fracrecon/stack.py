@@ -17,6 +17,7 @@ information and get the identity).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -122,12 +123,4 @@ class SliceStack:
         """The same geometry with other images of the same (Z, Y, X) shape."""
         if np.shape(images) != self.images.shape:
             raise InputError(f"new images have shape {np.shape(images)}, expected {self.shape}")
-        return SliceStack(
-            images=images,
-            positions=self.positions,
-            spacing=self.spacing,
-            origin=self.origin,
-            axes=self.axes,
-            frame=self.frame,
-            sources=self.sources,
-        )
+        return dataclasses.replace(self, images=images)

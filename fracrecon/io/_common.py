@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import warnings
@@ -70,14 +71,11 @@ def override_spacing(
         *stack.spacing,
     )
     origin = stack.origin + stack.axes[:, 2] * stack.positions[0]
-    return SliceStack(
-        images=stack.images,
+    return dataclasses.replace(
+        stack,
         positions=np.arange(len(stack), dtype=np.float64) * dz,
         spacing=(dy, dx),
         origin=origin,
-        axes=stack.axes,
-        frame=stack.frame,
-        sources=stack.sources,
     )
 
 
