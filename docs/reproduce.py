@@ -115,9 +115,7 @@ def solve(run: Run) -> Result:
     rec = reconstruct(stack, params, crop_margin=None, jobs=1, workers=1)
     seconds = time.perf_counter() - started
     nearest = reconstruct(stack, params, method="nearest", crop_margin=None)
-    mesh = phase_to_mesh(
-        rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-    )
+    mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
     summary = summarize(mesh)
     inside = rec.window_phase > 0
     differs = inside != (nearest.window_phase > 0)

@@ -339,8 +339,8 @@ def reconstruct(
     segmentation : Segmentation or SegmentResult, optional
         How to turn images into masks (default: Otsu), or masks already made by
         :func:`fracrecon.segment.segment` from ``stack.images``; the stack's images are
-        then not read, so a caller may drop the pixels first
-        (``stack.replace_images(result.mask.view(np.uint8))``) and keep one byte a pixel.
+        then not read, so a caller may drop the pixels first and keep one byte a pixel
+        (:func:`segment_to_mask_stack` gives both).
     method : {'fch', 'nearest', 'sdf'}
         ``'fch'``: the fractional Cahn–Hilliard solve (its start is ``params.init``);
         the others are the baselines of :mod:`fracrecon.baselines`.

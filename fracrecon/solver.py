@@ -351,13 +351,14 @@ class SpectralCH:
         plane above ``kt`` equals plane ``kt`` (the dummy space), and that the caller
         overwrites the slice planes and the dummy space after the step (the slice
         reset). The step then uses that structure: the in-plane FFTs of phi and of the
-        cubic term are done plane by plane on the slab only (the cubic term of a plane is
-        formed just before its transform, while the plane is in cache) and copied to the
-        dummy planes before the z transform; the inverse transform fills only the planes
-        the reset reads (``kb + 1 .. kt - 1``, and ``kb`` when ``nh = 2``). The result is
-        written to ``out`` (a new array if None; it must not be ``phi``), whose other
-        planes are left as they were. The spectra live in buffers kept by this object,
-        so no box-sized array is allocated per step.
+        cubic term are done on the slab only, a few planes per call (one plane when the
+        planes are 256x256 or more: its cubic term is formed just before its transform,
+        while the plane is in cache), and copied to the dummy planes before the z
+        transform; the inverse transform fills only the planes the reset reads
+        (``kb + 1 .. kt - 1``, and ``kb`` when ``nh = 2``). The result is written to
+        ``out`` (a new array if None; it must not be ``phi``), whose other planes are
+        left as they were. The spectra live in buffers kept by this object, so no
+        box-sized array is allocated per step.
         """
         if slab is None:
             if self._nonlinear is None:

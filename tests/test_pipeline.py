@@ -77,7 +77,7 @@ def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
         cropped.window_phase,
         cropped.plane_positions,
         stack,
-        offset=(cropped.window[0], cropped.window[2]),
+        offset=cropped.offset,
     )
     b = phase_to_mesh(whole.window_phase, whole.plane_positions, stack)
     # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel. The volume

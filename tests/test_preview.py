@@ -101,9 +101,7 @@ def test_slice_contours_lie_on_the_mesh_in_world_coordinates():
     axes = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     stack = _disk_stack(spacing=(0.7, 1.3), axes=axes, origin=(5.0, -3.0, 40.0))
     rec = reconstruct(stack, SolverParameters(nh=4), method="sdf")
-    mesh = phase_to_mesh(
-        rec.window_phase, rec.plane_positions, stack, offset=(rec.window[0], rec.window[2])
-    )
+    mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
     lines = slice_contours(rec.segmentation.mask, stack)
     assert len(lines) == 2
     for line in lines:
