@@ -124,6 +124,20 @@ def _parse_label(value: str | None) -> int | str | None:
         ) from None
 
 
+def _threshold_and_label(
+    threshold: str, label: str | None, *, each_refused: str | None = None
+) -> tuple[float | str, int | str | None]:
+    """``--threshold`` and ``--label`` parsed; they exclude each other. ``each_refused``:
+    the message for ``--label each`` where a command takes one label only."""
+    threshold_value = _parse_threshold(threshold)
+    label_value = _parse_label(label)
+    if label_value == "each" and each_refused is not None:
+        raise click.BadParameter(each_refused, param_hint="'--label'")
+    if label_value is not None and threshold != "otsu":
+        raise click.UsageError("--label and --threshold exclude each other; give one")
+    return threshold_value, label_value
+
+
 class _ByteSize(click.ParamType):
     """A memory size: ``2G``, ``500M``, ``1.5GiB``, ``64000000`` (K, M, G, T: powers of 1024)."""
 
@@ -534,10 +548,7 @@ def run(
     given (first file lowest), one DICOM series folder (ordered by slice position), or one
     NIfTI volume (.nii, .nii.gz) sliced along --axis.
     """
-    threshold_value = _parse_threshold(threshold)
-    label_value = _parse_label(label)
-    if label_value is not None and threshold != "otsu":
-        raise click.UsageError("--label and --threshold exclude each other; give one")
+    threshold_value, label_value = _threshold_and_label(threshold, label)
     try:
         params = SolverParameters(
             s=s,
@@ -1199,15 +1210,12 @@ def preview(
     mesh_input = len(inputs) == 1 and is_mesh_path(inputs[0])
     if mesh_input and contours:
         raise click.UsageError("--contours needs slice inputs: a mesh file has no slices")
-    threshold_value = _parse_threshold(threshold)
-    label_value = _parse_label(label)
-    if label_value == "each":
-        raise click.BadParameter(
-            "a preview draws one surface: give N or any (or use run --label each --preview)",
-            param_hint="'--label'",
-        )
-    if label_value is not None and threshold != "otsu":
-        raise click.UsageError("--label and --threshold exclude each other; give one")
+    threshold_value, label_value = _threshold_and_label(
+        threshold,
+        label,
+        each_refused="a preview draws one surface: give N or any (or use run --label each "
+        "--preview)",
+    )
     try:
         params = SolverParameters(s=s, nh=nh, nz=nz)
         seg = Segmentation(threshold=threshold_value, invert=invert, label=label_value)
@@ -1340,12 +1348,9 @@ def batch(
     """
     from . import batch as batching
 
-    threshold_value = _parse_threshold(threshold)
-    label_value = _parse_label(label)
-    if label_value == "each":
-        raise click.BadParameter("batch takes one label per job: give N or any", "'--label'")
-    if label_value is not None and threshold != "otsu":
-        raise click.UsageError("--label and --threshold exclude each other; give one")
+    threshold_value, label_value = _threshold_and_label(
+        threshold, label, each_refused="batch takes one label per job: give N or any"
+    )
     try:
         params = SolverParameters(
             s=s,
