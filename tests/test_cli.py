@@ -273,3 +273,23 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path)
         lo, hi = _world_bbox(centres)
         np.testing.assert_allclose(piece.bounds[0], lo, atol=2.5)
         np.testing.assert_allclose(piece.bounds[1], hi, atol=2.5)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "a.png", "b.png", "-o", "x.stl", "--label", "1", "--threshold", "5"],
+         "--label and --threshold exclude each other"),
+        (["batch", "a.nii.gz", "-o", "out", "--label", "2", "--threshold", "otsu1"],
+         "not a number or 'otsu'"),
+        (["batch", "a.nii.gz", "-o", "out", "--label", "any", "--threshold", "0.5"],
+         "--label and --threshold exclude each other"),
+        (["batch", "a.nii.gz", "-o", "out", "--label", "each"], "one label per job"),
+        (["preview", "a.png", "b.png", "-o", "x.png", "--label", "each"], "one surface"),
+    ],
+)  # fmt: skip
+def test_threshold_and_label_options_are_checked_alike(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2, result.output
+    assert message in result.output
