@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from pydicom.data import get_testdata_file
 
 from fracrecon.errors import FracreconError
+from fracrecon.io import dicom as dicom_io
 from fracrecon.io import read_stack
 
 EXAMPLES = 100
@@ -120,27 +121,10 @@ def test_mutated_files_raise_only_fracrecon_errors(suffix, data):
     _read(suffix, data.draw(mutated(VALID[suffix])))
 
 
-# DICOM elements the reader interprets, given raw bytes under their own VR or another one
+# DICOM elements the reader interprets (its own list), and three more it meets, given
+# raw bytes under their own VR or another one
 DICOM_KEYWORDS = [
-    "NumberOfFrames",
-    "SamplesPerPixel",
-    "PhotometricInterpretation",
-    "Rows",
-    "Columns",
-    "BitsAllocated",
-    "BitsStored",
-    "HighBit",
-    "PixelRepresentation",
-    "PixelSpacing",
-    "ImagerPixelSpacing",
-    "ImageOrientationPatient",
-    "ImagePositionPatient",
-    "SliceLocation",
-    "InstanceNumber",
-    "SpacingBetweenSlices",
-    "SliceThickness",
-    "RescaleSlope",
-    "RescaleIntercept",
+    *dicom_io._HEADER_KEYWORDS,
     "SeriesInstanceUID",
     "SpecificCharacterSet",
     "PixelData",
