@@ -27,23 +27,26 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
 from .errors import FracreconError, InputError, OutputError, ParameterError
-from .io import read_stack, write_volume
-from .io.atomic import atomic_output, check_writable_folder, full_suffix, output_transaction
-from .mesh import phase_to_mesh, summarize, write_mesh
-from .pipeline import (
-    DEFAULT_CROP_MARGIN,
-    METHODS,
-    Reconstruction,
-    gap_pool,
-    reconstruct,
-    segment_to_mask_stack,
+from .io import read_stack
+from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
+from .job import (
+    Job,
+    Outputs,
+    Solved,
+    check_job_outputs,
+    finish_job,
+    run_report,
+    solve_job,
+    write_json,
 )
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS
+from .pool import gap_pool
 from .segment import Segmentation
 from .solver import SolverParameters
 
@@ -57,55 +60,6 @@ SUMMARY_COLUMNS = ("name", "input", "status", "error", "iterations", "wall_time"
 #: Progress callback: ``progress(index, count, name, status)`` with ``status`` one of
 #: ``'running'``, ``'ok'``, ``'failed'``, ``'skipped'``.
 BatchProgress = Callable[[int, int, str, str], None]
-
-
-# ---- the report of one reconstruction, shared with ``fracrecon run --json`` ----------
-
-
-def result_report(
-    rec: Reconstruction,
-    mesh,
-    segmentation: Segmentation,
-    *,
-    label: int | None,
-    mesh_path: Path,
-    volume_path: Path | None = None,
-    preview_path: Path | None = None,
-) -> dict:
-    """One entry of the report's ``results``: method, segmentation, gaps, mesh figures."""
-    return {
-        "label": label,
-        "method": rec.method,
-        "window": list(rec.window),
-        "output": str(mesh_path),
-        "volume": None if volume_path is None else str(volume_path),
-        "preview": None if preview_path is None else str(preview_path),
-        "segmentation": {
-            "threshold_used": rec.segmentation.threshold_used,
-            "label_used": rec.segmentation.label_used,
-            "invert": segmentation.invert,
-            "foreground_fraction": rec.segmentation.foreground_fraction,
-            "empty_slices": list(rec.segmentation.empty_slices),
-        },
-        "converged": rec.converged,
-        "wall_time": rec.wall_time,
-        "gaps": rec.gap_records(),
-        "mesh": summarize(mesh).to_dict(),
-    }
-
-
-def run_report(inputs: Sequence, stack, params: SolverParameters, results: list[dict]) -> dict:
-    """The whole report of ``fracrecon run --json``: inputs, slices, parameters, results."""
-    return {
-        "fracrecon": __version__,
-        "inputs": [str(p) for p in inputs],
-        "slices": len(stack),
-        "slice_positions": stack.positions.tolist(),
-        "frame": stack.frame,
-        "parameters": params.to_dict(),
-        "converged": all(r["converged"] for r in results),
-        "results": results,
-    }
 
 
 # ---- job lists ----------------------------------------------------------------------
@@ -391,52 +345,52 @@ def _iterations(report: dict) -> int:
     return sum(g.get("iterations", 0) for r in report["results"] for g in r["gaps"])
 
 
-def _solve_job(job: BatchJob, settings: BatchOptions, **kw):
-    """Read, segment and reconstruct one job (the gaps go to the pool); nothing is written."""
+def _solve_job(
+    job: BatchJob, settings: BatchOptions, paths: dict, memory_limit, **kw
+) -> Solved:
+    """Check the outputs, read, segment and reconstruct one job; nothing is written."""
+    outputs = Outputs(mesh=paths["mesh"], volume=paths.get("volume"))
+    # the job's files are replaced when it is (re)done; none may be one of its inputs
+    check_job_outputs([outputs], json_path=paths["json"], inputs=job.inputs, force=True)
     params = settings.params
     stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
-    seg = Segmentation(threshold=settings.threshold, invert=settings.invert, label=settings.label)
-    # keep the mask instead of the pixels while solving and meshing (1 byte a pixel)
-    stack, segmented = segment_to_mask_stack(stack, seg)
-    rec = reconstruct(
+    description = Job(
         stack,
-        params,
-        segmentation=segmented,
+        params=params,
+        segmentation=Segmentation(
+            threshold=settings.threshold, invert=settings.invert, label=settings.label
+        ),
         method=settings.method,
         crop_margin=settings.crop_margin,
-        **kw,
+        memory_limit=memory_limit,
+        outputs=outputs,
     )
-    return rec, stack, seg
+    del stack  # the job holds the pixels until they are segmented, then only the masks
+    return solve_job(description, **kw)
 
 
-def _finish_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, solved) -> dict:
-    """Mesh one solved job and write its files, all or none."""
-    rec, stack, seg = solved
+def _finish_job(job: BatchJob, paths: dict, recorded: dict, solved: Solved) -> dict:
+    """Mesh one solved job and write its files and report, all or none."""
     with output_transaction():
-        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
-        write_mesh(mesh, paths["mesh"])
-        if "volume" in paths:
-            write_volume(
-                paths["volume"], rec.window_phase, rec.plane_positions, stack, offset=rec.offset
-            )
-        result = result_report(
-            rec,
-            mesh,
-            seg,
-            label=None,
-            mesh_path=paths["mesh"],
-            volume_path=paths.get("volume"),
+        result = finish_job(solved)
+        report = run_report(
+            job.inputs, solved.reconstruction.stack, solved.job.params, [result.record]
         )
-        report = run_report(job.inputs, stack, settings.params, [result])
         report["batch"] = recorded
-        with atomic_output(paths["json"]) as tmp:
-            tmp.write_text(json.dumps(report, indent=2) + "\n")
+        write_json(report, paths["json"])
     return report
 
 
-def _run_job(job: BatchJob, settings: BatchOptions, paths: dict, recorded: dict, **kw) -> dict:
-    """Solve and finish one job in this thread."""
-    return _finish_job(job, settings, paths, recorded, _solve_job(job, settings, **kw))
+class _InThisThread(Executor):
+    """Runs each submitted call at once, in this thread (a batch without a pool)."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # kept for the caller, as a pool's future keeps it
+            future.set_exception(exc)
+        return future
 
 
 def _since(start: float) -> float:
@@ -453,18 +407,34 @@ def _error_message(exc: BaseException) -> str:
     return message
 
 
+def make_output_folder(outdir: str | os.PathLike) -> Path:
+    """The batch's output folder, made (one level) when missing and its parent takes it."""
+    folder = Path(outdir)
+    if not folder.is_dir():
+        check_writable_folder(folder)
+        folder.mkdir()
+    return folder
+
+
+def counts_line(result: BatchResult, outdir: str | os.PathLike) -> str:
+    """One line of text: jobs done, skipped and failed, and where the summary is."""
+    c = result.counts()
+    return (
+        f"{c['ok']} done, {c['skipped']} skipped, {c['failed']} failed; summary in "
+        f"{Path(outdir) / 'batch.json'}"
+    )
+
+
 def write_summary(result: BatchResult, outdir: Path) -> None:
     """Write ``batch.json`` and ``batch.csv`` in ``outdir`` (atomically)."""
     rows = [j.to_dict() for j in result.jobs]
     summary = {"fracrecon": __version__, "counts": result.counts(), "jobs": rows}
-    with atomic_output(outdir / "batch.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(summary, outdir / "batch.json")
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    with atomic_output(outdir / "batch.csv") as tmp:
-        tmp.write_text(buffer.getvalue())
+    write_text(outdir / "batch.csv", buffer.getvalue())
 
 
 def run_batch(
@@ -517,7 +487,8 @@ def run_batch(
     results: list[JobResult] = []
     count = len(jobs)
     # with a pool, a job's meshing and writing (in one thread) overlaps the next job's
-    # gaps (in the pool), so the pool does not idle while the parent meshes
+    # gaps (in the pool), so the pool does not idle while the parent meshes; without
+    # one, the same path finishes each job in this thread at once
     pending = None  # (index, job, source, start, future) of the job being finished
 
     def record(index: int, job: BatchJob, outcome: JobResult) -> None:
@@ -554,12 +525,12 @@ def run_batch(
         if executor is None and n_jobs > 1:
             # one pool for the whole batch: workers start once, not once per job
             executor = keep.enter_context(gap_pool(n_jobs))
-        finisher = None
+        finisher: Executor = _InThisThread()
         if executor is not None:
             finisher = keep.enter_context(
                 ThreadPoolExecutor(max_workers=1, thread_name_prefix="fracrecon-finish")
             )
-        solve = {"jobs": n_jobs, "memory_limit": memory_limit, "executor": executor}
+        solve = {"jobs": n_jobs, "executor": executor}
         try:
             for index, job in enumerate(jobs):
                 source = ";".join(str(p) for p in job.inputs)
@@ -575,16 +546,13 @@ def run_batch(
                         outcome = JobResult(
                             job.name, source, "skipped", iterations=_iterations(report)
                         )
-                    elif finisher is None:
-                        report = _run_job(job, settings, paths, recorded, **solve)
-                        outcome = succeeded(job, source, start, report)
                     else:
-                        solved = _solve_job(job, settings, **solve)
+                        solved = _solve_job(job, settings, paths, memory_limit, **solve)
                         settle()  # the previous job's files first
-                        future = finisher.submit(
-                            _finish_job, job, settings, paths, recorded, solved
-                        )
+                        future = finisher.submit(_finish_job, job, paths, recorded, solved)
                         pending = (index, job, source, start, future)
+                        if future.done():  # finished in this thread: record it now
+                            settle()
                         continue
                 except Exception as exc:  # one failing job never stops the others
                     outcome = failed(job, source, start, exc)

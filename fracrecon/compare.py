@@ -48,7 +48,8 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError, ParameterError
 from .io.atomic import full_suffix
-from .mesh import MESH_SUFFIXES, phase_to_mesh
+from .io.registry import VOLUME_FORMATS
+from .mesh import MESH_FORMATS, load_mesh, phase_to_mesh
 
 if TYPE_CHECKING:
     import trimesh
@@ -65,7 +66,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-VOLUME_SUFFIXES = (".nii", ".nii.gz")
 _JITTER = (math.sqrt(2) - 1) * 1e-3  # grid shift in voxels, irrational: rays miss edges
 _NEIGHBOURS = 4
 
@@ -187,7 +187,7 @@ def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
     if not path.is_file():
         raise InputError(f"{str(path)!r} does not exist")
     suffix = full_suffix(path)
-    if suffix in VOLUME_SUFFIXES:
+    if suffix in VOLUME_FORMATS:  # a volume fracrecon writes, read back by read_stack
         from .errors import SolverError
         from .io import read_stack
 
@@ -200,20 +200,12 @@ def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
             return phase_to_mesh(phase, stack.positions, stack)
         except SolverError as exc:
             raise InputError(f"{str(path)!r}: {exc}") from exc
-    if suffix not in MESH_SUFFIXES:
+    if suffix not in MESH_FORMATS:
         raise InputError(
             f"{str(path)!r}: cannot compare {suffix or 'a file without suffix'}; give a mesh "
-            f"({', '.join(MESH_SUFFIXES)}) or a NIfTI volume ({', '.join(VOLUME_SUFFIXES)})"
+            f"({', '.join(MESH_FORMATS)}) or a NIfTI volume ({', '.join(VOLUME_FORMATS)})"
         )
-    try:
-        import trimesh
-
-        mesh = trimesh.load(str(path), force="mesh")
-    except Exception as exc:  # trimesh raises many types on bad files
-        raise InputError(f"cannot read {str(path)!r} as a mesh: {exc}") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InputError(f"{str(path)!r} holds no triangles")
-    return mesh
+    return load_mesh(path, purpose="to compare")
 
 
 def surface_samples(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -398,3 +390,29 @@ def compare_files(
         sample_spacing=sample_spacing,
         voxels=voxels,
     )
+
+
+def summary_line(result: Comparison) -> str:
+    """The figures of ``result`` on one line of text."""
+    return (
+        f"volume {result.volume_new:.6g} vs {result.volume_ref:.6g} mm^3 "
+        f"({result.volume_change:+.3g}%), area {result.area_new:.6g} vs "
+        f"{result.area_ref:.6g} mm^2 ({result.area_change:+.3g}%), Dice "
+        f"{result.dice:.4f}, HD95 {result.hd95:.4g} mm, Hausdorff "
+        f"{result.hausdorff:.4g} mm"
+    )
+
+
+def comparison_report(
+    new: str | os.PathLike, ref: str | os.PathLike, result: Comparison, limits: Tolerances
+) -> dict:
+    """The JSON report of ``fracrecon compare``: the figures, the limits and the verdict."""
+    outside = limits.violations(result)
+    return {
+        "new": str(new),
+        "ref": str(ref),
+        **result.to_dict(),
+        "limits": {k: v for k, v in vars(limits).items() if v is not None},
+        "within": not outside,
+        "reasons": outside,
+    }

@@ -45,11 +45,11 @@ import numpy as np
 
 from .baselines import BASELINES, MCI_HINT
 from .errors import InputError, ParameterError
-from .io import dicom as dicom_io
-from .io import images as image_io
 from .io import read_stack
+from .io.registry import folder_reader, reader_for
 from .metrics import score
-from .pipeline import DEFAULT_CROP_MARGIN, gap_pool, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, reconstruct
+from .pool import gap_pool
 from .segment import Segmentation, segment
 from .solver import SolverParameters, box_planes
 from .stack import SliceStack
@@ -65,6 +65,7 @@ __all__ = [
     "phase_at",
     "parse_methods",
     "read_truth",
+    "evaluation_report",
     "format_table",
     "records_csv",
 ]
@@ -362,7 +363,6 @@ def evaluate(
             rec = reconstruct(
                 kept_stack,
                 run_params,
-                segmentation=Segmentation(label=1),
                 method="fch" if method in FCH_METHODS else method,
                 jobs=jobs,
                 crop_margin=crop_margin,
@@ -424,20 +424,37 @@ def read_truth(
     """Read the full truth stack, as :func:`fracrecon.io.read_stack` does, plus one case.
 
     A single folder that holds image files (``.png``, ``.tif``, ...) and no DICOM file
-    is read as those images stacked in natural file-name order (``slice2`` before
-    ``slice10``): image files carry no position, so their names are the only order
-    there is. Any other input goes to :func:`~fracrecon.io.read_stack` unchanged.
+    (each file classified by :func:`fracrecon.io.registry.reader_for`: suffix, then
+    magic bytes, a file without suffix counting as DICOM) is read as those images
+    stacked in natural file-name order (``slice2`` before ``slice10``): image files
+    carry no position, so their names are the only order there is. Any other input
+    goes to :func:`~fracrecon.io.read_stack` unchanged.
     """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     paths = [Path(p) for p in inputs]
     if len(paths) == 1 and paths[0].is_dir():
         files = [p for p in paths[0].iterdir() if p.is_file() and not p.name.startswith(".")]
-        pictures = [p for p in files if p.suffix.lower() in image_io.SUFFIXES]
-        others = [p for p in files if p not in pictures]
-        if pictures and not any(p.suffix.lower() in (*dicom_io.SUFFIXES, "") for p in others):
+        readers = {p: reader_for(p) for p in files}  # suffix, else magic bytes
+        pictures = [p for p, r in readers.items() if r is not None and r.family == "image"]
+        if pictures and folder_reader() not in readers.values():
             paths = sorted(pictures, key=_natural_key)
     return read_stack(paths, axis=axis, spacing=spacing)
+
+
+def evaluation_report(result: Evaluation, inputs: Sequence[str | os.PathLike]) -> dict:
+    """The JSON report of ``fracrecon evaluate``: what was kept and scored, every record."""
+    from . import __version__
+
+    return {
+        "fracrecon": __version__,
+        "inputs": [str(p) for p in inputs],
+        "keep_every": result.keep_every,
+        "kept": list(result.kept),
+        "scored": list(result.scored),
+        "parameters": result.params.to_dict(),
+        "records": result.to_dicts(),
+    }
 
 
 _COLUMNS = (

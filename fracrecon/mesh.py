@@ -12,15 +12,17 @@ spacing beyond the first and last slice, so the caps lie on the end slices.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import OutputError, SolverError
+from .errors import InputError, OutputError, SolverError
 from .io.atomic import atomic_output, full_suffix
 from .stack import SliceStack
 
@@ -28,9 +30,15 @@ if TYPE_CHECKING:
     import trimesh
 
 __all__ = [
+    "MESH_FORMATS",
+    "MESH_FORMAT_NAMES",
     "MESH_SUFFIXES",
+    "MeshFormat",
     "MeshSummary",
+    "check_mesh_path",
     "edge_topology",
+    "is_mesh_path",
+    "load_mesh",
     "phase_to_mesh",
     "signed_volume",
     "summarize",
@@ -38,9 +46,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-#: Output mesh formats by suffix, with trimesh's file type.
-MESH_SUFFIXES = {".stl": "stl", ".obj": "obj", ".ply": "ply"}
 
 
 @dataclass(frozen=True)
@@ -267,26 +272,113 @@ def _write_binary_stl(
             fh.write(packed.tobytes())
 
 
-def check_mesh_path(path: str | os.PathLike) -> str:
-    """The trimesh file type for ``path``, or an OutputError listing the formats."""
+@dataclass(frozen=True)
+class MeshFormat:
+    """One mesh file format of :data:`MESH_FORMATS`.
+
+    Attributes
+    ----------
+    file_type : str
+        trimesh's name of the format, with which :func:`load_mesh` reads it.
+    write : callable
+        ``write(mesh, path)``: the whole file at ``path`` (a temporary file beside the
+        target, of the same suffix).
+    """
+
+    file_type: str
+    write: Callable[[trimesh.Trimesh, Path], None]
+
+
+def _write_stl(mesh: trimesh.Trimesh, path: Path) -> None:
+    _write_binary_stl(mesh.vertices, mesh.faces, path)
+
+
+def _export(mesh: trimesh.Trimesh, path: Path, *, file_type: str) -> None:
+    mesh.export(str(path), file_type=file_type)
+
+
+#: The mesh formats by suffix (as trimesh's ``_mesh_exporters``): binary STL by
+#: :func:`_write_binary_stl`, OBJ and binary PLY by trimesh's export. A new format is a
+#: row here; the checks, :func:`write_mesh` and :func:`load_mesh` follow the table.
+MESH_FORMATS: dict[str, MeshFormat] = {
+    ".stl": MeshFormat("stl", _write_stl),
+    ".obj": MeshFormat("obj", functools.partial(_export, file_type="obj")),
+    ".ply": MeshFormat("ply", functools.partial(_export, file_type="ply")),
+}
+
+#: Suffix -> trimesh file type, a view of :data:`MESH_FORMATS` made at import.
+MESH_SUFFIXES = {suffix: fmt.file_type for suffix, fmt in MESH_FORMATS.items()}
+
+#: The formats' names (their suffixes without the dot), for options such as
+#: ``--mesh-format``.
+MESH_FORMAT_NAMES = tuple(suffix.lstrip(".") for suffix in MESH_FORMATS)
+
+
+def _mesh_format(path: str | os.PathLike) -> MeshFormat:
     suffix = full_suffix(path)
-    if suffix not in MESH_SUFFIXES:
+    fmt = MESH_FORMATS.get(suffix)
+    if fmt is None:
         raise OutputError(
             f"cannot write a mesh as {str(path)!r}: unknown suffix {suffix or '(none)'!r}; "
-            f"use one of {', '.join(MESH_SUFFIXES)}"
+            f"use one of {', '.join(MESH_FORMATS)}"
         )
-    return MESH_SUFFIXES[suffix]
+    return fmt
+
+
+def check_mesh_path(path: str | os.PathLike) -> str:
+    """The trimesh file type for ``path``, or an OutputError listing the formats."""
+    return _mesh_format(path).file_type
+
+
+def is_mesh_path(path: str | os.PathLike) -> bool:
+    """True when ``path`` has the suffix of a format of :data:`MESH_FORMATS`."""
+    return full_suffix(path) in MESH_FORMATS
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
     """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``), atomically."""
-    file_type = check_mesh_path(path)
+    fmt = _mesh_format(path)
     with atomic_output(path) as tmp:
         try:
-            if file_type == "stl":
-                _write_binary_stl(mesh.vertices, mesh.faces, tmp)
-            else:
-                mesh.export(str(tmp), file_type=file_type)
+            fmt.write(mesh, tmp)
         except OSError as exc:
             raise OutputError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from exc
     logger.info("wrote %s (%d faces)", path, len(mesh.faces))
+
+
+def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.Trimesh:
+    """Read a triangle mesh file of one of :data:`MESH_FORMATS`.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``.stl``, ``.obj`` or ``.ply`` file (read as its row's trimesh file type).
+    purpose : str
+        What the mesh is for, ending the message about a file without triangles
+        (``mesh 'x.stl' has no triangles to draw``).
+
+    Returns
+    -------
+    trimesh.Trimesh
+
+    Raises
+    ------
+    InputError
+        The suffix is not a mesh format's, the file is missing or unreadable, or it
+        holds no triangles.
+    """
+    path = Path(path)
+    fmt = MESH_FORMATS.get(full_suffix(path))
+    if fmt is None:
+        raise InputError(f"{str(path)!r} is not a mesh file; use one of {', '.join(MESH_FORMATS)}")
+    if not path.is_file():
+        raise InputError(f"mesh {str(path)!r} does not exist")
+    try:
+        import trimesh
+
+        mesh = trimesh.load(str(path), file_type=fmt.file_type, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds on a corrupt file
+        raise InputError(f"cannot read the mesh {str(path)!r}: {exc}") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError(f"mesh {str(path)!r} has no triangles {purpose}")
+    return mesh

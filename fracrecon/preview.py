@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io.atomic import atomic_output, full_suffix
-from .mesh import MESH_SUFFIXES, phase_to_mesh
+from .mesh import is_mesh_path, load_mesh  # the one mesh loader, re-exported here
 from .stack import SliceStack
 
 if TYPE_CHECKING:
@@ -101,29 +101,6 @@ def _check_view(elev: float, azim: float, width: int, height: int, max_faces: in
             raise ParameterError(f"{name} must be an integer in [{lo}, {hi}] pixels, got {value}")
     if not isinstance(max_faces, (int, np.integer)) or max_faces < 100:
         raise ParameterError(f"max_faces must be an integer >= 100, got {max_faces}")
-
-
-def is_mesh_path(path: str | os.PathLike) -> bool:
-    """True when ``path`` has a mesh suffix (``.stl``, ``.obj``, ``.ply``)."""
-    return full_suffix(path) in MESH_SUFFIXES
-
-
-def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
-    """Read a triangle mesh (``.stl``, ``.obj``, ``.ply``) for :func:`render_mesh`."""
-    path = Path(path)
-    if full_suffix(path) not in MESH_SUFFIXES:
-        raise InputError(f"{str(path)!r} is not a mesh file; use one of {', '.join(MESH_SUFFIXES)}")
-    if not path.is_file():
-        raise InputError(f"mesh {str(path)!r} does not exist")
-    try:
-        import trimesh
-
-        mesh = trimesh.load(str(path), force="mesh")
-    except Exception as exc:  # trimesh raises many kinds on a corrupt file
-        raise InputError(f"cannot read the mesh {str(path)!r}: {exc}") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InputError(f"mesh {str(path)!r} has no triangles to draw")
-    return mesh
 
 
 def decimate(mesh: trimesh.Trimesh, max_faces: int = MAX_FACES) -> trimesh.Trimesh:
@@ -364,10 +341,11 @@ def render_reconstruction(
     """Render a :class:`fracrecon.pipeline.Reconstruction` with its slices' contours.
 
     ``mesh`` is the surface of ``rec`` if already built (otherwise it is made with
-    :func:`fracrecon.mesh.phase_to_mesh`); ``view`` goes to :func:`render_mesh`.
+    :meth:`~fracrecon.pipeline.Reconstruction.to_mesh`); ``view`` goes to
+    :func:`render_mesh`.
     """
     check_preview_path(path)
     if mesh is None:
-        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset)
-    lines = slice_contours(rec.segmentation.mask, rec.stack) if contours else None
+        mesh = rec.to_mesh()
+    lines = slice_contours(rec.masks, rec.stack) if contours else None
     return render_mesh(mesh, path, contours=lines, **view)

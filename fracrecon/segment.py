@@ -27,14 +27,24 @@ import logging
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import DTypeLike
 
+if TYPE_CHECKING:
+    from .stack import SliceStack
+
 from .errors import ParameterError, SegmentationError
 
-__all__ = ["Segmentation", "SegmentResult", "segment", "label_values", "to_phase"]
+__all__ = [
+    "Segmentation",
+    "SegmentResult",
+    "segment",
+    "segment_to_mask_stack",
+    "label_values",
+    "to_phase",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -310,6 +320,19 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
         foreground_fraction=fraction,
         empty_slices=empty,
     )
+
+
+def segment_to_mask_stack(
+    stack: SliceStack, segmentation: Segmentation | None = None
+) -> tuple[SliceStack, SegmentResult]:
+    """Segment ``stack`` and give the same geometry holding the masks instead of the pixels.
+
+    The returned stack's images are the mask as uint8 (a view, no copy): one byte a
+    pixel instead of the 4 or 8 of the pixels, which can then be let go. It is what
+    :func:`fracrecon.pipeline.reconstruct` takes.
+    """
+    result = segment(stack.images, segmentation)
+    return stack.replace_images(result.mask.view(np.uint8)), result
 
 
 def _hint(seg: Segmentation, images: np.ndarray, *, too: Literal["few", "many"]) -> str:

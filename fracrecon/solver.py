@@ -63,6 +63,7 @@ __all__ = [
     "free_energy",
     "initial_phase",
     "solve_gap",
+    "solve_memory",
     "box_planes",
 ]
 
@@ -437,6 +438,43 @@ def initial_phase(
         return (1.0 - theta) * bottom[None] + theta * top[None]
     distance = sdf_blend(bottom > 0, top > 0, nh)
     return np.tanh(distance * params.cell / (math.sqrt(2.0) * params.eps))
+
+
+#: The arrays :func:`solve_gap` holds at its peak, by kind (calibrated with tracemalloc:
+#: 5.1-6.1 boxes plus a slab measured at 96x96..512x512, nz 15..128, this count 0.97-1.06
+#: of it). Real ``(nz, Y, X)`` boxes in the solve dtype: ``phi``, the array the step
+#: writes into, and the two real symbols (``keep``, ``push``: half a box each).
+SOLVE_BOXES = 3
+#: Complex ``(nz, Y, X // 2 + 1)`` half spectra in the solve dtype: hat phi and hat of
+#: the nonlinear term, reused by every step.
+SOLVE_HALF_SPECTRA = 2
+#: float64 ``(nh + 1, Y, X)`` slabs: the start and the returned phase.
+SOLVE_SLABS = 2
+
+
+def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
+    """Bytes the arrays of one :func:`solve_gap` on planes of ``plane_shape`` take at the peak.
+
+    Parameters
+    ----------
+    plane_shape : (Y, X) tuple of int
+        In-plane size of the gap's box.
+    params : SolverParameters
+        ``nz``, ``nh`` and ``dtype`` set the box and the item size.
+
+    Returns
+    -------
+    int
+        :data:`SOLVE_BOXES` boxes and :data:`SOLVE_HALF_SPECTRA` half spectra of the
+        ``(nz, Y, X)`` box in the solve dtype, plus :data:`SOLVE_SLABS` float64 slabs.
+    """
+    y, x = (int(n) for n in plane_shape)
+    item = np.dtype(params.dtype).itemsize
+    nz = int(params.nz)  # type: ignore[arg-type]
+    box = nz * y * x * item
+    half_spectrum = nz * y * (x // 2 + 1) * 2 * item
+    slab = (params.nh + 1) * y * x * 8
+    return SOLVE_BOXES * box + SOLVE_HALF_SPECTRA * half_spectrum + SOLVE_SLABS * slab
 
 
 def _check_slice_pair(bottom: np.ndarray, top: np.ndarray) -> None:

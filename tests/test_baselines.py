@@ -8,7 +8,6 @@ import pytest
 from fracrecon.baselines import interpolate_gap, sdf_blend, signed_distance
 from fracrecon.errors import ParameterError
 from fracrecon.pipeline import reconstruct
-from fracrecon.segment import Segmentation
 from fracrecon.solver import SolverParameters, initial_phase
 from fracrecon.stack import SliceStack
 
@@ -80,21 +79,21 @@ def test_reconstruct_with_baselines_stitches_the_original_slices():
     masks = np.stack([_disk(24, (8, 12), 5), _disk(24, (14, 12), 5), _disk(24, (16, 12), 4)])
     stack = SliceStack(images=masks.astype(np.uint8), positions=[0.0, 3.0, 4.0])
     params = SolverParameters(nh=4)
-    rec = reconstruct(stack, params, segmentation=Segmentation(label=1), method="nearest")
+    rec = reconstruct(stack, params, method="nearest")
     np.testing.assert_array_equal(rec.phase[::4], np.where(masks, 1.0, -1.0))
     np.testing.assert_array_equal(rec.phase[1:3], np.where(masks[[0, 0]], 1.0, -1.0))
     np.testing.assert_array_equal(rec.phase[3], np.where(masks[1], 1.0, -1.0))
     np.testing.assert_allclose(rec.plane_positions, [0, 0.75, 1.5, 2.25, 3, 3.25, 3.5, 3.75, 4])
     assert all(g.stopped_by == "direct" and g.converged for g in rec.gaps)
     with pytest.raises(ParameterError, match="method"):
-        reconstruct(stack, params, segmentation=Segmentation(label=1), method="spline")
+        reconstruct(stack, params, method="spline")
 
 
 def test_constant_gaps_are_not_solved():
     masks = np.zeros((3, 16, 16), dtype=np.uint8)
     masks[2, 4:10, 4:10] = 1
     stack = SliceStack(images=masks, positions=[0.0, 1.0, 2.0])
-    rec = reconstruct(stack, SolverParameters(nh=3), segmentation=Segmentation(label=1))
+    rec = reconstruct(stack, SolverParameters(nh=3))
     assert rec.gaps[0].stopped_by == "constant" and rec.gaps[0].iterations == 0
     assert np.all(rec.phase[:4] == -1.0)
     assert rec.gaps[1].stopped_by == "tol" and rec.gaps[1].iterations > 1

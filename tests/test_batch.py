@@ -232,7 +232,7 @@ def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypat
     out = tmp_path / "out"
     out.mkdir()
     options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
-    real = batch_module._run_job
+    real = batch_module._solve_job
     calls = []
 
     def interrupted_second(job, *args, **kwargs):
@@ -241,14 +241,14 @@ def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypat
             raise KeyboardInterrupt
         return real(job, *args, **kwargs)
 
-    monkeypatch.setattr(batch_module, "_run_job", interrupted_second)
+    monkeypatch.setattr(batch_module, "_solve_job", interrupted_second)
     with pytest.raises(KeyboardInterrupt):
         run_batch(jobs, out, options)
     assert _statuses(out) == {"one": "ok", "two": "interrupted", "three": "pending"}
     summary = json.loads((out / "batch.json").read_text())
     assert summary["counts"] == {"ok": 1, "skipped": 0, "failed": 0, "interrupted": 1, "pending": 1}
     assert not (out / "two.stl").exists()
-    monkeypatch.setattr(batch_module, "_run_job", real)
+    monkeypatch.setattr(batch_module, "_solve_job", real)
     result = run_batch(jobs, out, options)
     assert [j.status for j in result.jobs] == ["skipped", "ok", "ok"]
     assert _statuses(out) == {"one": "skipped", "two": "ok", "three": "ok"}

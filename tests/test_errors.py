@@ -12,6 +12,7 @@ import json
 import os
 import re
 import tracemalloc
+from pathlib import Path
 
 import imageio.v3 as iio
 import nibabel as nib
@@ -24,12 +25,15 @@ from PIL import Image
 from pydicom.data import get_testdata_file
 from pydicom.uid import generate_uid
 
-import fracrecon.cli
+import fracrecon.io
 import fracrecon.io.atomic
+import fracrecon.job
+import fracrecon.memory
 import fracrecon.pipeline
+import fracrecon.runtime
 from fracrecon.cli import main
 from fracrecon.errors import InputError
-from fracrecon.pipeline import available_memory, estimate_memory
+from fracrecon.memory import available_memory, estimate_memory
 from fracrecon.solver import SolverParameters, solve_gap
 
 N = 24  # slice side in pixels
@@ -462,14 +466,14 @@ def test_out_of_range_option_exits_2_with_the_range(out, pair, option, value, ex
 
 @pytest.mark.parametrize("values", [("0", "1", "1"), ("1", "nan", "1"), ("1", "1", "-2")])
 def test_bad_spacing_exits_2_before_reading(out, pair, monkeypatch, values):
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     result = _run("run", *pair, "--spacing", *values, "-o", out / "x.stl")
     assert result.exit_code == 2, result.output
     assert "--spacing" in result.stderr and "three positive numbers" in result.stderr
 
 
 def test_unknown_mesh_suffix_is_refused_before_any_work(out, pair, monkeypatch):
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     line = _one_error_line(_run("run", *pair, "-o", out / "x.vtk"))
     assert ".stl, .obj, .ply" in line
 
@@ -486,8 +490,8 @@ def _must_not_run(name):
 
 @pytest.mark.parametrize("which", ["-o", "--volume", "--json"])
 def test_missing_output_folder_stops_before_reading(tmp_path, out, pair, monkeypatch, which):
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", _must_not_run("reconstruct"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.job, "reconstruct", _must_not_run("reconstruct"))
     missing = tmp_path / "no" / "such"
     targets = {"-o": out / "x.stl", "--volume": None, "--json": None}
     names = {"-o": "x.stl", "--volume": "v.nii.gz", "--json": "r.json"}
@@ -507,14 +511,14 @@ def test_read_only_output_folder_stops_before_reading(out, pair, monkeypatch):
     # root ignores file modes, so the refusal of the file system is simulated here;
     # test_read_only_folder_by_mode checks the real thing when not root
     monkeypatch.setattr(fracrecon.io.atomic.tempfile, "mkstemp", refuse)
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
     assert "cannot write in the output folder" in line and "Permission denied" in line
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root may write anywhere")
 def test_read_only_folder_by_mode(out, pair, monkeypatch):
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", _must_not_run("reconstruct"))
+    monkeypatch.setattr(fracrecon.job, "reconstruct", _must_not_run("reconstruct"))
     os.chmod(out, 0o555)
     try:
         line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
@@ -525,7 +529,7 @@ def test_read_only_folder_by_mode(out, pair, monkeypatch):
 
 def test_output_that_is_a_folder_is_refused(out, pair, monkeypatch):
     (out / "x.stl").mkdir()
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", "--force", *FAST))
     assert "is a folder" in line
 
@@ -569,7 +573,7 @@ def _outputs_in(folder):
     ("exception", "code", "expected"),
     [
         (KeyboardInterrupt(), 130, "interrupted (Ctrl-C)"),
-        (fracrecon.cli._Terminated(), 143, "terminated (SIGTERM)"),
+        (fracrecon.runtime.Terminated(), 143, "terminated (SIGTERM)"),
         (OSError(28, "No space left on device"), 1, "No space left on device"),
     ],
 )
@@ -582,7 +586,7 @@ def test_a_run_stopped_after_the_mesh_leaves_the_folder_as_it_was(
         assert any(p.name.startswith(".x.stl.") for p in previous_outputs.iterdir())
         raise exception
 
-    monkeypatch.setattr(fracrecon.cli, "write_volume", stop)
+    monkeypatch.setattr(fracrecon.job, "write_volume", stop)
     result = _run("run", *pair, *_outputs_in(previous_outputs), "--force", *FAST)
     assert result.exit_code == code, result.output
     assert expected in result.stderr and "Traceback" not in result.output
@@ -591,7 +595,7 @@ def test_a_run_stopped_after_the_mesh_leaves_the_folder_as_it_was(
 
 def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair, monkeypatch):
     before = _listing(previous_outputs)
-    real = fracrecon.cli.reconstruct
+    real = fracrecon.job.reconstruct
 
     def interrupted(*args, progress=None, **kwargs):
         def ctrl_c(gap, count, iteration, update):
@@ -600,7 +604,7 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair
 
         return real(*args, progress=ctrl_c, **kwargs)
 
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", interrupted)
+    monkeypatch.setattr(fracrecon.job, "reconstruct", interrupted)
     result = _run("run", *pair, *_outputs_in(previous_outputs), "--force", "--tol", "0", *FAST)
     assert result.exit_code == 130, result.output
     assert "interrupted (Ctrl-C)" in result.stderr
@@ -617,15 +621,15 @@ def test_an_interrupted_label_each_run_leaves_no_mesh_of_the_labels_done(
     labels[2:6, 2:6, :] = 2
     path = tmp_path / "labels.nii.gz"
     nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
-    real, calls = fracrecon.cli.reconstruct, []
+    real, calls = fracrecon.job.segment_to_mask_stack, []
 
-    def second_is_interrupted(*args, **kwargs):
-        calls.append(kwargs["segmentation"].label)
+    def second_is_interrupted(stack, segmentation):
+        calls.append(segmentation.label)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(*args, **kwargs)
+        return real(stack, segmentation)
 
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", second_is_interrupted)
+    monkeypatch.setattr(fracrecon.job, "segment_to_mask_stack", second_is_interrupted)
     result = _run("run", path, "--label", "each", "-o", out / "organ.stl", *FAST)
     assert result.exit_code == 130, result.output
     assert calls == [1, 2]  # label 1 was meshed and written to its temporary file
@@ -634,7 +638,7 @@ def test_an_interrupted_label_each_run_leaves_no_mesh_of_the_labels_done(
 
 def test_existing_output_is_kept_without_force(previous_outputs, pair, monkeypatch):
     before = _listing(previous_outputs)
-    monkeypatch.setattr(fracrecon.cli, "read_stack", _must_not_run("read_stack"))
+    monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     for option, name in (("-o", "x.stl"), ("--volume", "v.nii.gz"), ("--json", "r.json")):
         args = ["-o", previous_outputs / "new.stl", option, previous_outputs / name]
         if option == "-o":
@@ -679,9 +683,11 @@ def test_unexpected_exception_is_one_line_and_debug_shows_the_traceback(
     def fail(*args, **kwargs):
         raise exception
 
-    monkeypatch.setattr(fracrecon.cli, "reconstruct", fail)
+    monkeypatch.setattr(fracrecon.job, "reconstruct", fail)
     line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
-    assert expected in line and "--debug" in line or isinstance(exception, MemoryError)
+    assert expected in line
+    # the out-of-memory line names its cures instead of the traceback switch
+    assert ("--debug" in line) is not isinstance(exception, MemoryError)
     result = _run("run", *pair, "-o", out / "x.stl", *FAST, debug=True)
     assert result.exit_code == 1
     assert "Traceback" in result.stderr and expected in result.stderr
@@ -699,7 +705,7 @@ def test_multi_line_library_message_is_printed_on_one_line(tmp_path, out, monkey
     def fail(*args, **kwargs):
         raise InputError("first line\n  second line")
 
-    monkeypatch.setattr(fracrecon.cli, "read_stack", fail)
+    monkeypatch.setattr(fracrecon.io, "read_stack", fail)
     line = _one_error_line(_run("run", tmp_path / "a.png", "-o", out / "x.stl"))
     assert line == "error: first line second line"
 
@@ -719,7 +725,7 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, m
 
 
 def test_a_run_over_the_available_memory_stops_with_the_figure(out, pair, monkeypatch):
-    monkeypatch.setattr(fracrecon.pipeline, "available_memory", lambda: 50_000)
+    monkeypatch.setattr(fracrecon.memory, "available_memory", lambda: 50_000)
     real = fracrecon.pipeline.solve_one_gap
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
     line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", "--dtype", "float32", *FAST))
@@ -730,9 +736,48 @@ def test_a_run_over_the_available_memory_stops_with_the_figure(out, pair, monkey
     assert result.exit_code == 0, result.output  # an explicit limit replaces the guess
 
 
-def test_available_memory_is_a_positive_figure():
-    available = available_memory()
-    assert available is None or available > 0
+def _fake_root(tmp_path, meminfo_kib, cgroup=None, v1=False):
+    (tmp_path / "proc").mkdir()
+    (tmp_path / "proc/meminfo").write_text(
+        f"MemTotal: 99999999 kB\nMemFree: 1234 kB\nMemAvailable:   {meminfo_kib} kB\n"
+    )
+    if cgroup is not None:
+        limit, usage = cgroup
+        folder = tmp_path / ("sys/fs/cgroup/memory" if v1 else "sys/fs/cgroup")
+        folder.mkdir(parents=True)
+        names = (
+            ("memory.limit_in_bytes", "memory.usage_in_bytes")
+            if v1
+            else ("memory.max", "memory.current")
+        )
+        (folder / names[0]).write_text(f"{limit}\n")
+        (folder / names[1]).write_text(f"{usage}\n")
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    ("cgroup", "v1", "expected"),
+    [
+        (None, False, 2_000_000 * 1024),  # MemAvailable alone
+        (("max", 10**6), False, 2_000_000 * 1024),  # v2 without a limit
+        ((600_000_000, 100_000_000), False, 500_000_000),  # v2: limit less usage
+        ((600_000_000, 700_000_000), False, 0),  # over the limit already
+        ((300_000_000, 50_000_000), True, 250_000_000),  # v1
+        ((2**62, 0), True, 2_000_000 * 1024),  # v1's "no limit" is a huge number
+    ],
+)
+def test_available_memory_is_meminfo_capped_by_the_cgroup(tmp_path, cgroup, v1, expected):
+    root = _fake_root(tmp_path, 2_000_000, cgroup, v1)
+    assert available_memory(root) == expected
+
+
+def test_available_memory_of_this_machine_is_its_meminfo_figure():
+    meminfo = Path("/proc/meminfo")
+    if not meminfo.exists():
+        pytest.skip("no /proc/meminfo here")
+    kib = next(int(x.split()[1]) for x in meminfo.read_text().splitlines() if "MemAvailable" in x)
+    # MemAvailable moves a little between the two reads; a cgroup can only lower it
+    assert 0 < available_memory() <= kib * 1024 * 1.05
 
 
 def test_memory_estimate_matches_a_measured_solve():

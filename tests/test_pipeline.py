@@ -6,7 +6,7 @@ from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
 from fracrecon.cli import main
-from fracrecon.errors import ParameterError
+from fracrecon.errors import InputError, ParameterError
 from fracrecon.mesh import phase_to_mesh
 from fracrecon.pipeline import crop_window, interface_width, reconstruct, stitch_positions
 from fracrecon.segment import Segmentation
@@ -68,18 +68,13 @@ def _max_vertex_distance(a, b):
 def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
     stack = _scattered_stack()
     params = SolverParameters(s=s, nh=6)
-    seg = Segmentation(label=1)
-    cropped = reconstruct(stack, params, segmentation=seg)
-    whole = reconstruct(stack, params, segmentation=seg, crop_margin=None)
+    cropped = reconstruct(stack, params)
+    whole = reconstruct(stack, params, crop_margin=None)
     assert cropped.window != whole.window == (0, 128, 0, 128)
     assert all(w[1] - w[0] < 128 for w in cropped.gap_windows)
-    a = phase_to_mesh(
-        cropped.window_phase,
-        cropped.plane_positions,
-        stack,
-        offset=cropped.offset,
-    )
+    a = cropped.to_mesh()
     b = phase_to_mesh(whole.window_phase, whole.plane_positions, stack)
+    assert whole.offset == (0, 0)
     # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel. The volume
     # moves a little with the box at s = 1 (the far field is a mass reservoir; measured
     # 1.5% in the default 9-plane box, 0.07% in a 15-plane one)
@@ -90,9 +85,7 @@ def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
 
 def test_full_phase_is_minus_one_outside_the_window():
     stack = _scattered_stack()
-    rec = reconstruct(
-        stack, SolverParameters(nh=3, max_iter=20), segmentation=Segmentation(label=1)
-    )
+    rec = reconstruct(stack, SolverParameters(nh=3, max_iter=20))
     full = rec.phase
     y0, y1, x0, x1 = rec.window
     assert full.shape == (7, 128, 128)
@@ -137,37 +130,42 @@ def test_bad_pipeline_options_are_refused():
 
 def test_memory_check_uses_the_crop_window():
     from fracrecon.errors import ResourceError
-    from fracrecon.pipeline import estimate_memory
+    from fracrecon.memory import estimate_memory
 
     n = 256
     masks = np.stack([_disk((n, n), (100, 120), 10), _disk((n, n), (104, 120), 11)])
     stack = SliceStack(images=masks.astype(np.uint8), positions=[0.0, 5.0])
     params = SolverParameters(nh=4, max_iter=5)
-    rec = reconstruct(stack, params, segmentation=Segmentation(label=1))
+    rec = reconstruct(stack, params)
     y0, y1, x0, x1 = rec.window
     cropped = estimate_memory(stack.shape, params, window=(y1 - y0, x1 - x0))
     whole = estimate_memory(stack.shape, params)
     assert cropped < whole / 4
     limit = int((cropped * whole) ** 0.5)
-    reconstruct(stack, params, segmentation=Segmentation(label=1), memory_limit=limit)
+    reconstruct(stack, params, memory_limit=limit)
     with pytest.raises(ResourceError, match="--max-memory"):
-        reconstruct(
-            stack, params, segmentation=Segmentation(label=1), memory_limit=limit, crop_margin=None
-        )
+        reconstruct(stack, params, memory_limit=limit, crop_margin=None)
 
 
-def test_a_mask_stack_with_its_segmentation_gives_the_pixel_run():
-    from fracrecon.pipeline import segment_to_mask_stack
+def test_reconstruct_takes_the_mask_stack_of_the_pixels():
+    from fracrecon.segment import segment_to_mask_stack
 
-    stack = _scattered_stack().replace_images(_scattered_stack().images * 100.0 + 7.0)
+    masks_stack = _scattered_stack()
+    pixels = masks_stack.replace_images(masks_stack.images * 100.0 + 7.0)
     params = SolverParameters(nh=3, max_iter=30)
-    seg = Segmentation(threshold=50.0)
-    direct = reconstruct(stack, params, segmentation=seg)
-    masks, result = segment_to_mask_stack(stack, seg)
+    masks, result = segment_to_mask_stack(pixels, Segmentation(threshold=50.0))
     assert masks.images.dtype == np.uint8 and np.shares_memory(masks.images, result.mask)
-    assert masks.images.nbytes * 8 == stack.images.nbytes  # 1 byte a pixel, not 8
-    via_masks = reconstruct(masks, params, segmentation=result)
+    assert masks.images.nbytes * 8 == pixels.images.nbytes  # 1 byte a pixel, not 8
+    assert result.threshold_used == 50.0
+    via_masks = reconstruct(masks, params)
+    direct = reconstruct(masks_stack, params)  # the same 0/1 masks, made by hand
     np.testing.assert_array_equal(via_masks.window_phase, direct.window_phase)
-    assert via_masks.segmentation.threshold_used == 50.0
-    with pytest.raises(ParameterError, match="mask has shape"):
-        reconstruct(_scattered_stack(n=64), params, segmentation=result)
+    np.testing.assert_array_equal(via_masks.masks, masks_stack.images > 0)
+    # pixels are not masks: reconstruct says how to make them
+    with pytest.raises(ParameterError, match="segment_to_mask_stack"):
+        reconstruct(pixels, params)
+    with pytest.raises(ParameterError, match="segment_to_mask_stack"):
+        reconstruct(masks_stack.replace_images(masks_stack.images * 255), params)
+    empty = masks_stack.replace_images(np.zeros_like(masks_stack.images))
+    with pytest.raises(InputError, match="no foreground"):
+        reconstruct(empty, params)

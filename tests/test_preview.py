@@ -17,7 +17,6 @@ from scipy.spatial import cKDTree
 
 from fracrecon import FracreconError, SliceStack, SolverParameters, reconstruct
 from fracrecon.cli import main
-from fracrecon.mesh import phase_to_mesh
 from fracrecon.preview import (
     CONTOUR_COLOR,
     check_preview_path,
@@ -57,7 +56,7 @@ def _disk_stack(spacing=(1.0, 1.0), axes=None, origin=(0.0, 0.0, 0.0)):
     bottom = (yy - 20) ** 2 + (xx - 17) ** 2 < 10**2
     top = (yy - 20) ** 2 + (xx - 23) ** 2 < 9**2
     return SliceStack(
-        images=np.stack([bottom, top]).astype(np.uint8) * 255,
+        images=np.stack([bottom, top]).astype(np.uint8),
         positions=np.array([0.0, 6.0]),
         spacing=spacing,
         origin=np.asarray(origin),
@@ -101,8 +100,8 @@ def test_slice_contours_lie_on_the_mesh_in_world_coordinates():
     axes = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     stack = _disk_stack(spacing=(0.7, 1.3), axes=axes, origin=(5.0, -3.0, 40.0))
     rec = reconstruct(stack, SolverParameters(nh=4), method="sdf")
-    mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
-    lines = slice_contours(rec.segmentation.mask, stack)
+    mesh = rec.to_mesh()
+    lines = slice_contours(rec.masks, stack)
     assert len(lines) == 2
     for line in lines:
         np.testing.assert_allclose(line[0], line[-1])  # closed

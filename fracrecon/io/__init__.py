@@ -5,6 +5,10 @@
     read_stack(["series_folder/"])          # DICOM series, ordered by header position
     read_stack(["ct.nii.gz"], axis=2)       # NIfTI volume, slices along voxel axis 2
     read_stack(["a.png", "b.png", "c.png"]) # images stacked in the order given
+
+The formats are rows of the tables in :mod:`fracrecon.io.registry`: :data:`READERS`
+(suffixes, magic bytes, the reader) and :data:`VOLUME_FORMATS` (the volume writers by
+suffix); a new format is one module and one row.
 """
 
 from __future__ import annotations
@@ -14,58 +18,53 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..errors import InputError, ParameterError
+from ..errors import InputError
 from ..stack import SliceStack
-from . import dicom, images, nifti
-from ._common import check_slice_spacing, check_spacing, override_spacing
-from .atomic import full_suffix
-from .dicom import is_dicom_file, read_series
+from . import dicom, images, nifti  # noqa: F401 - the reader modules, as attributes
+from ._common import ReadOptions, one_file
+from .dicom import read_series
 from .images import read_image, read_images
-from .nifti import read_nifti, write_volume
+from .nifti import read_nifti
+from .registry import (
+    READERS,
+    SUPPORTED,
+    VOLUME_FORMATS,
+    Reader,
+    check_volume_path,
+    folder_reader,
+    reader_for,
+    write_volume,
+)
 
 __all__ = [
+    "READERS",
     "SUPPORTED",
+    "VOLUME_FORMATS",
+    "ReadOptions",
+    "Reader",
+    "check_volume_path",
     "detect_format",
     "read_stack",
     "read_series",
     "read_nifti",
     "read_image",
     "read_images",
+    "reader_for",
     "write_volume",
 ]
 
 logger = logging.getLogger(__name__)
-
-SUPPORTED = (
-    "a folder holding one DICOM series; "
-    f"DICOM files ({', '.join(dicom.SUFFIXES)}, or no suffix); "
-    f"one NIfTI volume ({', '.join(nifti.SUFFIXES)}); "
-    f"image files, one per slice ({', '.join(images.SUFFIXES)})"
-)
-
-_FAMILY_NAMES = {"dicom": "DICOM", "nifti": "NIfTI", "image": "image"}
 
 
 def detect_format(path: str | os.PathLike) -> str | None:
     """Family of a file: ``'dicom'``, ``'nifti'``, ``'image'``, or ``None`` if unknown.
 
     The suffix decides; without a known suffix the magic bytes do (DICM at offset 128,
-    PNG/TIFF/JPEG/BMP signatures); a file with no suffix at all is tried as DICOM.
+    PNG/TIFF/JPEG/BMP signatures); a file with no suffix at all is tried as DICOM. The
+    family is the ``family`` of the row :func:`~fracrecon.io.registry.reader_for` picks.
     """
-    suffix = full_suffix(path)
-    if suffix in nifti.SUFFIXES:
-        return "nifti"
-    if suffix in dicom.SUFFIXES:
-        return "dicom"
-    if suffix in images.SUFFIXES:
-        return "image"
-    if is_dicom_file(path):
-        return "dicom"
-    if images.image_format(path) is not None:
-        return "image"
-    if not Path(path).suffix:
-        return "dicom"
-    return None
+    reader = reader_for(path)
+    return None if reader is None else reader.family
 
 
 def read_stack(
@@ -109,12 +108,21 @@ def read_stack(
     """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
-    user_spacing = check_spacing(spacing)
-    check_slice_spacing(default_slice_spacing)
-    if axis not in (0, 1, 2):
-        raise ParameterError(
-            f"axis must be 0, 1 or 2 (the voxel axis to slice along), got {axis!r}"
-        )
+    options = ReadOptions(
+        axis=axis,
+        spacing=spacing,
+        default_slice_spacing=default_slice_spacing,
+        volume_index=volume_index,
+    )
+    paths = _existing(inputs)
+    reader = _reader_of(paths)
+    if not reader.many_files:
+        one_file(paths, reader.what)
+    return reader.read(paths, options)
+
+
+def _existing(inputs: Sequence[str | os.PathLike]) -> list[Path]:
+    """The inputs as paths, each of which exists (else an InputError naming it)."""
     paths = [Path(p) for p in inputs]
     if not paths:
         raise InputError(f"no input given; supported: {SUPPORTED}")
@@ -125,43 +133,30 @@ def read_stack(
             raise InputError(f"input {str(p)!r} does not exist") from None
         except OSError as exc:  # a name too long, a loop of links, no permission, ...
             raise InputError(f"cannot open input {str(p)!r}: {exc.strerror}") from exc
+    return paths
 
+
+def _reader_of(paths: list[Path]) -> Reader:
+    """The one row of the reader table that reads all of ``paths``."""
     folders = [p for p in paths if p.is_dir()]
     if folders:
+        reader = folder_reader()
         if len(paths) > 1:
             raise InputError(
-                f"{str(folders[0])!r} is a folder; give one DICOM folder on its own, or a "
-                "list of files"
+                f"{str(folders[0])!r} is a folder; give one {reader.name} folder on its own, "
+                "or a list of files"
             )
-        return _maybe_override(read_series(folders[0]), user_spacing, folders[0].name)
-
-    families = []
+        return reader
+    readers = []
     for p in paths:
-        family = detect_format(p)
-        if family is None:
+        reader = reader_for(p)
+        if reader is None:
             raise InputError(f"{str(p)!r}: unsupported format; supported are {SUPPORTED}")
-        families.append(family)
-    if len(set(families)) > 1:
-        seen = {}
-        for p, f in zip(paths, families, strict=True):
-            seen.setdefault(f, p)
-        examples = ", ".join(f"{_FAMILY_NAMES[f]} ({p.name!r})" for f, p in seen.items())
+        readers.append(reader)
+    if len({r.family for r in readers}) > 1:
+        seen: dict[str, tuple[Reader, Path]] = {}
+        for p, r in zip(paths, readers, strict=True):
+            seen.setdefault(r.family, (r, p))
+        examples = ", ".join(f"{r.name} ({p.name!r})" for r, p in seen.values())
         raise InputError(f"inputs mix formats: {examples}; give files of one format only")
-
-    family = families[0]
-    if family == "nifti":
-        if len(paths) > 1:
-            raise InputError(
-                f"give one NIfTI volume at a time, got {len(paths)} ({paths[0].name!r}, ...)"
-            )
-        stack = read_nifti(paths[0], axis=axis, volume_index=volume_index)
-        return _maybe_override(stack, user_spacing, paths[0].name)
-    if family == "dicom":
-        return _maybe_override(read_series(paths), user_spacing, paths[0].name)
-    return read_images(paths, spacing=user_spacing, default_slice_spacing=default_slice_spacing)
-
-
-def _maybe_override(
-    stack: SliceStack, spacing: tuple[float, float, float] | None, source: str
-) -> SliceStack:
-    return stack if spacing is None else override_spacing(stack, spacing, source=source)
+    return readers[0]

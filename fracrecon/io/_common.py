@@ -12,10 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import InputError, ParameterError
 from ..stack import SliceStack
 
-__all__ = ["check_spacing", "check_slice_spacing", "override_spacing", "warnings_logged"]
+__all__ = [
+    "ReadOptions",
+    "check_spacing",
+    "check_slice_spacing",
+    "one_file",
+    "override_spacing",
+    "spacing_overridden",
+    "warnings_logged",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -89,3 +97,54 @@ def warnings_logged(path: Path, log: logging.Logger) -> Iterator[None]:
         finally:
             for w in caught:
                 log.info("%s: %s", path.name, str(w.message).splitlines()[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class ReadOptions:
+    """What every reader's ``read(paths, options)`` is told, validated once.
+
+    Attributes
+    ----------
+    axis : {0, 1, 2}
+        Volume readers: the voxel axis to slice along.
+    spacing : (dx, dy, dz) tuple of float or None
+        Column, row and slice spacing in mm given by the user; it sets the geometry of
+        plain images and overrides a header's. Stored as the checked tuple.
+    default_slice_spacing : float
+        Slice spacing in mm for plain images when ``spacing`` is not given.
+    volume_index : int or None
+        Volume readers: the volume of a 4D file.
+
+    Raises
+    ------
+    ParameterError
+        ``spacing``, ``default_slice_spacing`` or ``axis`` is invalid (checked in that
+        order).
+    """
+
+    axis: int = 2
+    spacing: tuple[float, float, float] | None = None
+    default_slice_spacing: float = 1.0
+    volume_index: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "spacing", check_spacing(self.spacing))
+        check_slice_spacing(self.default_slice_spacing)
+        if self.axis not in (0, 1, 2):
+            raise ParameterError(
+                f"axis must be 0, 1 or 2 (the voxel axis to slice along), got {self.axis!r}"
+            )
+
+
+def spacing_overridden(stack: SliceStack, options: ReadOptions, source: str) -> SliceStack:
+    """``stack`` with the user's spacing of ``options`` in place of the header's, if given."""
+    if options.spacing is None:
+        return stack
+    return override_spacing(stack, options.spacing, source=source)
+
+
+def one_file(paths: list[Path], what: str) -> Path:
+    """The only path of ``paths``, for a reader of one file at a time (``what`` names it)."""
+    if len(paths) != 1:
+        raise InputError(f"give {what} at a time, got {len(paths)} ({paths[0].name!r}, ...)")
+    return paths[0]

@@ -19,7 +19,13 @@ from pathlib import Path
 
 from ..errors import OutputError
 
-__all__ = ["atomic_output", "output_transaction", "check_writable_folder", "full_suffix"]
+__all__ = [
+    "atomic_output",
+    "output_transaction",
+    "check_writable_folder",
+    "full_suffix",
+    "write_text",
+]
 
 #: (temporary, target) pairs waiting for the end of the innermost output_transaction
 _PENDING: contextvars.ContextVar[list[tuple[Path, Path]] | None] = contextvars.ContextVar(
@@ -76,6 +82,12 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` through :func:`atomic_output`."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(text)
 
 
 def _owner() -> str:

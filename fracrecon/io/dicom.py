@@ -34,10 +34,10 @@ import numpy as np
 
 from ..errors import InputError
 from ..stack import SliceStack
-from ._common import warnings_logged
+from ._common import ReadOptions, spacing_overridden, warnings_logged
 from .atomic import full_suffix
 
-__all__ = ["SUFFIXES", "is_dicom_file", "read_series"]
+__all__ = ["SUFFIXES", "is_dicom_file", "read", "read_series"]
 
 logger = logging.getLogger(__name__)
 
@@ -447,6 +447,24 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
         frame="LPS",
         sources=tuple(names),
     )
+
+
+def read(paths: list[Path], options: ReadOptions) -> SliceStack:
+    """The registry's entry point: :func:`read_series` of ``paths``, then the user spacing.
+
+    Parameters
+    ----------
+    paths : list of Path
+        One folder, or DICOM files.
+    options : ReadOptions
+        Only ``spacing`` applies: when given it replaces the header's pixel spacing and
+        slice positions (positions become ``k * dz``), with a logged warning.
+
+    Returns
+    -------
+    SliceStack
+    """
+    return spacing_overridden(read_series(paths), options, paths[0].name)
 
 
 def _check_in_plane_offsets(

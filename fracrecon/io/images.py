@@ -15,10 +15,10 @@ import numpy as np
 
 from ..errors import InputError
 from ..stack import SliceStack
-from ._common import check_slice_spacing, check_spacing
+from ._common import ReadOptions, check_slice_spacing, check_spacing
 from .atomic import full_suffix
 
-__all__ = ["SUFFIXES", "read_image", "read_images", "image_format"]
+__all__ = ["SUFFIXES", "read", "read_image", "read_images", "image_format", "is_image_file"]
 
 SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
 
@@ -48,6 +48,11 @@ def image_format(path: str | os.PathLike) -> str | None:
     name = _FORMAT_BY_SUFFIX.get(full_suffix(path))
     if name is not None:
         return name
+    return _magic_format(path)
+
+
+def _magic_format(path: str | os.PathLike) -> str | None:
+    """Name of the image format whose signature starts ``path``, else ``None``."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(8)
@@ -57,6 +62,11 @@ def image_format(path: str | os.PathLike) -> str | None:
         if head.startswith(magic):
             return fmt
     return None
+
+
+def is_image_file(path: str | os.PathLike) -> bool:
+    """True when ``path`` starts with a PNG, TIFF, JPEG or BMP signature (its suffix aside)."""
+    return _magic_format(path) is not None
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -173,4 +183,23 @@ def read_images(
         spacing=(dy, dx),
         frame="RAS",
         sources=tuple(p.name for p in paths),
+    )
+
+
+def read(paths: list[Path], options: ReadOptions) -> SliceStack:
+    """The registry's entry point: :func:`read_images` with the options' spacings.
+
+    Parameters
+    ----------
+    paths : list of Path
+        Image files, one per slice, stacked in the order given.
+    options : ReadOptions
+        ``spacing`` and ``default_slice_spacing`` set the geometry.
+
+    Returns
+    -------
+    SliceStack
+    """
+    return read_images(
+        paths, spacing=options.spacing, default_slice_spacing=options.default_slice_spacing
     )

@@ -27,10 +27,10 @@ import numpy as np
 
 from ..errors import InputError, OutputError, ParameterError
 from ..stack import SliceStack
-from ._common import warnings_logged
+from ._common import ReadOptions, one_file, spacing_overridden, warnings_logged
 from .atomic import atomic_output, full_suffix
 
-__all__ = ["SUFFIXES", "read_nifti", "write_volume"]
+__all__ = ["SUFFIXES", "read", "read_nifti", "write_volume"]
 
 logger = logging.getLogger(__name__)
 
@@ -257,6 +257,26 @@ def read_nifti(
         frame="RAS",
         sources=tuple(f"{path.name}[{k}]" for k in range(n)),
     )
+
+
+def read(paths: list[Path], options: ReadOptions) -> SliceStack:
+    """The registry's entry point: :func:`read_nifti` of the one path, then the user spacing.
+
+    Parameters
+    ----------
+    paths : list of Path
+        One ``.nii``/``.nii.gz`` file.
+    options : ReadOptions
+        ``axis`` and ``volume_index`` go to :func:`read_nifti`; a given ``spacing``
+        replaces the affine's spacing and positions, with a logged warning.
+
+    Returns
+    -------
+    SliceStack
+    """
+    path = one_file(paths, "one NIfTI volume")
+    stack = read_nifti(path, axis=options.axis, volume_index=options.volume_index)
+    return spacing_overridden(stack, options, path.name)
 
 
 def _uniform_grid(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,415 @@
+"""The command line's shared options, declared once, and their parsing into the library's objects.
+
+:mod:`fracrecon.cli` stacks these groups on its commands (``run``, ``preview`` and
+``batch`` share the reconstruction, execution and reading groups) and turns what click
+parsed into :class:`~fracrecon.solver.SolverParameters` and
+:class:`~fracrecon.segment.Segmentation` with :func:`parse_settings`: a bad value is a
+usage error (exit code 2) naming its option, before any work.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+
+import click
+
+from .errors import ParameterError
+from .io._common import check_spacing
+from .job import Job, Outputs
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS
+from .segment import Segmentation
+from .solver import INITS, PAPER_CELL, SolverParameters
+from .stack import SliceStack
+
+OPTION_OF = {
+    "s": "--s",
+    "eps": "--eps",
+    "dt": "--dt",
+    "alpha": "--alpha",
+    "nh": "--nh",
+    "nz": "--nz",
+    "tol": "--tol",
+    "max_iter": "--max-iter",
+    "cell": "--cell-size",
+    "dtype": "--dtype",
+    "init": "--init",
+    "threshold": "--threshold",
+    "label": "--label",
+    "invert": "--invert",
+    "spacing": "--spacing",
+}
+
+
+def parse_threshold(value: str) -> float | str:
+    if value.lower() == "otsu":
+        return "otsu"
+    try:
+        number = float(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not a number or 'otsu'", param_hint="'--threshold'"
+        ) from None
+    if not math.isfinite(number):
+        raise click.BadParameter(f"{value!r} is not a finite number", param_hint="'--threshold'")
+    return number
+
+
+def parse_label(value: str | None) -> int | str | None:
+    if value is None or value in ("any", "each"):
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not an integer, 'any' or 'each'", param_hint="'--label'"
+        ) from None
+
+
+def threshold_and_label(
+    threshold: str, label: str | None, *, each_refused: str | None = None
+) -> tuple[float | str, int | str | None]:
+    """``--threshold`` and ``--label`` parsed; they exclude each other. ``each_refused``:
+    the message for ``--label each`` where a command takes one label only."""
+    threshold_value = parse_threshold(threshold)
+    label_value = parse_label(label)
+    if label_value == "each" and each_refused is not None:
+        raise click.BadParameter(each_refused, param_hint="'--label'")
+    if label_value is not None and threshold != "otsu":
+        raise click.UsageError("--label and --threshold exclude each other; give one")
+    return threshold_value, label_value
+
+
+class ByteSize(click.ParamType):
+    """A memory size: ``2G``, ``500M``, ``1.5GiB``, ``64000000`` (K, M, G, T: powers of 1024)."""
+
+    name = "size"
+    _UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+
+    def convert(self, value, param, ctx) -> int:
+        if isinstance(value, int):
+            return value
+        match = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kmgt]?)(i?b)?\s*", str(value), re.I)
+        if match is None:
+            self.fail(
+                f"{value!r} is not a size such as 2G, 500M or 1.5GiB (K, M, G, T are powers "
+                "of 1024)",
+                param,
+                ctx,
+            )
+        size = int(float(match[1]) * self._UNITS[match[2].lower()])
+        if size < 1:
+            self.fail(f"{value!r} must be a positive size, e.g. 2G", param, ctx)
+        return size
+
+
+def usage_error(exc: ParameterError) -> click.BadParameter:
+    field = str(exc).split(" ", 1)[0]
+    return click.BadParameter(str(exc), param_hint=f"'{OPTION_OF.get(field, field)}'")
+
+
+#: SolverParameters field -> click parameter name
+SOLVER_OPTIONS = {
+    "s": "s",
+    "eps": "eps",
+    "dt": "dt",
+    "alpha": "alpha",
+    "nh": "nh",
+    "nz": "nz",
+    "tol": "tol",
+    "max_iter": "max_iter",
+    "cell": "cell_size",
+    "dtype": "dtype",
+    "init": "init",
+}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """A command's options as the library's objects."""
+
+    params: SolverParameters
+    segmentation: Segmentation
+    label: int | str | None
+    method: str
+    crop_margin: float | None
+    memory_limit: int | str
+
+    def job(self, stack: SliceStack, outputs: Outputs, label: int | None = None) -> Job:
+        """The :class:`~fracrecon.job.Job` of these settings (one label of ``each``)."""
+        segmentation = self.segmentation
+        if label is not None:
+            segmentation = Segmentation(
+                label=label,
+                invert=segmentation.invert,
+                nan_as_background=segmentation.nan_as_background,
+            )
+        return Job(
+            stack,
+            params=self.params,
+            segmentation=segmentation,
+            method=self.method,
+            crop_margin=self.crop_margin,
+            memory_limit=self.memory_limit,
+            outputs=outputs,
+            label=label,
+        )
+
+
+def solver_parameters(opts: dict, **given) -> SolverParameters:
+    """SolverParameters from the solver options a command has (and ``given`` values)."""
+    values = {f: opts[o] for f, o in SOLVER_OPTIONS.items() if o in opts and f not in given}
+    return SolverParameters(**values, **given)
+
+
+def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
+    """Parse the reconstruction options of ``run``, ``preview`` and ``batch`` (exit 2)."""
+    threshold, label = threshold_and_label(
+        opts["threshold"], opts["label"], each_refused=each_refused
+    )
+    try:
+        params = solver_parameters(opts)
+        check_spacing(opts.get("spacing"))
+        segmentation = Segmentation(
+            threshold=threshold,
+            invert=opts["invert"],
+            label=None if label == "each" else label,
+            nan_as_background=opts.get("nan_as_background", False),
+        )
+    except ParameterError as exc:
+        raise usage_error(exc) from None
+    max_memory = opts.get("max_memory")
+    return Settings(
+        params=params,
+        segmentation=segmentation,
+        label=label,
+        method=opts["method"],
+        crop_margin=None if opts["no_crop"] else opts["crop_margin"],
+        memory_limit="available" if max_memory is None else max_memory,
+    )
+
+
+def options(*decorators):
+    """Apply option decorators (or tuples of them) in the order given, top to bottom."""
+    flat = []
+    for d in decorators:
+        flat.extend(d if isinstance(d, tuple) else (d,))
+
+    def apply(f):
+        for d in reversed(flat):
+            f = d(f)
+        return f
+
+    return apply
+
+
+def label_option(help_text: str, metavar: str = "N|any"):
+    return click.option("--label", default=None, metavar=metavar, help=help_text)
+
+
+def spacing_option(help_text: str):
+    return click.option(
+        "--spacing", type=float, nargs=3, default=None, metavar="DX DY DZ", help=help_text
+    )
+
+
+def nh_option(help_text: str):
+    return click.option("--nh", type=int, default=10, show_default=True, help=help_text)
+
+
+AXIS = click.option(
+    "--axis",
+    type=click.IntRange(0, 2),
+    default=2,
+    show_default=True,
+    help="NIfTI voxel axis the slices are taken along.",
+)
+
+JOBS = click.option(
+    "--jobs",
+    "n_jobs",
+    type=click.IntRange(min=1),
+    default=os.cpu_count() or 1,
+    show_default="the number of cores",
+    help="Gaps solved at once, in worker processes (results do not depend on it).",
+)
+
+THRESHOLD = (
+    click.option(
+        "--threshold",
+        default="otsu",
+        show_default=True,
+        metavar="VALUE|otsu",
+        help="Inside is pixel > VALUE, in image units (HU for CT), or Otsu's level.",
+    ),
+    click.option("--invert", is_flag=True, help="The object is dark: swap inside and outside."),
+)
+
+SOLVER = (
+    click.option("--dt", type=float, default=0.1, show_default=True, help="Time step."),
+    click.option(
+        "--alpha",
+        type=float,
+        default=0.5,
+        show_default=True,
+        help="Weight of the slice data in the slice-plane reset, in [0, 1].",
+    ),
+    click.option(
+        "--eps",
+        type=float,
+        default=None,
+        help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].",
+    ),
+    click.option(
+        "--tol",
+        type=float,
+        default=1e-12,
+        show_default=True,
+        help="Tolerance of the paper's stopping test.",
+    ),
+    click.option(
+        "--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap."
+    ),
+)
+
+DTYPE = click.option(
+    "--dtype",
+    type=click.Choice(["float64", "float32"]),
+    default="float64",
+    show_default=True,
+    help="Floating point type of the solve.",
+)
+
+CROP = (
+    click.option(
+        "--crop-margin",
+        type=click.FloatRange(min=0),
+        default=DEFAULT_CROP_MARGIN,
+        show_default=True,
+        help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
+    ),
+    click.option("--no-crop", is_flag=True, help="Solve every gap on the whole slice."),
+)
+
+MAX_MEMORY = click.option(
+    "--max-memory",
+    type=ByteSize(),
+    default=None,
+    metavar="SIZE",
+    help="Memory a reconstruction may use, e.g. 2G or 500M (powers of 1024) [default: what the "
+    "machine has available]; one estimated to need more stops before solving.",
+)
+
+#: How the gaps are filled: run, preview and batch.
+RECONSTRUCTION = (
+    click.option(
+        "--method",
+        type=click.Choice(METHODS),
+        default="fch",
+        show_default=True,
+        help="How to fill the gaps: the fractional Cahn-Hilliard solve, or the nearest-slice "
+        "and signed-distance (shape-based) baselines.",
+    ),
+    click.option(
+        "--init",
+        type=click.Choice(INITS),
+        default="linear",
+        show_default=True,
+        help="Start of the fch iteration: the paper's linear blend of the slices, or the blend "
+        "of their signed distance maps.",
+    ),
+    click.option(
+        "--s",
+        "s",
+        type=float,
+        default=0.5,
+        show_default=True,
+        help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard, smoothest, but it cuts "
+        "shapes a few cells across; see docs/accuracy.md).",
+    ),
+    nh_option("Grid steps between two slices (nh - 1 solved planes per gap)."),
+    click.option(
+        "--nz",
+        type=int,
+        default=None,
+        help="Planes in the periodic z box, slab and dummy space "
+        "[default: nh + 3 rounded up to a fast FFT size; 64 is the paper's box].",
+    ),
+    *SOLVER,
+    click.option(
+        "--cell-size",
+        type=float,
+        default=PAPER_CELL,
+        show_default="1/64",
+        help="Side of a grid cell in box units (the paper's unit square has 64).",
+    ),
+    DTYPE,
+    *THRESHOLD,
+)
+
+#: Where the gaps are solved and with how much: run, preview and batch.
+EXECUTION = (JOBS, *CROP, MAX_MEMORY)
+
+#: How the slices are read: run and preview.
+READING = (
+    AXIS,
+    click.option(
+        "--volume-index",
+        type=click.IntRange(min=0),
+        default=None,
+        help="Volume of a 4D NIfTI to use.",
+    ),
+    spacing_option(
+        "Pixel and slice spacing in mm; overrides the header. Image files default to "
+        "DX = DY = 1 and DZ = nh (cubic cells, as in the paper)."
+    ),
+    click.option(
+        "--nan-as-background",
+        is_flag=True,
+        help="Treat NaN and infinite pixels as background (with a warning) instead of refusing "
+        "them.",
+    ),
+)
+
+
+def talk(force_help: str = "Replace existing output files.", quiet_help: str | None = None):
+    return (
+        click.option("--force", is_flag=True, help=force_help),
+        click.option(
+            "-q",
+            "--quiet",
+            is_flag=True,
+            help=quiet_help or "No progress bar, no summary, only errors.",
+        ),
+        click.option("-v", "--verbose", is_flag=True, help="Log what is read and skipped."),
+    )
+
+
+def split_list(value: str, option: str) -> list[str]:
+    items = [v.strip() for v in value.split(",")]
+    if not all(items):
+        raise click.BadParameter(f"{value!r} has an empty item", param_hint=f"'{option}'")
+    return items
+
+
+def parse_s_list(value: str) -> tuple[float, ...]:
+    values = []
+    for item in split_list(value, "--s"):
+        try:
+            values.append(float(item))
+        except ValueError:
+            raise click.BadParameter(f"{item!r} is not a number", param_hint="'--s'") from None
+    return tuple(values)
+
+
+def parse_nz(value: str | None) -> int | str | None:
+    if value is None or value == "min":
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise click.BadParameter(
+            f"{value!r} is not an integer or 'min'", param_hint="'--nz'"
+        ) from None

@@ -1,0 +1,382 @@
+"""One job, one path: slices already read -> masks -> reconstruction -> mesh -> files -> report.
+
+A :class:`Job` is a plain description of one reconstruction: the stack as read, how to
+segment it, the solver parameters and method, and the :class:`Outputs` wanted.
+:func:`run_job` does the whole job; it is :func:`finish_job` of :func:`solve_job`, and
+``fracrecon batch`` calls the two halves apart so that one job's meshing and writing
+overlap the next job's solves. ``fracrecon run``, ``preview`` and ``batch`` all go
+through here, so they segment, check memory, mesh, write and report alike.
+
+Outputs are checked once, before any work, by :func:`check_job_outputs` (suffix, folder
+exists and takes new files, not a folder, distinct from each other and from the inputs,
+not in the way unless ``force``), and written inside one output transaction: all of
+them or none.
+
+The report builders (:func:`result_report`, :func:`run_report`) give the JSON of
+``fracrecon run --json`` (and of each batch job); :func:`gap_line` and
+:func:`mesh_line` are its one-line text forms.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from . import __version__
+from .errors import OutputError
+from .io import check_volume_path, write_volume
+from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
+from .mesh import MeshSummary, check_mesh_path, summarize, write_mesh
+from .pipeline import DEFAULT_CROP_MARGIN, Progress, Reconstruction, reconstruct
+from .preview import (
+    DEFAULT_AZIM,
+    DEFAULT_ELEV,
+    DEFAULT_SIZE,
+    check_preview_path,
+    render_reconstruction,
+)
+from .segment import Segmentation, SegmentResult, segment_to_mask_stack
+from .solver import SolverParameters
+from .stack import SliceStack
+
+if TYPE_CHECKING:
+    import trimesh
+
+__all__ = [
+    "Job",
+    "Finished",
+    "Outputs",
+    "Solved",
+    "View",
+    "check_job_outputs",
+    "check_outputs",
+    "finish_job",
+    "gap_line",
+    "labelled",
+    "mesh_line",
+    "preview_line",
+    "result_report",
+    "run_job",
+    "run_report",
+    "solve_job",
+    "write_json",
+]
+
+
+@dataclass(frozen=True)
+class View:
+    """Camera and size of a preview picture (see :func:`fracrecon.preview.render_mesh`)."""
+
+    elev: float = DEFAULT_ELEV
+    azim: float = DEFAULT_AZIM
+    width: int = DEFAULT_SIZE[0]
+    height: int = DEFAULT_SIZE[1]
+    contours: bool = True
+
+    def render_options(self) -> dict:
+        return {"elev": self.elev, "azim": self.azim, "width": self.width, "height": self.height}
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """The files one job writes; None: not wanted.
+
+    Attributes
+    ----------
+    mesh : Path, optional
+        The surface, by suffix (:data:`fracrecon.mesh.MESH_SUFFIXES`).
+    volume : Path, optional
+        The phase field, by suffix (:data:`fracrecon.io.VOLUME_FORMATS`).
+    preview : Path, optional
+        A PNG of the surface with the slice contours.
+    view : View
+        How the preview is drawn.
+    """
+
+    mesh: Path | None = None
+    volume: Path | None = None
+    preview: Path | None = None
+    view: View = field(default_factory=View)
+
+    def paths(self) -> list[Path]:
+        return [p for p in (self.mesh, self.preview, self.volume) if p is not None]
+
+    def check_formats(self) -> None:
+        """Each path's suffix names a format this job can write (before any work)."""
+        if self.mesh is not None:
+            check_mesh_path(self.mesh)
+        if self.preview is not None:  # a .png, and matplotlib installed
+            check_preview_path(self.preview)
+        if self.volume is not None:
+            check_volume_path(self.volume)
+
+    def for_label(self, label: int | None) -> Outputs:
+        """The outputs of one label of ``--label each``: ``NAME_label-N.EXT``."""
+        return replace(
+            self,
+            mesh=self.mesh and labelled(self.mesh, label),
+            volume=self.volume and labelled(self.volume, label),
+            preview=self.preview and labelled(self.preview, label),
+        )
+
+
+def labelled(path: Path, label: int | None) -> Path:
+    """``NAME.EXT`` -> ``NAME_label-N.EXT`` (unchanged for ``label=None``)."""
+    if label is None:
+        return path
+    suffix = full_suffix(path)
+    stem = path.name[: len(path.name) - len(suffix)] if suffix else path.name
+    return path.with_name(f"{stem}_label-{label}{suffix}")
+
+
+def _same_file_key(path: str | os.PathLike) -> str:
+    return os.path.normcase(os.path.realpath(path))
+
+
+def check_outputs(
+    paths: Sequence[str | os.PathLike],
+    *,
+    inputs: Sequence[str | os.PathLike] = (),
+    force: bool = False,
+) -> None:
+    """Every output can be written and is not in the way, before any work.
+
+    Each path's folder exists and takes new files; the path is not a folder, not given
+    twice, not one of the ``inputs``, and does not exist yet unless ``force``.
+
+    Raises
+    ------
+    OutputError
+        Naming the path and the fix.
+    """
+    inputs_seen = {_same_file_key(p) for p in inputs}
+    seen: dict[str, Path] = {}
+    folders: set[Path] = set()
+    for path in map(Path, paths):
+        if path.parent not in folders:  # exists, is a folder, takes a new file
+            folders.add(check_writable_folder(path))
+        if path.is_dir():
+            raise OutputError(f"output {str(path)!r} is a folder; give a file name")
+        key = _same_file_key(path)
+        if key in seen:
+            raise OutputError(
+                f"{str(path)!r} is given as two outputs ({str(seen[key])!r}); give each its "
+                "own file name"
+            )
+        if key in inputs_seen:
+            raise OutputError(f"output {str(path)!r} is also an input; write it elsewhere")
+        seen[key] = path
+        if path.exists() and not force:
+            raise OutputError(f"{str(path)!r} exists; pass --force to replace it")
+
+
+def check_job_outputs(
+    outputs: Sequence[Outputs],
+    *,
+    json_path: str | os.PathLike | None = None,
+    inputs: Sequence[str | os.PathLike] = (),
+    force: bool = False,
+) -> None:
+    """:meth:`Outputs.check_formats` of each, then :func:`check_outputs` of them all and
+    of the JSON report (``'-'``, stdout, is not a file)."""
+    paths: list[Path] = []
+    for out in outputs:
+        out.check_formats()
+        paths.extend(out.paths())
+    if json_path is not None and str(json_path) != "-":
+        paths.append(Path(json_path))
+    check_outputs(paths, inputs=inputs, force=force)
+
+
+@dataclass
+class Job:
+    """One reconstruction, described.
+
+    Attributes
+    ----------
+    stack : SliceStack
+        The slices as read (pixels). :func:`solve_job` puts the mask stack in its place
+        once segmented, so the pixels (4 or 8 bytes each) are let go unless the caller
+        keeps them.
+    params : SolverParameters
+    segmentation : Segmentation
+        Images -> masks (threshold, label, invert).
+    method : str
+        ``'fch'`` or a baseline (:data:`fracrecon.pipeline.METHODS`).
+    crop_margin : float or None
+        See :func:`fracrecon.pipeline.reconstruct`.
+    memory_limit : int or 'available' or None
+        Bytes the job may use; ``'available'``: what the machine has now; None: no check.
+    outputs : Outputs
+    label : int, optional
+        The label of ``--label each`` this job meshes (for its report).
+    """
+
+    stack: SliceStack
+    params: SolverParameters = field(default_factory=SolverParameters)
+    segmentation: Segmentation = field(default_factory=Segmentation)
+    method: str = "fch"
+    crop_margin: float | None = DEFAULT_CROP_MARGIN
+    memory_limit: int | str | None = "available"
+    outputs: Outputs = field(default_factory=Outputs)
+    label: int | None = None
+
+
+@dataclass(frozen=True)
+class Solved:
+    """A job whose gaps are solved, not yet meshed or written."""
+
+    job: Job
+    reconstruction: Reconstruction
+    masks: SegmentResult
+    wall_time: float
+
+
+@dataclass(frozen=True)
+class Finished:
+    """A finished job: its reconstruction, mesh, the mesh's figures and its report entry."""
+
+    reconstruction: Reconstruction
+    mesh: trimesh.Trimesh
+    summary: MeshSummary
+    record: dict
+
+
+def solve_job(
+    job: Job, *, jobs: int = 1, executor=None, progress: Progress | None = None
+) -> Solved:
+    """Segment ``job.stack`` and reconstruct every gap; nothing is written.
+
+    ``jobs``, ``executor`` and ``progress`` go to :func:`fracrecon.pipeline.reconstruct`.
+    """
+    started = time.perf_counter()
+    masks, segmented = segment_to_mask_stack(job.stack, job.segmentation)
+    job.stack = masks  # the pixels are let go: one byte a pixel while solving and meshing
+    rec = reconstruct(
+        masks,
+        job.params,
+        method=job.method,
+        crop_margin=job.crop_margin,
+        jobs=jobs,
+        progress=progress,
+        memory_limit=job.memory_limit,
+        executor=executor,
+    )
+    return Solved(job, rec, segmented, time.perf_counter() - started)
+
+
+def finish_job(solved: Solved) -> Finished:
+    """Mesh a solved job and write every output it asks for, all or none."""
+    rec, out = solved.reconstruction, solved.job.outputs
+    mesh = rec.to_mesh()
+    with output_transaction():
+        if out.mesh is not None:
+            write_mesh(mesh, out.mesh)
+        if out.volume is not None:
+            write_volume(
+                out.volume, rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset
+            )
+        if out.preview is not None:
+            options = out.view.render_options()
+            render_reconstruction(
+                rec, out.preview, mesh=mesh, contours=out.view.contours, **options
+            )
+    summary = summarize(mesh)
+    return Finished(rec, mesh, summary, result_report(solved, summary))
+
+
+def run_job(
+    job: Job, *, jobs: int = 1, executor=None, progress: Progress | None = None
+) -> Finished:
+    """Do one whole job: :func:`finish_job` of :func:`solve_job`."""
+    return finish_job(solve_job(job, jobs=jobs, executor=executor, progress=progress))
+
+
+# ---- reports ------------------------------------------------------------------------
+
+
+def result_report(solved: Solved, summary: MeshSummary) -> dict:
+    """One entry of the report's ``results``: method, segmentation, gaps, mesh figures."""
+    rec, job, masks = solved.reconstruction, solved.job, solved.masks
+    out = job.outputs
+    return {
+        "label": job.label,
+        "method": rec.method,
+        "window": list(rec.window),
+        "output": None if out.mesh is None else str(out.mesh),
+        "volume": None if out.volume is None else str(out.volume),
+        "preview": None if out.preview is None else str(out.preview),
+        "segmentation": {
+            "threshold_used": masks.threshold_used,
+            "label_used": masks.label_used,
+            "invert": job.segmentation.invert,
+            "foreground_fraction": masks.foreground_fraction,
+            "empty_slices": list(masks.empty_slices),
+        },
+        "converged": rec.converged,
+        "wall_time": solved.wall_time,
+        "gaps": rec.gap_records(),
+        "mesh": summary.to_dict(),
+    }
+
+
+def run_report(
+    inputs: Sequence, stack: SliceStack, params: SolverParameters, results: list[dict]
+) -> dict:
+    """The whole report of ``fracrecon run --json``: inputs, slices, parameters, results."""
+    return {
+        "fracrecon": __version__,
+        "inputs": [str(p) for p in inputs],
+        "slices": len(stack),
+        "slice_positions": stack.positions.tolist(),
+        "frame": stack.frame,
+        "parameters": params.to_dict(),
+        "converged": all(r["converged"] for r in results),
+        "results": results,
+    }
+
+
+def write_json(report: dict, path: str | os.PathLike) -> None:
+    """Write ``report`` as indented JSON to ``path``, atomically."""
+    write_text(path, json.dumps(report, indent=2) + "\n")
+
+
+def gap_line(record: dict) -> str:
+    """One line of text for one gap record of :meth:`Reconstruction.gap_records`."""
+    if record["stopped_by"] in ("direct", "constant"):
+        how = "filled directly" if record["stopped_by"] == "direct" else "constant, not solved"
+        return (
+            f"gap {record['gap']} ({record['bottom']} -> {record['top']}): {how}, thinnest "
+            f"plane {record['min_cross_section']} cells, {record['wall_time']:.2f} s"
+        )
+    state = "converged" if record["converged"] else "hit the iteration cap"
+    return (
+        f"gap {record['gap']} ({record['bottom']} -> {record['top']}): "
+        f"{record['iterations']} iterations, {state} (stopped by {record['stopped_by']}), "
+        f"last update {record['final_update']:.2e}, thinnest plane {record['min_cross_section']} "
+        f"cells, {record['wall_time']:.2f} s"
+    )
+
+
+def mesh_line(path: str | os.PathLike, m: dict) -> str:
+    """One line of text for a mesh's figures (:meth:`MeshSummary.to_dict`)."""
+    body = "body" if m["bodies"] == 1 else "bodies"
+    return (
+        f"mesh {path}: {m['vertices']} vertices, {m['faces']} faces, "
+        f"{'watertight' if m['watertight'] else 'NOT watertight'}, volume {m['volume']:.6g} mm^3, "
+        f"area {m['area']:.6g} mm^2, {m['bodies']} {body}"
+    )
+
+
+def preview_line(path: str | os.PathLike, view: View, m: MeshSummary) -> str:
+    """One line of text for a written preview picture."""
+    body = "body" if m.bodies == 1 else "bodies"
+    return (
+        f"preview {path}: {view.width}x{view.height} px of a mesh with {m.faces} faces, "
+        f"{m.bodies} {body}, volume {m.volume:.6g} mm^3"
+    )

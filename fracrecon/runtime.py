@@ -1,0 +1,164 @@
+"""What a command runs inside: failures as one line and an exit code, SIGTERM, logging.
+
+The command line (:mod:`fracrecon.cli`) wraps every command body in :func:`guarded`; a
+script or a service embedding fracrecon can do the same. Nothing here depends on click:
+the caller passes the function that writes a line to the user.
+
+- :func:`failure` maps an exception to its one-line message and exit code: 1 for a
+  FracreconError, an OSError, a MemoryError and anything else (the last as an internal
+  error: a bug), 130 for Ctrl-C, 143 for SIGTERM.
+- :func:`sigterm_raises` turns SIGTERM into :class:`Terminated` (a KeyboardInterrupt),
+  so the cleanup of an interrupted run (temporary files, worker processes) runs alike.
+- :func:`log_to` routes the library's log records to the user as ``level: message``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+from .errors import FracreconError
+
+__all__ = ["Failure", "Terminated", "failure", "guarded", "log_to", "sigterm_raises"]
+
+logger = logging.getLogger("fracrecon")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that cleanup runs as for Ctrl-C."""
+
+
+@contextlib.contextmanager
+def sigterm_raises() -> Iterator[None]:
+    """For one block, SIGTERM raises :class:`Terminated`; the old handler is restored."""
+
+    def handler(signum, frame) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the cleanup
+        raise Terminated()
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (an embedding application): leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _LineHandler(logging.Handler):
+    """Log records as ``level: message`` lines through ``write``."""
+
+    def __init__(self, write: Callable[[str], None]) -> None:
+        super().__init__()
+        self.write = write
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.write(f"{record.levelname.lower()}: {record.getMessage()}")
+        except Exception:  # pragma: no cover - logging must never raise
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def log_to(write: Callable[[str], None], *, quiet: bool, verbose: bool) -> Iterator[None]:
+    """Route the library's log records to ``write`` for one block, then restore.
+
+    Errors only when ``quiet``, info and up when ``verbose``, warnings and up otherwise.
+    """
+    handler = _LineHandler(write)
+    old_level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+@dataclass(frozen=True)
+class Failure:
+    """How a command failed: the line to show, the exit code, and the exception."""
+
+    message: str
+    code: int
+    exception: BaseException
+
+
+def failure(exc: BaseException, *, kept: str, newline: str = "") -> tuple[str, int]:
+    """The one-line message and exit code of a command that raised ``exc``.
+
+    ``kept`` says what happened to the outputs (for an interrupt); ``newline`` ends a
+    progress line first.
+    """
+    if isinstance(exc, FracreconError):
+        return f"error: {_one_line(exc)}", 1
+    if isinstance(exc, Terminated):
+        return f"{newline}terminated (SIGTERM): the run was stopped; {kept}", 143
+    if isinstance(exc, KeyboardInterrupt):
+        return f"{newline}interrupted (Ctrl-C): the run was stopped; {kept}", 130
+    if isinstance(exc, MemoryError):
+        return (
+            "error: out of memory; reduce the need with --dtype float32, a smaller --nz, "
+            "fewer --nh or --jobs, or cropped images",
+            1,
+        )
+    if isinstance(exc, OSError):
+        where = f"{exc.filename}: " if exc.filename else ""
+        return (
+            f"error: {where}{_one_line(exc.strerror or exc)} "
+            f"({type(exc).__name__}; rerun with --debug for the traceback)",
+            1,
+        )
+    return (
+        f"error: internal error: {type(exc).__name__}: {_one_line(exc)}; this is a bug, "
+        "rerun with --debug and report the traceback",
+        1,
+    )
+
+
+def guarded(
+    body: Callable[[], None],
+    *,
+    write: Callable[[str], None],
+    quiet: bool = False,
+    verbose: bool = False,
+    transaction: bool = False,
+    newline: str = "",
+    passthrough: tuple[type[BaseException], ...] = (),
+) -> Failure | None:
+    """Run ``body``; give None when it succeeds, else its :class:`Failure`.
+
+    The library's log lines go to ``write`` meanwhile and SIGTERM raises. With
+    ``transaction`` the outputs ``body`` writes are renamed into place only when it
+    succeeds (:func:`fracrecon.io.atomic.output_transaction`), so a failed or stopped
+    run leaves every output file as it was. Exceptions of the ``passthrough`` types
+    (the caller's own exits) are raised as they are.
+    """
+    from .io.atomic import output_transaction
+
+    kept = (
+        "no output file was written or changed"
+        if transaction
+        else "no output was written for the unfinished step"
+    )
+    try:
+        with log_to(write, quiet=quiet, verbose=verbose), sigterm_raises():
+            with output_transaction() if transaction else contextlib.nullcontext():
+                body()
+    except passthrough:
+        raise
+    except BaseException as exc:
+        if not isinstance(exc, Exception | KeyboardInterrupt):
+            raise  # SystemExit, GeneratorExit: not a failure of the run
+        return Failure(*failure(exc, kept=kept, newline=newline), exc)
+    return None
