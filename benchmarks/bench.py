@@ -432,9 +432,9 @@ def _stage_peaks(folder: Path) -> list[list]:
     import tracemalloc
 
     from fracrecon.io import read_stack
-    from fracrecon.mesh import phase_to_mesh, summarize, write_mesh
-    from fracrecon.pipeline import reconstruct, segment_to_mask_stack
-    from fracrecon.segment import Segmentation
+    from fracrecon.mesh import summarize, write_mesh
+    from fracrecon.pipeline import reconstruct
+    from fracrecon.segment import Segmentation, segment_to_mask_stack
 
     rows = []
     tracemalloc.start()
@@ -447,11 +447,11 @@ def _stage_peaks(folder: Path) -> list[list]:
     try:
         stack = read_stack([folder])
         mark("read (float32 HU)")
-        stack, seg = segment_to_mask_stack(stack, Segmentation(threshold=110))
+        stack, _ = segment_to_mask_stack(stack, Segmentation(threshold=110))
         mark("segment (pixels dropped, mask kept)")
-        rec = reconstruct(stack, segmentation=seg, jobs=1)
+        rec = reconstruct(stack, jobs=1)
         mark("solve and stitch")
-        mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
+        mesh = rec.to_mesh()
         mark("marching cubes")
         with tempfile.TemporaryDirectory() as tmp:
             write_mesh(mesh, Path(tmp) / "a.stl")

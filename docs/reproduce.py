@@ -8,7 +8,7 @@ Every case is one gap between two of the paper's sample slices (sample_slices/),
 reconstructed by :func:`fracrecon.reconstruct` with the paper's parameters (dt 0.1,
 alpha 0.5, eps = 4h / (2 sqrt 2 atanh 0.9), h = 1/64, tol 1e-12, float64) on the whole
 64x64 slice (no crop) in the paper's 64-plane z box, and again in fracrecon's default
-box. The mesh is :func:`fracrecon.phase_to_mesh`; the pictures are
+box. The mesh is :meth:`Reconstruction.to_mesh` (:func:`fracrecon.phase_to_mesh`); the pictures are
 :func:`fracrecon.preview.render_mesh`. The verdicts are computed from the numbers by the
 rules in :func:`verdicts`, so a change in the solver shows up here when this is rerun.
 A few extra runs check the readings behind the cases that differ (stopping test, units
@@ -30,9 +30,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from fracrecon.io import read_stack  # noqa: E402
-from fracrecon.mesh import phase_to_mesh, summarize  # noqa: E402
+from fracrecon.mesh import summarize  # noqa: E402
 from fracrecon.pipeline import reconstruct  # noqa: E402
 from fracrecon.preview import render_mesh, slice_contours  # noqa: E402
+from fracrecon.segment import segment_to_mask_stack  # noqa: E402
 from fracrecon.solver import PAPER_CELL, SolverParameters, box_planes, paper_eps  # noqa: E402
 
 FIGURES = ROOT / "docs" / "figures"
@@ -106,7 +107,7 @@ def solve(run: Run) -> Result:
     if run in _CACHE:
         return _CACHE[run]
     pair = [SAMPLES / f"{run.name}_bottom.png", SAMPLES / f"{run.name}_top.png"]
-    stack = read_stack(pair, default_slice_spacing=float(run.nh))
+    stack, _ = segment_to_mask_stack(read_stack(pair, default_slice_spacing=float(run.nh)))
     params = SolverParameters(
         s=run.s, nh=run.nh, nz=run.nz, eps=run.eps, cell=run.cell, tol=run.tol,
         max_iter=run.max_iter,
@@ -115,7 +116,7 @@ def solve(run: Run) -> Result:
     rec = reconstruct(stack, params, crop_margin=None, jobs=1, workers=1)
     seconds = time.perf_counter() - started
     nearest = reconstruct(stack, params, method="nearest", crop_margin=None)
-    mesh = phase_to_mesh(rec.window_phase, rec.plane_positions, stack, offset=rec.offset)
+    mesh = rec.to_mesh()
     summary = summarize(mesh)
     inside = rec.window_phase > 0
     differs = inside != (nearest.window_phase > 0)
@@ -137,7 +138,7 @@ def solve(run: Run) -> Result:
         inside=inside,
         mesh=mesh,
         stack=stack,
-        masks=rec.segmentation.mask,
+        masks=rec.masks,
         phase=rec.window_phase,
     )
     print(

@@ -2,14 +2,15 @@
 
 Quick start::
 
-    from fracrecon import read_stack, reconstruct, phase_to_mesh, write_mesh
+    from fracrecon import read_stack, reconstruct, segment_to_mask_stack, write_mesh
 
     stack = read_stack(["ct_series_dir"])          # DICOM folder, NIfTI file or image files
-    rec = reconstruct(stack)                       # Otsu masks, one spectral solve per gap
-    mesh = phase_to_mesh(rec.phase, rec.plane_positions, stack)
-    write_mesh(mesh, "out.stl")
+    masks, seg = segment_to_mask_stack(stack)      # Otsu masks, one byte a pixel
+    rec = reconstruct(masks)                       # one spectral solve per gap
+    write_mesh(rec.to_mesh(), "out.stl")           # the surface in world mm
 
-The command line ``fracrecon run`` does the same; see ``fracrecon run --help``.
+The command line ``fracrecon run`` does the same through :func:`fracrecon.job.run_job`
+(outputs checked first, written all or none, a report); see ``fracrecon run --help``.
 """
 
 import importlib
@@ -31,6 +32,7 @@ _EXPORTS = {
     "write_volume": "io",
     "Segmentation": "segment",
     "segment": "segment",
+    "segment_to_mask_stack": "segment",
     "SolverParameters": "solver",
     "GapReport": "solver",
     "solve_gap": "solver",
@@ -40,6 +42,10 @@ _EXPORTS = {
     "phase_to_mesh": "mesh",
     "summarize": "mesh",
     "write_mesh": "mesh",
+    "load_mesh": "mesh",
+    "Job": "job",
+    "Outputs": "job",
+    "run_job": "job",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -45,6 +45,7 @@ from .job import (
     solve_job,
     write_json,
 )
+from .mesh import MESH_FORMAT_NAMES
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS
 from .pool import gap_pool
 from .segment import Segmentation
@@ -52,7 +53,6 @@ from .solver import SolverParameters
 
 logger = logging.getLogger(__name__)
 
-MESH_FORMATS = ("stl", "obj", "ply")
 SUMMARY_NAMES = ("batch.json", "batch.csv")
 MANIFEST_COLUMNS = ("input", "output", "threshold", "label", "s", "nh", "method")
 SUMMARY_COLUMNS = ("name", "input", "status", "error", "iterations", "wall_time")
@@ -213,9 +213,9 @@ class BatchOptions:
     volume: bool = False
 
     def __post_init__(self) -> None:
-        if self.mesh_format not in MESH_FORMATS:
+        if self.mesh_format not in MESH_FORMAT_NAMES:
             raise ParameterError(
-                f"mesh_format {self.mesh_format!r}: choose one of {', '.join(MESH_FORMATS)}"
+                f"mesh_format {self.mesh_format!r}: choose one of {', '.join(MESH_FORMAT_NAMES)}"
             )
         if self.method not in METHODS:
             raise ParameterError(f"method {self.method!r}: choose one of {', '.join(METHODS)}")
@@ -346,9 +346,14 @@ def _iterations(report: dict) -> int:
 
 
 def _solve_job(
-    job: BatchJob, settings: BatchOptions, paths: dict, memory_limit, **kw
-) -> Solved:
-    """Check the outputs, read, segment and reconstruct one job; nothing is written."""
+    job: BatchJob, options: BatchOptions, folder: Path, *, memory_limit, **kw
+) -> tuple[Solved, dict, dict]:
+    """Check the outputs, read, segment and reconstruct one job; nothing is written.
+
+    Returns the solved job, its paths and the parameters its report records.
+    """
+    settings = job_settings(job, options)
+    paths = job_paths(job.name, folder, settings)
     outputs = Outputs(mesh=paths["mesh"], volume=paths.get("volume"))
     # the job's files are replaced when it is (re)done; none may be one of its inputs
     check_job_outputs([outputs], json_path=paths["json"], inputs=job.inputs, force=True)
@@ -366,7 +371,7 @@ def _solve_job(
         outputs=outputs,
     )
     del stack  # the job holds the pixels until they are segmented, then only the masks
-    return solve_job(description, **kw)
+    return solve_job(description, **kw), paths, _recorded_parameters(job, settings)
 
 
 def _finish_job(job: BatchJob, paths: dict, recorded: dict, solved: Solved) -> dict:
@@ -484,92 +489,118 @@ def run_batch(
     if not folder.is_dir():
         raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
     check_writable_folder(folder / "batch.json")
-    results: list[JobResult] = []
-    count = len(jobs)
-    # with a pool, a job's meshing and writing (in one thread) overlaps the next job's
-    # gaps (in the pool), so the pool does not idle while the parent meshes; without
-    # one, the same path finishes each job in this thread at once
-    pending = None  # (index, job, source, start, future) of the job being finished
-
-    def record(index: int, job: BatchJob, outcome: JobResult) -> None:
-        results.append(outcome)
-        if progress is not None:
-            progress(index, count, job.name, outcome.status)
-
-    def succeeded(job: BatchJob, source: str, start: float, report: dict) -> JobResult:
-        return JobResult(
-            job.name, source, "ok", iterations=_iterations(report), wall_time=_since(start)
-        )
-
-    def failed(job: BatchJob, source: str, start: float, exc: Exception) -> JobResult:
-        message = _error_message(exc)
-        logger.info("job %s failed: %s", job.name, message)
-        return JobResult(job.name, source, "failed", error=message, wall_time=_since(start))
-
-    def settle() -> None:
-        """Wait for the job being finished and record it (results stay in job order)."""
-        nonlocal pending
-        if pending is None:
-            return
-        index, job, source, start, future = pending
-        try:
-            report = future.result()
-        except Exception as exc:  # one failing job never stops the others
-            outcome = failed(job, source, start, exc)
-        else:
-            outcome = succeeded(job, source, start, report)
-        pending = None
-        record(index, job, outcome)
-
+    ledger = _Ledger(len(jobs), progress)
     with contextlib.ExitStack() as keep:
         if executor is None and n_jobs > 1:
             # one pool for the whole batch: workers start once, not once per job
             executor = keep.enter_context(gap_pool(n_jobs))
+        # with a pool, a job's meshing and writing (in one thread) overlaps the next
+        # job's gaps (in the pool), so the pool does not idle while the parent meshes;
+        # without one, the same path finishes each job in this thread at once
         finisher: Executor = _InThisThread()
         if executor is not None:
             finisher = keep.enter_context(
                 ThreadPoolExecutor(max_workers=1, thread_name_prefix="fracrecon-finish")
             )
-        solve = {"jobs": n_jobs, "executor": executor}
+        solve = {"jobs": n_jobs, "executor": executor, "memory_limit": memory_limit}
         try:
             for index, job in enumerate(jobs):
-                source = ";".join(str(p) for p in job.inputs)
-                if progress is not None:
-                    progress(index, count, job.name, "running")
+                ledger.running(index, job)
                 start = time.perf_counter()
                 try:
-                    settings = job_settings(job, options)
-                    paths = job_paths(job.name, folder, settings)
-                    recorded = _recorded_parameters(job, settings)
-                    if not force and _is_done(paths, recorded):
-                        report = json.loads(paths["json"].read_text())
-                        outcome = JobResult(
-                            job.name, source, "skipped", iterations=_iterations(report)
-                        )
-                    else:
-                        solved = _solve_job(job, settings, paths, memory_limit, **solve)
-                        settle()  # the previous job's files first
+                    skipped = _skipped(job, options, folder, force)
+                    if skipped is None:
+                        solved, paths, recorded = _solve_job(job, options, folder, **solve)
+                        ledger.settle()  # the previous job's files first
                         future = finisher.submit(_finish_job, job, paths, recorded, solved)
-                        pending = (index, job, source, start, future)
-                        if future.done():  # finished in this thread: record it now
-                            settle()
+                        ledger.finishing(index, job, start, future)
                         continue
                 except Exception as exc:  # one failing job never stops the others
-                    outcome = failed(job, source, start, exc)
-                settle()
-                record(index, job, outcome)
-            settle()
+                    ledger.settle()
+                    ledger.record(index, job, ledger.failed(job, start, exc))
+                    continue
+                ledger.settle()
+                ledger.record(index, job, skipped)
+            ledger.settle()
         except BaseException:
             # interrupted (Ctrl-C, SIGTERM): the summary says what finished, which job
             # was cut short and which did not start; then the interrupt goes on
             with contextlib.suppress(BaseException):
-                settle()  # a job being written completes (its files are whole)
-            for k, job in enumerate(jobs[len(results) :]):
-                source = ";".join(str(p) for p in job.inputs)
-                results.append(JobResult(job.name, source, "interrupted" if k == 0 else "pending"))
+                ledger.settle()  # a job being written completes (its files are whole)
+            ledger.stopped(jobs)
             with contextlib.suppress(Exception):
-                write_summary(BatchResult(results), folder)
+                write_summary(BatchResult(ledger.results), folder)
             raise
-    batch = BatchResult(results)
+    batch = BatchResult(ledger.results)
     write_summary(batch, folder)
     return batch
+
+
+def _source(job: BatchJob) -> str:
+    return ";".join(str(p) for p in job.inputs)
+
+
+def _skipped(job: BatchJob, options: BatchOptions, folder: Path, force: bool) -> JobResult | None:
+    """The 'skipped' result of a job done before with the same parameters, else None."""
+    settings = job_settings(job, options)
+    paths = job_paths(job.name, folder, settings)
+    if force or not _is_done(paths, _recorded_parameters(job, settings)):
+        return None
+    report = json.loads(paths["json"].read_text())
+    return JobResult(job.name, _source(job), "skipped", iterations=_iterations(report))
+
+
+class _Ledger:
+    """The batch's results in job order, the job being finished, and the progress calls."""
+
+    def __init__(self, count: int, progress: BatchProgress | None) -> None:
+        self.count = count
+        self.progress = progress
+        self.results: list[JobResult] = []
+        self.pending = None  # (index, job, start, future) of the job being finished
+
+    def running(self, index: int, job: BatchJob) -> None:
+        if self.progress is not None:
+            self.progress(index, self.count, job.name, "running")
+
+    def record(self, index: int, job: BatchJob, outcome: JobResult) -> None:
+        self.results.append(outcome)
+        if self.progress is not None:
+            self.progress(index, self.count, job.name, outcome.status)
+
+    def failed(self, job: BatchJob, start: float, exc: Exception) -> JobResult:
+        message = _error_message(exc)
+        logger.info("job %s failed: %s", job.name, message)
+        return JobResult(job.name, _source(job), "failed", error=message, wall_time=_since(start))
+
+    def finishing(self, index: int, job: BatchJob, start: float, future: Future) -> None:
+        self.pending = (index, job, start, future)
+        if future.done():  # finished in this thread: record it now
+            self.settle()
+
+    def settle(self) -> None:
+        """Wait for the job being finished and record it (results stay in job order)."""
+        if self.pending is None:
+            return
+        index, job, start, future = self.pending
+        try:
+            report = future.result()
+        except Exception as exc:  # one failing job never stops the others
+            outcome = self.failed(job, start, exc)
+        else:
+            outcome = JobResult(
+                job.name,
+                _source(job),
+                "ok",
+                iterations=_iterations(report),
+                wall_time=_since(start),
+            )
+        self.pending = None
+        self.record(index, job, outcome)
+
+    def stopped(self, jobs: Sequence[BatchJob]) -> None:
+        """An interrupted batch: the next job was cut short, the rest did not start."""
+        for k, job in enumerate(jobs[len(self.results) :]):
+            self.results.append(
+                JobResult(job.name, _source(job), "interrupted" if k == 0 else "pending")
+            )

@@ -223,9 +223,7 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, **opts) 
             labels = label_values(stack.images, ignore_nonfinite=opts["nan_as_background"])
         outputs = [wanted.for_label(label) for label in labels]
         check_job_outputs(outputs, json_path=json_path, inputs=inputs, force=force)
-        jobs = [
-            settings.job(stack, out, label) for out, label in zip(outputs, labels, strict=True)
-        ]
+        jobs = [settings.job(stack, out, label) for out, label in zip(outputs, labels, strict=True)]
         del stack  # the jobs hold it; each lets the pixels go once its masks are made
         records = []
         for job in jobs:

@@ -320,7 +320,62 @@ def evaluate(
     if not s_values:
         raise ParameterError("s: give at least one fractional order")
     kept, scored = kept_and_scored(len(stack), keep_every)
-    params = params or SolverParameters()
+    base = _base_parameters(params or SolverParameters(), keep_every, nz)
+    # every (s, init) is checked before any work
+    checked = {
+        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
+        for m, v, i in _runs(method_names, s_values)
+    }
+    truth = segment(stack.images, segmentation).mask
+    kept_stack = _kept_masks(stack, truth, kept, keep_every)
+    scored_truth = (truth[scored], stack.positions[scored], stack.spacing)
+    records = []
+    with contextlib.ExitStack() as keep:
+        # one worker pool serves every reconstruction of the evaluation
+        pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
+        for method, s_value, init in _runs(method_names, s_values):
+            if progress is not None:
+                progress(method, s_value)
+            started = time.perf_counter()
+            rec = reconstruct(
+                kept_stack,
+                checked[(method, s_value)],
+                method="fch" if method in FCH_METHODS else method,
+                jobs=jobs,
+                crop_margin=crop_margin,
+                executor=pool,
+            )
+            wall_time = time.perf_counter() - started
+            run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
+            records.append(_record(rec, *scored_truth, run=run, wall_time=wall_time))
+    return Evaluation(
+        records=tuple(records),
+        keep_every=int(keep_every),
+        kept=tuple(int(k) for k in kept),
+        scored=tuple(int(k) for k in scored),
+        params=base,
+    )
+
+
+def _kept_masks(
+    stack: SliceStack, truth: np.ndarray, kept: np.ndarray, keep_every: int
+) -> SliceStack:
+    """The mask stack of the kept slices (what each method reconstructs from)."""
+    if not truth[kept].any():
+        raise InputError(
+            f"the kept slices (every {keep_every}th) hold no foreground: every method would "
+            "reconstruct nothing; use a smaller keep_every"
+        )
+    return dataclasses.replace(
+        stack,
+        images=truth[kept].astype(np.uint8),
+        positions=stack.positions[kept],
+        sources=tuple(stack.sources[k] for k in kept),
+    )
+
+
+def _base_parameters(params: SolverParameters, keep_every: int, nz) -> SolverParameters:
+    """``params`` with ``nh`` a multiple of K (:func:`gap_steps`) and the z box of ``nz``."""
     nh = gap_steps(params.nh, keep_every)
     if nz is None:
         box = box_planes(nh)
@@ -330,84 +385,39 @@ def evaluate(
         box = nz
     else:
         raise ParameterError(f"nz must be an integer, 'min' or None, got {nz!r}")
-    base = dataclasses.replace(params, nh=nh, nz=box)
-    # every (s, init) is checked before any work
-    checked = {
-        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
-        for m, v, i in _runs(method_names, s_values)
-    }
+    return dataclasses.replace(params, nh=nh, nz=box)
 
-    truth = segment(stack.images, segmentation).mask
-    if not truth[kept].any():
-        raise InputError(
-            f"the kept slices (every {keep_every}th) hold no foreground: every method would "
-            "reconstruct nothing; use a smaller keep_every"
-        )
-    kept_stack = dataclasses.replace(
-        stack,
-        images=truth[kept].astype(np.uint8),
-        positions=stack.positions[kept],
-        sources=tuple(stack.sources[k] for k in kept),
+
+def _record(
+    rec, truth: np.ndarray, positions: np.ndarray, spacing, *, run: dict, wall_time: float
+) -> EvaluationRecord:
+    """Score one reconstruction on the removed slices: their ``truth`` masks at
+    ``positions``; ``run`` holds the record's method, s, init and keep_every."""
+    planes, on_planes = phase_at(rec.phase, rec.plane_positions, positions)
+    scores = score(planes > 0, truth, spacing=spacing, positions=positions)
+    logger.info(
+        "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
+        run["method"],
+        run["s"],
+        scores.dice,
+        scores.hd95,
+        wall_time,
     )
-    scored_positions = stack.positions[scored]
-    scored_truth = truth[scored]
-    records = []
-    with contextlib.ExitStack() as keep:
-        # one worker pool serves every reconstruction of the evaluation
-        pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
-        for method, s_value, init in _runs(method_names, s_values):
-            run_params = checked[(method, s_value)]
-            if progress is not None:
-                progress(method, s_value)
-            started = time.perf_counter()
-            rec = reconstruct(
-                kept_stack,
-                run_params,
-                method="fch" if method in FCH_METHODS else method,
-                jobs=jobs,
-                crop_margin=crop_margin,
-                executor=pool,
-            )
-            wall_time = time.perf_counter() - started
-            planes, on_planes = phase_at(rec.phase, rec.plane_positions, scored_positions)
-            scores = score(
-                planes > 0, scored_truth, spacing=stack.spacing, positions=scored_positions
-            )
-            records.append(
-                EvaluationRecord(
-                    method=method,
-                    s=s_value,
-                    init=init,
-                    keep_every=int(keep_every),
-                    nh=nh,
-                    nz=box,
-                    dice=scores.dice,
-                    jaccard=scores.jaccard,
-                    hd95=scores.hd95,
-                    hausdorff=scores.hausdorff,
-                    assd=scores.assd,
-                    rel_volume_error=scores.rel_volume_error,
-                    wall_time=wall_time,
-                    iterations=int(sum(g.iterations for g in rec.gaps)),
-                    converged=rec.converged,
-                    scored_slices=int(scored.size),
-                    on_planes=on_planes,
-                )
-            )
-            logger.info(
-                "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
-                method,
-                s_value,
-                scores.dice,
-                scores.hd95,
-                wall_time,
-            )
-    return Evaluation(
-        records=tuple(records),
-        keep_every=int(keep_every),
-        kept=tuple(int(k) for k in kept),
-        scored=tuple(int(k) for k in scored),
-        params=base,
+    return EvaluationRecord(
+        **run,
+        nh=rec.params.nh,
+        nz=int(rec.params.nz),
+        dice=scores.dice,
+        jaccard=scores.jaccard,
+        hd95=scores.hd95,
+        hausdorff=scores.hausdorff,
+        assd=scores.assd,
+        rel_volume_error=scores.rel_volume_error,
+        wall_time=wall_time,
+        iterations=int(sum(g.iterations for g in rec.gaps)),
+        converged=rec.converged,
+        scored_slices=int(truth.shape[0]),
+        on_planes=on_planes,
     )
 
 

@@ -253,8 +253,6 @@ def solve_one_gap(
     return planes, _direct_report(planes, "direct", time.perf_counter() - started)
 
 
-
-
 def _solve_task(
     index: int,
     bottom: np.ndarray,
@@ -321,6 +319,16 @@ def _gap_tasks(
         bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
         top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
         yield i, bottom, top, params, method, spacing
+
+
+def _run_here(tasks, on_result, *, workers, progress: Progress | None, count: int) -> None:
+    """The serial path: each task in this process, with per-iteration progress."""
+    for task in tasks:
+        i = task[0]
+        callback = None
+        if progress is not None:
+            callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
+        on_result(*_solve_task(*task, workers=workers, progress=callback))
 
 
 def _warn_unconverged(reports: list, stack: SliceStack, max_iter: int) -> None:
@@ -419,12 +427,7 @@ def reconstruct(
     if pooled:
         run_tasks(_solve_task, tasks, jobs=jobs, on_result=paste, executor=executor)
     else:
-        for task in tasks:
-            i = task[0]
-            callback = None
-            if progress is not None:
-                callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
-            paste(*_solve_task(*task, workers=workers, progress=callback))
+        _run_here(tasks, paste, workers=workers, progress=progress, count=count)
     _warn_unconverged(reports, masks, params.max_iter)
     for k in range(len(masks)):  # slice by slice: no stack-sized temporary
         volume[k * nh] = np.where(mask[k, gy0:gy1, gx0:gx1], 1.0, -1.0)

@@ -293,6 +293,20 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
     if finite is not None:
         mask &= finite  # NaN and inf are background (only reached with nan_as_background)
 
+    empty, fraction = _check_foreground(mask, rule, seg, valid)
+    return SegmentResult(
+        mask=mask,
+        threshold_used=threshold_used,
+        label_used=seg.label,
+        foreground_fraction=fraction,
+        empty_slices=empty,
+    )
+
+
+def _check_foreground(
+    mask: np.ndarray, rule: str, seg: Segmentation, valid: np.ndarray
+) -> tuple[tuple[int, ...], float]:
+    """``(empty slices, foreground fraction)`` of a mask that is neither empty nor full."""
     per_slice = mask.sum(axis=(1, 2))
     empty = tuple(int(k) for k in np.flatnonzero(per_slice == 0))
     n_fg = int(per_slice.sum())
@@ -313,13 +327,7 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
         logger.info("slices %s have no foreground with %s", list(empty), rule)
     fraction = n_fg / mask.size
     logger.debug("segmented with %s: foreground fraction %.4f", rule, fraction)
-    return SegmentResult(
-        mask=mask,
-        threshold_used=threshold_used,
-        label_used=seg.label,
-        foreground_fraction=fraction,
-        empty_slices=empty,
-    )
+    return empty, fraction
 
 
 def segment_to_mask_stack(

@@ -581,13 +581,11 @@ def solve_gap(
         progress(iterations, update)
 
     slab = np.ascontiguousarray(phi[kb : kt + 1], dtype=np.float64)
-    report = GapReport(
-        iterations=iterations,
-        stopped_by=stopped_by,
-        final_update=update,
-        final_update_change=change,
-        wall_time=time.perf_counter() - started,
-        box_shape=shape,  # type: ignore[arg-type]
-        min_cross_section=int((slab > 0).sum(axis=(1, 2)).min()),
-    )
+    seconds = time.perf_counter() - started
+    report = GapReport(iterations, stopped_by, update, change, seconds, shape, _thinnest(slab))
     return GapSolution(phase=slab, report=report)
+
+
+def _thinnest(slab: np.ndarray) -> int:
+    """Fewest inside cells (phi > 0) on any plane of a slab."""
+    return int((slab > 0).sum(axis=(1, 2)).min())

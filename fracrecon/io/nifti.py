@@ -348,15 +348,29 @@ def write_volume(
     OutputError
         The suffix is not .nii/.nii.gz or the file cannot be written.
     """
-    import gzip
-
-    import nibabel as nib
-
     path = Path(path)
     suffix = full_suffix(path)
     if suffix not in SUFFIXES:
         raise OutputError(f"cannot write {str(path)!r}: a volume is written as .nii or .nii.gz")
     volume = np.asarray(volume)
+    rows, cols = stack.shape[1:]
+    y0, x0 = _check_window(volume, stack, offset)
+    positions, source, weights, dz = _even_planes(plane_positions, volume.shape[0], stack)
+    header = _header(_world_affine(stack, positions[0], dz), (cols, rows, positions.size), path)
+
+    def plane(k: int) -> np.ndarray:
+        full = np.full((rows, cols), fill, dtype=np.float32)
+        window = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
+        i, t = int(source[k]), float(weights[k])
+        window[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
+        return full
+
+    _write_planes(path, header, (plane(k) for k in range(positions.size)))
+    return path
+
+
+def _check_window(volume: np.ndarray, stack: SliceStack, offset: tuple[int, int]) -> tuple:
+    """``(y0, x0)`` of a volume that fits in the stack's slices at ``offset``."""
     rows, cols = stack.shape[1:]
     y0, x0 = (int(v) for v in offset)
     if (
@@ -370,44 +384,64 @@ def write_volume(
             f"stack's {rows}x{cols} slices; give (Z, {rows}, {cols}) planes, or a window of "
             "them with its offset"
         )
+    return y0, x0
+
+
+def _even_planes(plane_positions, planes: int, stack: SliceStack) -> tuple:
+    """The planes to write: ``(positions, source plane, weight on the next, dz)``.
+
+    Evenly spaced planes are written as they are; uneven ones are blended linearly
+    onto an even grid (:func:`_uniform_grid`).
+    """
     positions = np.asarray(plane_positions, dtype=np.float64).reshape(-1)
-    if positions.shape[0] != volume.shape[0]:
-        raise ParameterError(f"{volume.shape[0]} planes but {positions.shape[0]} plane positions")
+    if positions.shape[0] != planes:
+        raise ParameterError(f"{planes} planes but {positions.shape[0]} plane positions")
     if not np.all(np.isfinite(positions)) or not np.all(np.diff(positions) > 0):
         raise ParameterError("plane positions must be finite and strictly increasing")
-
-    # the planes to write: the input planes, or their linear blend on an even grid
     source = np.arange(positions.size)
     weights = np.zeros(positions.size)
-    if positions.size > 1:
-        gaps = np.diff(positions)
-        if (gaps.max() - gaps.min()) > _UNIFORM_REL * gaps.mean():
-            grid, source, weights = _uniform_grid(positions)
-            logger.info(
-                "planes unevenly spaced (%.4g..%.4g mm): resampled to %d planes %.4g mm apart",
-                gaps.min(),
-                gaps.max(),
-                grid.size,
-                grid[1] - grid[0],
-            )
-            positions = grid
-        dz = float(positions[-1] - positions[0]) / (positions.size - 1)
-    else:
-        dz = float(stack.slice_spacings.min()) if len(stack) > 1 else 1.0
+    if positions.size == 1:
+        return (
+            positions,
+            source,
+            weights,
+            float(stack.slice_spacings.min()) if len(stack) > 1 else 1.0,
+        )
+    gaps = np.diff(positions)
+    if (gaps.max() - gaps.min()) > _UNIFORM_REL * gaps.mean():
+        grid, source, weights = _uniform_grid(positions)
+        logger.info(
+            "planes unevenly spaced (%.4g..%.4g mm): resampled to %d planes %.4g mm apart",
+            gaps.min(),
+            gaps.max(),
+            grid.size,
+            grid[1] - grid[0],
+        )
+        positions = grid
+    dz = float(positions[-1] - positions[0]) / (positions.size - 1)
+    return positions, source, weights, dz
 
+
+def _world_affine(stack: SliceStack, first_position: float, dz: float) -> np.ndarray:
+    """Voxel ``(x, y, k)`` -> RAS mm for planes ``dz`` apart from ``first_position``."""
     dy, dx = stack.spacing
     affine = np.eye(4)
     affine[:3, 0] = stack.axes[:, 0] * dx
     affine[:3, 1] = stack.axes[:, 1] * dy
     affine[:3, 2] = stack.axes[:, 2] * dz
-    affine[:3, 3] = stack.origin + stack.axes[:, 2] * positions[0]
+    affine[:3, 3] = stack.origin + stack.axes[:, 2] * first_position
     if stack.frame == "LPS":
         affine = _LPS_TO_RAS @ affine
+    return affine
 
-    # the header nibabel would write for the whole (X, Y, K) float32 array
+
+def _header(affine: np.ndarray, shape: tuple[int, int, int], path: Path):
+    """The header nibabel would write for the whole ``shape`` float32 array."""
+    import nibabel as nib
+
     img = nib.Nifti1Image(np.zeros((1, 1, 1), dtype=np.float32), affine)
     header = img.header
-    header.set_data_shape((cols, rows, positions.size))
+    header.set_data_shape(shape)
     img.set_sform(affine, code=XFORM_CODE)
     directions = affine[:3, :3] / np.linalg.norm(affine[:3, :3], axis=0)
     if np.allclose(directions.T @ directions, np.eye(3), atol=1e-6):
@@ -417,27 +451,27 @@ def write_volume(
         img.set_qform(affine, code=0)
     header.set_xyzt_units(xyz="mm")
     header["vox_offset"] = 352  # 348-byte header and the 4-byte extension flag
+    return header
 
-    def plane(k: int) -> np.ndarray:
-        full = np.full((rows, cols), fill, dtype=np.float32)
-        window = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
-        i, t = int(source[k]), float(weights[k])
-        window[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
-        return full
+
+def _write_planes(path: Path, header, planes) -> None:
+    """The header, no extensions, then each float32 plane: atomically, gzip by suffix."""
+    import gzip
 
     try:
-        with atomic_output(path) as tmp:
-            if suffix == ".nii.gz":
-                fh = gzip.GzipFile(tmp, "wb", compresslevel=1, mtime=0)
-            else:
-                fh = open(tmp, "wb")  # noqa: SIM115 - closed below
-            with fh:
+        with atomic_output(path) as tmp, open(tmp, "wb") as raw:
+            # no file name and no time in the gzip header: the same volume, the same bytes
+            fh = (
+                gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=1, mtime=0)
+                if full_suffix(path) == ".nii.gz"
+                else contextlib.nullcontext(raw)
+            )
+            with fh as fh:
                 fh.write(header.binaryblock)
                 fh.write(bytes(4))  # no extensions
-                for k in range(positions.size):
-                    fh.write(plane(k).astype("<f4", copy=False).tobytes())
+                for plane in planes:
+                    fh.write(plane.astype("<f4", copy=False).tobytes())
     except OutputError:
         raise
     except OSError as exc:
         raise OutputError(f"cannot write {str(path)!r}: {exc}") from exc
-    return path
