@@ -58,7 +58,7 @@ from .job import (
 from .mesh import MESH_FORMAT_NAMES, is_mesh_path, load_mesh, summarize
 from .pool import scheduler_executor
 from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh
-from .runtime import Terminated, guarded
+from .runtime import guarded
 from .segment import Segmentation, label_values
 from .solver import SolverParameters
 
@@ -121,9 +121,6 @@ def _read(inputs, opts: dict):
 
 
 # ---- errors and exit codes ---------------------------------------------------------
-
-_Terminated = Terminated  # SIGTERM as an exception (fracrecon.runtime)
-
 
 def _guard(
     ctx: click.Context, body, *, quiet: bool, verbose: bool, transaction: bool = False

@@ -214,26 +214,9 @@ def write_volume(
 ) -> Path:
     """Write a (Z, Y, X) volume in the world frame of ``stack``, by the suffix of ``path``.
 
-    Parameters
-    ----------
-    path : path-like
-        Target; its suffix picks the writer of :data:`VOLUME_FORMATS` (``.nii``,
-        ``.nii.gz``: :func:`fracrecon.io.nifti.write_volume`).
-    volume : (Z, wy, wx) ndarray
-        Values on planes of the slices' grid, or of a window of it at ``offset``.
-    plane_positions : (Z,) array of float
-        Stacking position (mm) of each plane, strictly increasing.
-    stack : SliceStack
-        Supplies spacing, origin, axes and frame.
-    offset : (row, column) tuple of int
-        Slice pixel of ``volume[:, 0, 0]`` when ``volume`` covers a window.
-    fill : float
-        Value of the voxels outside the window.
-
-    Returns
-    -------
-    Path
-        The written file.
+    The writer of :data:`VOLUME_FORMATS` for the suffix gets the arguments as they are;
+    they mean what they mean for :func:`fracrecon.io.nifti.write_volume` (``.nii``,
+    ``.nii.gz``). Returns the written file.
 
     Raises
     ------
