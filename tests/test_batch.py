@@ -1,32 +1,22 @@
-"""fracrecon batch: manifests, globs, resume, --force, per-row overrides, failures."""
+"""fracrecon.batch: manifests, globs, resume, force, per-row overrides, failures.
+
+The command line (exit codes, what it prints, its options) is in tests/test_cli_batch.py.
+"""
 
 import csv
+import dataclasses
 import json
 
 import nibabel as nib
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from fracrecon.batch import BatchJob, BatchOptions, jobs_from_inputs, jobs_from_manifest, run_batch
-from fracrecon.cli import main
 from fracrecon.errors import InputError
 from fracrecon.solver import SolverParameters
 
-FAST = ("--nh", "3", "--jobs", "1", "--max-iter", "300")
-
-
-def _run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-
-
-def _mask(path, radius):
-    """A tiny NIfTI mask: three 32x32 slices of a disc of ``radius`` pixels."""
-    yy, xx = np.mgrid[:32, :32]
-    disc = ((yy - 15.5) ** 2 + (xx - 15.5) ** 2 <= radius**2).astype(np.uint8)
-    data = np.stack([disc, disc, disc], axis=-1)
-    nib.save(nib.Nifti1Image(data, np.diag([1.0, 1.0, 3.0, 1.0])), path)
-    return path
+#: small and in this process: nh 3, at most 300 iterations, one gap at a time
+FAST = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
 
 
 def _manifest(path, rows, header=("input", "output")):
@@ -42,25 +32,33 @@ def _statuses(outdir):
     return {j["name"]: j["status"] for j in summary["jobs"]}
 
 
+def _failed(result):
+    return [j.name for j in result.failed]
+
+
 @pytest.fixture
-def three_jobs(tmp_path):
+def three_jobs(tmp_path, disc_nifti):
+    """The jobs of a manifest (alpha, broken, beta: the second is not a NIfTI file) and
+    an empty output folder."""
     data = tmp_path / "data"
     data.mkdir()
-    _mask(data / "a.nii.gz", 8)
-    _mask(data / "b.nii.gz", 10)
+    disc_nifti(data / "a.nii.gz", 8)
+    disc_nifti(data / "b.nii.gz", 10)
     (data / "broken.nii.gz").write_bytes(b"not a nifti file")
     manifest = _manifest(
         data / "jobs.csv",
         [["a.nii.gz", "alpha"], ["broken.nii.gz", ""], ["b.nii.gz", "beta"]],
     )
-    return manifest, tmp_path / "out"
+    out = tmp_path / "out"
+    out.mkdir()
+    return jobs_from_manifest(manifest), out
 
 
 def test_broken_job_is_reported_others_finish_and_rerun_skips(three_jobs):
-    manifest, out = three_jobs
-    first = _run("batch", manifest, "-o", out, *FAST)
-    assert first.exit_code == 1
-    assert "failed: broken" in first.stderr
+    jobs, out = three_jobs
+    first = run_batch(jobs, out, FAST)
+    assert _failed(first) == ["broken"]
+    assert "broken.nii.gz" in first.failed[0].error
     assert _statuses(out) == {"alpha": "ok", "broken": "failed", "beta": "ok"}
     summary = json.loads((out / "batch.json").read_text())
     broken = next(j for j in summary["jobs"] if j["name"] == "broken")
@@ -77,42 +75,45 @@ def test_broken_job_is_reported_others_finish_and_rerun_skips(three_jobs):
 
     done = [out / f"{n}.{ext}" for n in ("alpha", "beta") for ext in ("stl", "json")]
     mtimes = [p.stat().st_mtime_ns for p in done]
-    second = _run("batch", manifest, "-o", out, *FAST)
-    assert second.exit_code == 1
+    second = run_batch(jobs, out, FAST)
+    assert _failed(second) == ["broken"]
     assert _statuses(out) == {"alpha": "skipped", "broken": "failed", "beta": "skipped"}
     assert [p.stat().st_mtime_ns for p in done] == mtimes
 
 
 def test_force_redoes_finished_jobs(three_jobs):
-    manifest, out = three_jobs
-    _run("batch", manifest, "-o", out, *FAST)
+    jobs, out = three_jobs
+    run_batch(jobs, out, FAST)
     before = (out / "alpha.stl").stat().st_mtime_ns
-    again = _run("batch", manifest, "-o", out, "--force", *FAST)
-    assert again.exit_code == 1
+    again = run_batch(jobs, out, FAST, force=True)
+    assert _failed(again) == ["broken"]
     assert _statuses(out) == {"alpha": "ok", "broken": "failed", "beta": "ok"}
     assert (out / "alpha.stl").stat().st_mtime_ns != before
 
 
-def test_changed_parameters_redo_the_job(tmp_path):
-    _mask(tmp_path / "a.nii.gz", 8)
+def test_changed_parameters_redo_the_job(tmp_path, disc_nifti):
+    jobs = jobs_from_inputs([disc_nifti(tmp_path / "a.nii.gz", 8)])
     out = tmp_path / "out"
-    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST).exit_code == 0
-    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST).exit_code == 0
+    out.mkdir()
+    assert _failed(run_batch(jobs, out, FAST)) == []
+    assert _failed(run_batch(jobs, out, FAST)) == []
     assert _statuses(out) == {"a": "skipped"}
-    assert _run("batch", tmp_path / "a.nii.gz", "-o", out, *FAST, "--s", "1").exit_code == 0
+    s1 = BatchOptions(params=dataclasses.replace(FAST.params, s=1.0))
+    assert _failed(run_batch(jobs, out, s1)) == []
     assert _statuses(out) == {"a": "ok"}
 
 
-def test_per_row_overrides_take_effect(tmp_path):
-    _mask(tmp_path / "a.nii.gz", 8)
+def test_per_row_overrides_take_effect(tmp_path, disc_nifti):
+    disc_nifti(tmp_path / "a.nii.gz", 8)
     manifest = _manifest(
         tmp_path / "jobs.csv",
         [["a.nii.gz", "plain", "", ""], ["a.nii.gz", "classic", "1", "nearest"]],
         header=("input", "output", "s", "method"),
     )
     out = tmp_path / "out"
-    result = _run("batch", manifest, "-o", out, *FAST, "--volume")
-    assert result.exit_code == 0, result.output
+    out.mkdir()
+    result = run_batch(jobs_from_manifest(manifest), out, dataclasses.replace(FAST, volume=True))
+    assert _failed(result) == [], result.failed
     plain = json.loads((out / "plain.json").read_text())
     classic = json.loads((out / "classic.json").read_text())
     assert plain["parameters"]["s"] == 0.5 and plain["results"][0]["method"] == "fch"
@@ -121,34 +122,33 @@ def test_per_row_overrides_take_effect(tmp_path):
     assert (out / "classic.nii.gz").exists()
 
 
-def test_bad_override_fails_only_its_row(tmp_path):
-    _mask(tmp_path / "a.nii.gz", 8)
+def test_bad_override_fails_only_its_row(tmp_path, disc_nifti):
+    disc_nifti(tmp_path / "a.nii.gz", 8)
     manifest = _manifest(
         tmp_path / "jobs.csv",
         [["a.nii.gz", "good", ""], ["a.nii.gz", "bad", "7"]],
         header=("input", "output", "s"),
     )
     out = tmp_path / "out"
-    result = _run("batch", manifest, "-o", out, *FAST)
-    assert result.exit_code == 1
+    out.mkdir()
+    result = run_batch(jobs_from_manifest(manifest), out, FAST)
+    assert _failed(result) == ["bad"]
     assert _statuses(out) == {"good": "ok", "bad": "failed"}
-    assert "failed: bad" in result.stderr
+    assert result.failed[0].error == "s must be in (0, 1], got 7.0"
 
 
-def test_glob_patterns_are_expanded_sorted(tmp_path):
+def test_glob_patterns_are_expanded_sorted(tmp_path, disc_nifti):
     for name, radius in (("c", 6), ("a", 8), ("b", 9)):
-        _mask(tmp_path / f"{name}.nii.gz", radius)
+        disc_nifti(tmp_path / f"{name}.nii.gz", radius)
     out = tmp_path / "out"
-    result = _run("batch", str(tmp_path / "*.nii.gz"), "-o", out, *FAST, "--format", "obj")
-    assert result.exit_code == 0, result.output
+    out.mkdir()
+    jobs = jobs_from_inputs([str(tmp_path / "*.nii.gz")])
+    assert [j.name for j in jobs] == ["a", "b", "c"]
+    result = run_batch(jobs, out, dataclasses.replace(FAST, mesh_format="obj"))
+    assert _failed(result) == [], result.failed
     summary = json.loads((out / "batch.json").read_text())
     assert [j["name"] for j in summary["jobs"]] == ["a", "b", "c"]
     assert all((out / f"{n}.obj").exists() for n in "abc")
-
-
-def test_pattern_matching_nothing_is_an_error(tmp_path):
-    result = _run("batch", str(tmp_path / "*.nii.gz"), "-o", tmp_path / "out")
-    assert result.exit_code == 1 and "matches no file" in result.stderr
 
 
 def test_manifest_errors_name_the_problem(tmp_path):
@@ -160,10 +160,12 @@ def test_manifest_errors_name_the_problem(tmp_path):
         jobs_from_manifest(dup)
     with pytest.raises(InputError, match="'batch' is taken"):
         jobs_from_inputs([tmp_path / "batch.nii.gz"])
+    with pytest.raises(InputError, match=r"pattern '.*\*\.nii\.gz' matches no file"):
+        jobs_from_inputs([str(tmp_path / "*.nii.gz")])
 
 
-def test_library_run_batch(tmp_path):
-    path = _mask(tmp_path / "m.nii.gz", 8)
+def test_library_run_batch(tmp_path, disc_nifti):
+    path = disc_nifti(tmp_path / "m.nii.gz", 8)
     out = tmp_path / "out"
     out.mkdir()
     seen = []
@@ -178,6 +180,8 @@ def test_library_run_batch(tmp_path):
 def test_dask_local_cluster_gives_the_local_pool_outputs(tmp_path):
     # the same gap task runs on a two-worker cluster on loopback: byte-identical meshes
     distributed = pytest.importorskip("distributed")
+    from fracrecon.pool import scheduler_executor
+
     yy, xx = np.mgrid[:32, :32]
     inputs = []
     for k, radii in enumerate([(5, 8, 6, 9), (7, 5, 8, 6)]):
@@ -186,10 +190,11 @@ def test_dask_local_cluster_gives_the_local_pool_outputs(tmp_path):
         data = np.stack(discs, axis=-1).astype(np.uint8)
         nib.save(nib.Nifti1Image(data, np.diag([1.0, 1.0, 3.0, 1.0])), path)
         inputs.append(str(path))
-    common = ["--nh", "3", "-q"]
+    jobs = jobs_from_inputs(inputs)
+    options = BatchOptions(params=SolverParameters(nh=3))
     local = tmp_path / "local"
-    result = CliRunner().invoke(main, ["batch", *inputs, "-o", str(local), "--jobs", "2", *common])
-    assert result.exit_code == 0, result.output
+    local.mkdir()
+    assert _failed(run_batch(jobs, local, options, n_jobs=2)) == []
     with distributed.LocalCluster(
         n_workers=2,
         threads_per_worker=1,
@@ -198,35 +203,23 @@ def test_dask_local_cluster_gives_the_local_pool_outputs(tmp_path):
         processes=True,
     ) as cluster:
         remote = tmp_path / "remote"
-        result = CliRunner().invoke(
-            main,
-            ["batch", *inputs, "-o", str(remote), "--scheduler", cluster.scheduler_address]
-            + common,
-        )
-        assert result.exit_code == 0, result.output
+        remote.mkdir()
+        with scheduler_executor(cluster.scheduler_address) as executor:
+            assert executor is not None
+            assert _failed(run_batch(jobs, remote, options, n_jobs=2, executor=executor)) == []
     meshes = sorted(p.name for p in local.glob("*.stl"))
     assert len(meshes) == 2 and meshes == sorted(p.name for p in remote.glob("*.stl"))
     for name in meshes:
         assert (local / name).read_bytes() == (remote / name).read_bytes()
 
 
-def test_unreachable_scheduler_is_one_line(tmp_path):
-    pytest.importorskip("distributed")
-    path = _mask(tmp_path / "a.nii.gz", 6)
-    result = CliRunner().invoke(
-        main, ["batch", str(path), "-o", str(tmp_path / "o"), "--scheduler", "tcp://127.0.0.1:9"]
-    )
-    assert result.exit_code == 1
-    assert "Dask scheduler" in result.output
-
-
-def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypatch):
+def test_an_interrupted_batch_writes_its_summary_and_resumes(disc_nifti, tmp_path, monkeypatch):
     import fracrecon.batch as batch_module
 
     data = tmp_path / "data"
     data.mkdir()
     jobs = [
-        BatchJob(name, (_mask(data / f"{name}.nii.gz", r),))
+        BatchJob(name, (disc_nifti(data / f"{name}.nii.gz", r),))
         for name, r in (("one", 8), ("two", 9), ("three", 10))
     ]
     out = tmp_path / "out"
@@ -254,12 +247,14 @@ def test_an_interrupted_batch_writes_its_summary_and_resumes(tmp_path, monkeypat
     assert _statuses(out) == {"one": "skipped", "two": "ok", "three": "ok"}
 
 
-def test_pooled_batch_overlaps_jobs_and_keeps_their_order_outputs_and_failures(tmp_path):
+def test_pooled_batch_overlaps_jobs_and_keeps_their_order_outputs_and_failures(
+    disc_nifti, tmp_path
+):
     data = tmp_path / "data"
     data.mkdir()
     names = ["a", "broken", "b", "c"]
     for name, r in (("a", 8), ("b", 9), ("c", 10)):
-        _mask(data / f"{name}.nii.gz", r)
+        disc_nifti(data / f"{name}.nii.gz", r)
     (data / "broken.nii.gz").write_bytes(b"not a nifti file")
     jobs = [BatchJob(n, (data / f"{n}.nii.gz",)) for n in names]
     options = BatchOptions(params=SolverParameters(nh=3, max_iter=300))
@@ -283,12 +278,16 @@ def test_pooled_batch_overlaps_jobs_and_keeps_their_order_outputs_and_failures(t
         assert (outs[1] / f"{name}.stl").read_bytes() == (outs[2] / f"{name}.stl").read_bytes()
 
 
-def test_an_interrupt_while_the_previous_job_is_written_keeps_that_job(tmp_path, monkeypatch):
+def test_an_interrupt_while_the_previous_job_is_written_keeps_that_job(
+    disc_nifti, tmp_path, monkeypatch
+):
     import fracrecon.batch as batch_module
 
     data = tmp_path / "data"
     data.mkdir()
-    jobs = [BatchJob(n, (_mask(data / f"{n}.nii.gz", r),)) for n, r in (("one", 8), ("two", 9))]
+    jobs = [
+        BatchJob(n, (disc_nifti(data / f"{n}.nii.gz", r),)) for n, r in (("one", 8), ("two", 9))
+    ]
     out = tmp_path / "out"
     out.mkdir()
     real = batch_module._solve_job

@@ -2,48 +2,36 @@
 
 import json
 import math
-from pathlib import Path
 
 import nibabel as nib
 import numpy as np
-import pydicom
 import pytest
 import trimesh
-from click.testing import CliRunner
-from pydicom.data import get_testdata_file
 from pydicom.uid import generate_uid
 
 from fracrecon import __version__
-from fracrecon.cli import main
-
-SAMPLES = Path(__file__).resolve().parent.parent / "sample_slices"
 
 
-def _run(*args):
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    return result
-
-
-def _pair(name):
-    return SAMPLES / f"{name}_bottom.png", SAMPLES / f"{name}_top.png"
-
-
-def test_version():
-    result = _run("--version")
+def test_version(cli):
+    result = cli("--version")
     assert result.exit_code == 0 and __version__ in result.output
 
 
-def test_help_shows_an_example():
-    result = _run("run", "--help")
+def test_help_shows_an_example(cli):
+    result = cli("run", "--help")
     assert result.exit_code == 0
     assert "fracrecon run" in result.output and "--threshold" in result.output
+    # "fracrecon run" is in the usage line anyway: the example is a command after it
+    assert "Examples:" in result.output
+    examples = result.output.split("Examples:", 1)[1].splitlines()
+    assert any(line.strip().startswith("fracrecon run ") for line in examples), examples
 
 
-def test_png_pair_to_watertight_stl_with_json_on_stdout(tmp_path):
+def test_png_pair_to_watertight_stl_with_json_on_stdout(cli, sample_pair, tmp_path):
     out = tmp_path / "cyl.stl"
-    result = _run(
+    result = cli(
         "run",
-        *_pair("cylinder"),
+        *sample_pair("cylinder"),
         "--nh",
         "4",
         "-o",
@@ -70,11 +58,13 @@ def test_png_pair_to_watertight_stl_with_json_on_stdout(tmp_path):
 
 
 @pytest.mark.parametrize(("nh", "bodies"), [(10, 1), (14, 2)])
-def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(tmp_path, nh, bodies):
+def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(
+    cli, sample_pair, tmp_path, nh, bodies
+):
     out = tmp_path / "obl.stl"
-    result = _run(
+    result = cli(
         "run",
-        *_pair("oblique"),
+        *sample_pair("oblique"),
         "--s",
         "1",
         "--nz",
@@ -89,14 +79,21 @@ def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(tmp_path
     assert result.exit_code == 0, result.output
     res = json.loads((tmp_path / "r.json").read_text())["results"][0]
     assert res["mesh"]["watertight"] and res["mesh"]["bodies"] == bodies
-    assert trimesh.load(out, force="mesh").body_count == bodies
+    mesh = trimesh.load(out, force="mesh")
+    assert mesh.body_count == bodies
+    # the first input is the lowest slice: the end caps are the discs of oblique_bottom
+    # (centred at x = 0.4) and oblique_top (x = 0.6), in 1 mm pixels of a 64-pixel side
+    z = mesh.vertices[:, 2]
+    for end, cx in ((z.min(), 0.4), (z.max(), 0.6)):
+        cap = mesh.vertices[np.abs(z - end) < 1e-3]
+        assert cap[:, 0].mean() == pytest.approx(cx * 64 - 0.5, abs=0.25)
 
 
 @pytest.mark.parametrize(("s", "bodies"), [("1", 1), ("0.5", 2)])
-def test_figure5_two_cylinders_merge_only_at_s1(tmp_path, s, bodies):
-    result = _run(
+def test_figure5_two_cylinders_merge_only_at_s1(cli, sample_pair, tmp_path, s, bodies):
+    result = cli(
         "run",
-        *_pair("two_cylinders"),
+        *sample_pair("two_cylinders"),
         "--s",
         s,
         "--nz",
@@ -123,33 +120,35 @@ def test_figure5_two_cylinders_merge_only_at_s1(tmp_path, s, bodies):
         ("--label", "x"),
     ],
 )
-def test_out_of_range_options_exit_2_naming_the_option(tmp_path, option, value):
-    result = _run("run", *_pair("cylinder"), option, value, "-o", tmp_path / "x.stl")
+def test_out_of_range_options_exit_2_naming_the_option(cli, sample_pair, tmp_path, option, value):
+    result = cli("run", *sample_pair("cylinder"), option, value, "-o", tmp_path / "x.stl")
     assert result.exit_code == 2
     assert option in result.output
+    assert f"Invalid value for '{option}'" in result.output  # not "No such option"
     assert not (tmp_path / "x.stl").exists()
 
 
-def test_missing_input_is_one_line_exit_1(tmp_path):
-    result = _run("run", tmp_path / "nope.png", tmp_path / "nope2.png", "-o", tmp_path / "x.stl")
+def test_missing_input_is_one_line_exit_1(cli, tmp_path):
+    result = cli("run", tmp_path / "nope.png", tmp_path / "nope2.png", "-o", tmp_path / "x.stl")
     assert result.exit_code == 1
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "nope.png" in lines[0] and lines[0].startswith("error:")
     assert "Traceback" not in result.output
 
 
-def test_existing_output_needs_force(tmp_path):
+def test_existing_output_needs_force(cli, sample_pair, tmp_path):
     out = tmp_path / "x.stl"
     out.write_text("keep me")
-    result = _run("run", *_pair("cylinder"), "--nh", "3", "-o", out)
+    cylinder = sample_pair("cylinder")
+    result = cli("run", *cylinder, "--nh", "3", "-o", out)
     assert result.exit_code == 1 and "--force" in result.stderr
     assert out.read_text() == "keep me"
-    assert _run("run", *_pair("cylinder"), "--nh", "3", "-o", out, "--force", "-q").exit_code == 0
+    assert cli("run", *cylinder, "--nh", "3", "-o", out, "--force", "-q").exit_code == 0
     assert trimesh.load(out, force="mesh").is_watertight
 
 
-def test_unknown_mesh_suffix_is_refused_before_work(tmp_path):
-    result = _run("run", *_pair("cylinder"), "-o", tmp_path / "x.vtk")
+def test_unknown_mesh_suffix_is_refused_before_work(cli, sample_pair, tmp_path):
+    result = cli("run", *sample_pair("cylinder"), "-o", tmp_path / "x.vtk")
     assert result.exit_code == 1 and ".stl" in result.stderr
 
 
@@ -166,42 +165,51 @@ def _world_bbox(points):
     return points.min(axis=0), points.max(axis=0)
 
 
-def _write_dicom_series(folder, mask, *, spacing, slice_gap, iop, origin):
-    """Write mask (Z, Y, X) as CT slices in HU (bone 700, tissue 40) at IPP = origin + k gap n."""
-    template = pydicom.dcmread(get_testdata_file("CT_small.dcm"))
-    row, col = np.asarray(iop[:3]), np.asarray(iop[3:])
-    normal = np.cross(row, col)
-    series_uid = generate_uid()
-    rng = np.random.default_rng(0)
-    order = rng.permutation(mask.shape[0])
-    centres = []
-    for file_no, k in enumerate(order):
-        ds = template.copy()
-        hu = np.where(mask[k], 700.0, 40.0)
+@pytest.fixture
+def write_mask_series(ct_slice, ct_series):
+    """``write_mask_series(folder, mask, *, spacing, slice_gap, iop, origin)``: the mask
+    (Z, Y, X) as CT slices in HU (bone 700, tissue 40) at IPP = origin + k gap n, written
+    in a shuffled order; returns the world centres of the mask's voxels."""
+
+    def write(folder, mask, *, spacing, slice_gap, iop, origin):
+        row, col = np.asarray(iop[:3]), np.asarray(iop[3:])
+        normal = np.cross(row, col)
+        series_uid = generate_uid()
+        rng = np.random.default_rng(0)
+        order = rng.permutation(mask.shape[0])  # order[file_no] = k
+        file_no = np.argsort(order)
         slope, intercept = 1.0, -1024.0
-        raw = np.round((hu - intercept) / slope).astype(np.uint16)
-        ds.Rows, ds.Columns = raw.shape
-        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
-        ds.PixelData = raw.tobytes()
-        ds.RescaleSlope, ds.RescaleIntercept = slope, intercept
-        ds.PixelSpacing = [spacing[0], spacing[1]]
-        ds.ImageOrientationPatient = list(iop)
-        ipp = np.asarray(origin) + k * slice_gap * normal
-        ds.ImagePositionPatient = ipp.tolist()
-        ds.SliceLocation = float(np.dot(ipp, normal))
-        ds.InstanceNumber = int(file_no + 1)  # misleading: file order is shuffled
-        ds.SeriesInstanceUID = series_uid
-        ds.SOPInstanceUID = generate_uid()
-        ds.save_as(folder / f"img{file_no:03d}.dcm")
-    zz, yy, xx = np.nonzero(mask)
-    for z, y, x in zip(zz, yy, xx, strict=True):
-        centres.append(
-            origin + x * spacing[1] * row + y * spacing[0] * col + z * slice_gap * normal
-        )
-    return np.asarray(centres)
+        slices = []
+        for k in range(mask.shape[0]):
+            hu = np.where(mask[k], 700.0, 40.0)
+            ipp = np.asarray(origin) + k * slice_gap * normal
+            slices.append(
+                ct_slice(
+                    np.round((hu - intercept) / slope).astype(np.uint16),
+                    series_uid=series_uid,
+                    ipp=ipp,
+                    iop=iop,
+                    spacing=spacing,
+                    slope=slope,
+                    intercept=intercept,
+                    slice_location=float(np.dot(ipp, normal)),
+                    instance_number=int(file_no[k] + 1),  # misleading: file order is shuffled
+                )
+            )
+        names = [f"img{file_no[k]:03d}.dcm" for k in range(mask.shape[0])]
+        ct_series(folder, slices, names=names, order=order)
+        centres = []
+        zz, yy, xx = np.nonzero(mask)
+        for z, y, x in zip(zz, yy, xx, strict=True):
+            centres.append(
+                origin + x * spacing[1] * row + y * spacing[0] * col + z * slice_gap * normal
+            )
+        return np.asarray(centres)
+
+    return write
 
 
-def test_dicom_series_mesh_matches_foreground_world_bbox(tmp_path):
+def test_dicom_series_mesh_matches_foreground_world_bbox(cli, tmp_path, write_mask_series):
     folder = tmp_path / "series"
     folder.mkdir()
     (folder / "notes.txt").write_text("not a slice")
@@ -209,11 +217,11 @@ def test_dicom_series_mesh_matches_foreground_world_bbox(tmp_path):
     c, s = math.cos(math.radians(20)), math.sin(math.radians(20))
     iop = [1.0, 0.0, 0.0, 0.0, c, s]  # tilted gantry
     spacing, gap = (0.8, 0.7), 3.0
-    centres = _write_dicom_series(
+    centres = write_mask_series(
         folder, mask, spacing=spacing, slice_gap=gap, iop=iop, origin=np.array([-20.0, 35.0, 110.0])
     )
     out = tmp_path / "bone.stl"
-    result = _run(
+    result = cli(
         "run",
         folder,
         "--threshold",
@@ -238,7 +246,7 @@ def test_dicom_series_mesh_matches_foreground_world_bbox(tmp_path):
     np.testing.assert_allclose(mesh.bounds[1], hi, atol=voxel)
 
 
-def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path):
+def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(cli, tmp_path):
     labels = np.zeros((36, 30, 9), dtype=np.uint8)  # (i, j, k): slices along k
     organ = _ellipsoid_mask(labels.shape, (17.0, 14.0, 4.0), (11.0, 9.0, 4.4))
     labels[organ] = 1
@@ -253,9 +261,7 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path)
     path = tmp_path / "mask.nii.gz"
     nib.save(nib.Nifti1Image(labels, affine), path)
     out = tmp_path / "liver.obj"
-    result = _run(
-        "run", path, "--label", "1", "--nh", "4", "-o", out, "--json", tmp_path / "r.json"
-    )
+    result = cli("run", path, "--label", "1", "--nh", "4", "-o", out, "--json", tmp_path / "r.json")
     assert result.exit_code == 0, result.output
     mesh = trimesh.load(out, force="mesh")
     assert mesh.is_watertight and mesh.body_count == 1
@@ -264,7 +270,7 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path)
     np.testing.assert_allclose(mesh.bounds[0], lo, atol=2.5)
     np.testing.assert_allclose(mesh.bounds[1], hi, atol=2.5)
 
-    result = _run("run", path, "--label", "each", "--nh", "3", "-o", tmp_path / "organ.stl", "-q")
+    result = cli("run", path, "--label", "each", "--nh", "3", "-o", tmp_path / "organ.stl", "-q")
     assert result.exit_code == 0, result.output
     for value in (1, 2):
         piece = trimesh.load(tmp_path / f"organ_label-{value}.stl", force="mesh")
@@ -288,8 +294,8 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(tmp_path)
         (["preview", "a.png", "b.png", "-o", "x.png", "--label", "each"], "one surface"),
     ],
 )  # fmt: skip
-def test_threshold_and_label_options_are_checked_alike(tmp_path, monkeypatch, args, message):
+def test_threshold_and_label_options_are_checked_alike(cli, tmp_path, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
-    result = CliRunner().invoke(main, args)
+    result = cli(*args)
     assert result.exit_code == 2, result.output
     assert message in result.output

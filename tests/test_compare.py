@@ -1,31 +1,27 @@
-"""fracrecon compare: figures against analytic solids, limits, the CLI; determinism of run."""
+"""fracrecon.compare: figures against analytic solids, limits, reconstructions.
 
-import json
+``fracrecon compare`` on the command line is tested in tests/test_cli_compare.py.
+"""
+
 import math
-from pathlib import Path
 
 import nibabel as nib
 import numpy as np
 import pytest
 import trimesh
-from click.testing import CliRunner
-from PIL import Image
 from scipy.spatial import cKDTree
 
-from fracrecon.cli import main
 from fracrecon.compare import Tolerances, compare, load_surface, surface_samples, voxelize
 from fracrecon.errors import InputError, ParameterError
-
-SAMPLES = Path(__file__).resolve().parent.parent / "sample_slices"
+from fracrecon.io import read_stack
+from fracrecon.pipeline import reconstruct
+from fracrecon.segment import segment_to_mask_stack
+from fracrecon.solver import SolverParameters
 
 
 @pytest.fixture(scope="module")
 def sphere():
     return trimesh.creation.icosphere(subdivisions=3, radius=10.0)
-
-
-def _run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def test_a_mesh_against_itself_is_identical(sphere):
@@ -108,43 +104,18 @@ def test_nifti_volumes_are_compared_through_their_surface(tmp_path):
         load_surface(tmp_path / "x.txt")
 
 
-def _shifted_pair(tmp_path, columns):
-    paths = []
-    for side in ("bottom", "top"):
-        image = np.array(Image.open(SAMPLES / f"cylinder_{side}.png"))
-        path = tmp_path / f"shift{columns}_{side}.png"
-        Image.fromarray(np.roll(image, columns, axis=1)).save(path)
-        paths.append(path)
-    return paths
-
-
-def test_run_is_byte_identical_and_compare_gates_a_shifted_input(tmp_path):
-    pair = [SAMPLES / "cylinder_bottom.png", SAMPLES / "cylinder_top.png"]
-    first, second, moved = tmp_path / "a.stl", tmp_path / "b.stl", tmp_path / "c.stl"
-    for out in (first, second):
-        result = _run("run", *pair, "--nh", "4", "-o", out, "-q")
-        assert result.exit_code == 0, result.output
-    assert first.read_bytes() == second.read_bytes()
-
-    result = _run("compare", second, first, "--max-hausdorff", "0", "--min-dice", "1")
-    assert result.exit_code == 0, result.output
-    assert "within every limit" in result.output
-
-    result = _run("run", *_shifted_pair(tmp_path, 2), "--nh", "4", "-o", moved, "-q")
-    assert result.exit_code == 0, result.output
-    result = _run("compare", moved, first, "--max-hausdorff", "0.5", "--max-volume-change", "1")
-    assert result.exit_code == 1
-    assert result.output.splitlines()[-1] == "outside: Hausdorff distance 2 mm > 0.5 mm"
-
-    result = _run("compare", moved, first, "--json", "-")
-    assert result.exit_code == 0  # no limit: a report, not a check
-    report = json.loads(result.stdout)
-    assert report["hausdorff"] == pytest.approx(2.0) and report["within"]
-    assert report["dice"] < 1 and abs(report["volume_change"]) < 1e-6
-
-
-def test_compare_cli_errors(tmp_path):
-    result = _run("compare", tmp_path / "a.stl", tmp_path / "b.stl")
-    assert result.exit_code == 1 and "does not exist" in result.output
-    result = _run("compare", "a.stl", "b.stl", "--min-dice", "1.5")
-    assert result.exit_code == 2 and "--min-dice" in result.output
+def test_compare_gates_the_reconstruction_of_a_shifted_input(sample_pair):
+    # the cylinder pair as `fracrecon run --nh 4` reads it: 1 mm pixels, slices nh apart
+    stack = read_stack(sample_pair("cylinder"), default_slice_spacing=4.0)
+    masks, _ = segment_to_mask_stack(stack)
+    moved = masks.replace_images(np.roll(masks.images, 2, axis=2))  # 2 columns right
+    params = SolverParameters(nh=4)
+    first, second = (reconstruct(masks, params).to_mesh() for _ in range(2))
+    c = compare(second, first)
+    assert Tolerances(max_hausdorff=0, min_dice=1).violations(c) == []
+    c = compare(reconstruct(moved, params).to_mesh(), first)
+    limits = Tolerances(max_hausdorff=0.5, max_volume_change=1)
+    assert limits.violations(c) == ["Hausdorff distance 2 mm > 0.5 mm"]
+    assert Tolerances().violations(c) == []  # no limit: a report, not a check
+    assert c.hausdorff == pytest.approx(2.0)
+    assert c.dice < 1 and abs(c.volume_change) < 1e-6

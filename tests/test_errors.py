@@ -20,9 +20,7 @@ import numpy as np
 import pydicom
 import pytest
 import trimesh
-from click.testing import CliRunner
 from PIL import Image
-from pydicom.data import get_testdata_file
 from pydicom.uid import generate_uid
 
 import fracrecon.io
@@ -31,19 +29,12 @@ import fracrecon.job
 import fracrecon.memory
 import fracrecon.pipeline
 import fracrecon.runtime
-from fracrecon.cli import main
 from fracrecon.errors import InputError
 from fracrecon.memory import available_memory, estimate_memory
 from fracrecon.solver import SolverParameters, solve_gap
 
 N = 24  # slice side in pixels
 FAST = ("--nh", "3", "--jobs", "1")  # small and in-process
-
-
-def _run(*args, debug=False):
-    argv = (["--debug"] if debug else []) + [str(a) for a in args]
-    # catch_exceptions=False: an exception that escapes the CLI fails the test
-    return CliRunner().invoke(main, argv, catch_exceptions=False)
 
 
 def _one_error_line(result, code=1):
@@ -69,15 +60,6 @@ def disk(radius, *, value=255, dtype=np.uint8, n=N):
 
 
 @pytest.fixture
-def pair(tmp_path):
-    """Two valid 24x24 PNG slices (disks of radius 6 and 8)."""
-    a, b = tmp_path / "a.png", tmp_path / "b.png"
-    iio.imwrite(a, disk(6))
-    iio.imwrite(b, disk(8))
-    return a, b
-
-
-@pytest.fixture
 def out(tmp_path):
     folder = tmp_path / "out"
     folder.mkdir()
@@ -87,57 +69,60 @@ def out(tmp_path):
 # ------------------------------------------------------------------ DICOM builders
 
 
-def dicom_slice(k, *, uid, gap=2.5, shape=(N, N), spacing=(0.7, 0.7), iop=None, radius=7):
-    """A CT slice (HU 700 disk in 40) at z = k * gap, identity orientation."""
-    ds = pydicom.dcmread(get_testdata_file("CT_small.dcm"))
-    hu = np.where(disk(radius, value=1, n=shape[0])[: shape[0], : shape[1]] > 0, 700, 40)
-    raw = (hu + 1024).astype(np.int16)  # CT_small: signed 16-bit, intercept set below
-    ds.Rows, ds.Columns = raw.shape
-    ds.PixelData = raw.tobytes()
-    ds.RescaleSlope, ds.RescaleIntercept = 1, -1024
-    ds.PixelSpacing = list(spacing)
-    ds.ImageOrientationPatient = list(iop or [1, 0, 0, 0, 1, 0])
-    ds.ImagePositionPatient = [0.0, 0.0, k * gap]
-    ds.SliceLocation = k * gap
-    ds.InstanceNumber = k + 1
-    ds.SeriesInstanceUID = uid
-    ds.SOPInstanceUID = generate_uid()
-    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID
-    return ds
+@pytest.fixture
+def disk_slice(ct_slice):
+    """``disk_slice(k, *, uid, ...)``: a CT slice (HU 700 disk in 40) at z = k * gap."""
+
+    def make(k, *, uid, gap=2.5, shape=(N, N), spacing=(0.7, 0.7), iop=None, radius=7):
+        hu = np.where(disk(radius, value=1, n=shape[0])[: shape[0], : shape[1]] > 0, 700, 40)
+        return ct_slice(
+            (hu + 1024).astype(np.int16),  # signed 16-bit, as CT_small
+            series_uid=uid,
+            ipp=[0.0, 0.0, k * gap],
+            iop=iop or [1, 0, 0, 0, 1, 0],
+            spacing=spacing,
+            slope=1,
+            intercept=-1024,
+            instance_number=k + 1,
+            slice_location=k * gap,
+        )
+
+    return make
 
 
-def dicom_series(folder, ks=(0, 1, 2), **kwargs):
-    folder.mkdir(exist_ok=True)
-    uid = generate_uid()
-    paths = []
-    for k in ks:
-        path = folder / f"s{k}.dcm"
-        dicom_slice(k, uid=uid, **kwargs).save_as(path)
-        paths.append(path)
-    return paths
+@pytest.fixture
+def disk_series(disk_slice, ct_series):
+    """``disk_series(folder, ks=(0, 1, 2), **disk_slice options)``: files ``s{k}.dcm``."""
+
+    def write(folder, ks=(0, 1, 2), **kwargs):
+        uid = generate_uid()
+        slices = [disk_slice(k, uid=uid, **kwargs) for k in ks]
+        return ct_series(folder, slices, names=[f"s{k}.dcm" for k in ks])
+
+    return write
 
 
 # ====================================================== a path that does not exist
 
 
-def test_missing_input_names_the_path(tmp_path, out):
-    result = _run("run", tmp_path / "nope.png", tmp_path / "nope2.png", "-o", out / "x.stl")
+def test_missing_input_names_the_path(cli, tmp_path, out):
+    result = cli("run", tmp_path / "nope.png", tmp_path / "nope2.png", "-o", out / "x.stl")
     line = _one_error_line(result)
     assert "nope.png" in line and "does not exist" in line
 
 
-def test_folder_with_no_readable_slice_names_the_folder(tmp_path, out):
+def test_folder_with_no_readable_slice_names_the_folder(cli, tmp_path, out):
     folder = tmp_path / "empty_series"
     folder.mkdir()
     (folder / "README.txt").write_text("no slices here")
     (folder / "junk.dcm").write_bytes(os.urandom(300))
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "empty_series" in line and "no readable DICOM slice" in line
 
 
-def test_unreadable_path_is_one_line(tmp_path, out):
+def test_unreadable_path_is_one_line(cli, tmp_path, out):
     # a name longer than the file system allows: stat() fails with ENAMETOOLONG
-    line = _one_error_line(_run("run", tmp_path / ("x" * 300 + ".png"), "-o", out / "x.stl"))
+    line = _one_error_line(cli("run", tmp_path / ("x" * 300 + ".png"), "-o", out / "x.stl"))
     assert "cannot open input" in line and "too long" in line
 
 
@@ -177,12 +162,14 @@ def _valid_nifti() -> bytes:
         ("plain.nii.gz", lambda tp: _valid_nifti(), "NIfTI"),  # .gz suffix, not gzip
     ],
 )
-def test_damaged_file_names_the_file_and_format(tmp_path, out, pair, name, make, expected):
-    seed = dicom_series(tmp_path / "seed", ks=(0, 1))
+def test_damaged_file_names_the_file_and_format(
+    cli, disk_series, tmp_path, out, png_pair, name, make, expected
+):
+    seed = disk_series(tmp_path / "seed", ks=(0, 1))
     bad = tmp_path / name
     bad.write_bytes(make(tmp_path))
-    inputs = {".png": [bad, pair[1]], ".dcm": [bad, seed[1]]}.get(bad.suffix, [bad])
-    line = _one_error_line(_run("run", *inputs, "-o", out / "x.stl", *FAST))
+    inputs = {".png": [bad, png_pair[1]], ".dcm": [bad, seed[1]]}.get(bad.suffix, [bad])
+    line = _one_error_line(cli("run", *inputs, "-o", out / "x.stl", *FAST))
     assert name in line and expected in line
     assert _listing(out) == {}
 
@@ -190,10 +177,10 @@ def test_damaged_file_names_the_file_and_format(tmp_path, out, pair, name, make,
 # ============================================================ an unknown suffix
 
 
-def test_unknown_suffix_lists_the_supported_formats(tmp_path, out):
+def test_unknown_suffix_lists_the_supported_formats(cli, tmp_path, out):
     for name in ("a.xyz", "b.xyz"):
         (tmp_path / name).write_bytes(b"not an image at all")
-    line = _one_error_line(_run("run", tmp_path / "a.xyz", tmp_path / "b.xyz", "-o", out / "x.stl"))
+    line = _one_error_line(cli("run", tmp_path / "a.xyz", tmp_path / "b.xyz", "-o", out / "x.stl"))
     assert "a.xyz" in line and "unsupported format" in line
     for fmt in (".png", ".tif", ".dcm", ".nii.gz", "DICOM series"):
         assert fmt in line
@@ -202,29 +189,33 @@ def test_unknown_suffix_lists_the_supported_formats(tmp_path, out):
 # ========================================= slices of different shapes or spacing
 
 
-def test_png_slices_of_different_shapes_give_both_shapes(tmp_path, out, pair):
+def test_png_slices_of_different_shapes_give_both_shapes(cli, tmp_path, out, png_pair):
     small = tmp_path / "small.png"
     iio.imwrite(small, disk(4, n=16))
-    line = _one_error_line(_run("run", pair[0], small, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", png_pair[0], small, "-o", out / "x.stl", *FAST))
     assert "small.png" in line and "(16, 16)" in line and "(24, 24)" in line
 
 
-def test_dicom_slices_of_different_shapes_give_both_shapes(tmp_path, out):
+def test_dicom_slices_of_different_shapes_give_both_shapes(
+    cli, disk_series, disk_slice, tmp_path, out
+):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1))
+    disk_series(folder, ks=(0, 1))
     uid = pydicom.dcmread(folder / "s0.dcm").SeriesInstanceUID
-    dicom_slice(2, uid=uid, shape=(16, 16)).save_as(folder / "s2.dcm")
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    disk_slice(2, uid=uid, shape=(16, 16)).save_as(folder / "s2.dcm")
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "Rows x Columns" in line and "(24, 24)" in line and "(16, 16)" in line
     assert "s2.dcm" in line
 
 
-def test_dicom_slices_of_different_pixel_spacing_give_both_spacings(tmp_path, out):
+def test_dicom_slices_of_different_pixel_spacing_give_both_spacings(
+    cli, disk_series, disk_slice, tmp_path, out
+):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1))
+    disk_series(folder, ks=(0, 1))
     uid = pydicom.dcmread(folder / "s0.dcm").SeriesInstanceUID
-    dicom_slice(2, uid=uid, spacing=(0.9, 0.9)).save_as(folder / "s2.dcm")
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    disk_slice(2, uid=uid, spacing=(0.9, 0.9)).save_as(folder / "s2.dcm")
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "PixelSpacing" in line and "[0.7, 0.7]" in line and "[0.9, 0.9]" in line
     assert "s2.dcm" in line
 
@@ -232,54 +223,56 @@ def test_dicom_slices_of_different_pixel_spacing_give_both_spacings(tmp_path, ou
 # ============================================================ fewer than two slices
 
 
-def test_one_slice_is_refused(out, pair):
-    line = _one_error_line(_run("run", pair[0], "-o", out / "x.stl", *FAST))
+def test_one_slice_is_refused(cli, out, png_pair):
+    line = _one_error_line(cli("run", png_pair[0], "-o", out / "x.stl", *FAST))
     assert "need at least two slices" in line and "a.png" in line
 
 
-def test_one_dicom_file_is_refused(tmp_path, out):
-    (path,) = dicom_series(tmp_path / "series", ks=(0,))
-    line = _one_error_line(_run("run", path, "-o", out / "x.stl", *FAST))
+def test_one_dicom_file_is_refused(cli, disk_series, tmp_path, out):
+    (path,) = disk_series(tmp_path / "series", ks=(0,))
+    line = _one_error_line(cli("run", path, "-o", out / "x.stl", *FAST))
     assert "need at least two slices" in line and "s0.dcm" in line
 
 
 # ====================== DICOM: same position, two series, two orientations
 
 
-def test_two_dicom_slices_at_one_position_name_both_files(tmp_path, out):
+def test_two_dicom_slices_at_one_position_name_both_files(cli, disk_series, tmp_path, out):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1, 2))
+    disk_series(folder, ks=(0, 1, 2))
     ds = pydicom.dcmread(folder / "s1.dcm")
     ds.SOPInstanceUID = generate_uid()
     ds.save_as(folder / "s1_copy.dcm")
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "s1.dcm" in line and "s1_copy.dcm" in line and "same position" in line
 
 
-def test_two_series_in_one_folder_name_the_files(tmp_path, out):
+def test_two_series_in_one_folder_name_the_files(cli, disk_series, disk_slice, tmp_path, out):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1))
-    dicom_slice(2, uid=generate_uid()).save_as(folder / "other.dcm")
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    disk_series(folder, ks=(0, 1))
+    disk_slice(2, uid=generate_uid()).save_as(folder / "other.dcm")
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "SeriesInstanceUID" in line and "other.dcm" in line and "s0.dcm" in line
 
 
-def test_two_orientations_in_one_series_name_the_files(tmp_path, out):
+def test_two_orientations_in_one_series_name_the_files(cli, disk_series, disk_slice, tmp_path, out):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1))
+    disk_series(folder, ks=(0, 1))
     uid = pydicom.dcmread(folder / "s0.dcm").SeriesInstanceUID
-    dicom_slice(2, uid=uid, iop=[1, 0, 0, 0, 0.8, 0.6]).save_as(folder / "tilted.dcm")
-    line = _one_error_line(_run("run", folder, "-o", out / "x.stl", *FAST))
+    disk_slice(2, uid=uid, iop=[1, 0, 0, 0, 0.8, 0.6]).save_as(folder / "tilted.dcm")
+    line = _one_error_line(cli("run", folder, "-o", out / "x.stl", *FAST))
     assert "ImageOrientationPatient" in line and "tilted.dcm" in line
 
 
 # ============================ an uneven DICOM gap (a missing file): warning, solved
 
 
-def test_missing_dicom_file_warns_about_the_gap_and_solves_it_at_its_spacing(tmp_path, out):
+def test_missing_dicom_file_warns_about_the_gap_and_solves_it_at_its_spacing(
+    cli, disk_series, tmp_path, out
+):
     folder = tmp_path / "series"
-    dicom_series(folder, ks=(0, 1, 2, 3, 5), radius=7)  # s4.dcm is missing
-    result = _run(
+    disk_series(folder, ks=(0, 1, 2, 3, 5), radius=7)  # s4.dcm is missing
+    result = cli(
         "run", folder, "--threshold", "200", "-o", out / "x.stl", "--json", out / "r.json", *FAST
     )
     assert result.exit_code == 0, result.output
@@ -310,17 +303,17 @@ def _nifti_with(tmp_path, value):
 
 
 @pytest.mark.parametrize(("value", "word"), [(np.nan, "NaN"), (np.inf, "infinite")])
-def test_nan_or_inf_pixels_are_an_error(tmp_path, out, value, word):
-    line = _one_error_line(_run("run", _nifti_with(tmp_path, value), "-o", out / "x.stl", *FAST))
+def test_nan_or_inf_pixels_are_an_error(cli, tmp_path, out, value, word):
+    line = _one_error_line(cli("run", _nifti_with(tmp_path, value), "-o", out / "x.stl", *FAST))
     assert f"slice 1 has {word} pixels (and 1 more slices)" in line
     assert "--nan-as-background" in line
     assert _listing(out) == {}
 
 
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
-def test_nan_as_background_masks_them_with_a_warning(tmp_path, out, value):
+def test_nan_as_background_masks_them_with_a_warning(cli, tmp_path, out, value):
     path = _nifti_with(tmp_path, value)
-    result = _run(
+    result = cli(
         "run", path, "--nan-as-background", "-o", out / "x.stl", "--json", out / "r.json", *FAST
     )
     assert result.exit_code == 0, result.output
@@ -336,11 +329,11 @@ def test_nan_as_background_masks_them_with_a_warning(tmp_path, out, value):
 # ================================== a slice with no foreground: the shape ends
 
 
-def test_an_empty_end_slice_closes_the_surface(tmp_path, out, pair):
+def test_an_empty_end_slice_closes_the_surface(cli, tmp_path, out, png_pair):
     empty = tmp_path / "empty.png"
     iio.imwrite(empty, np.zeros((N, N), np.uint8))
-    result = _run(
-        "run", *pair, empty, "-o", out / "x.stl", "--json", "-", "--threshold", "100", *FAST
+    result = cli(
+        "run", *png_pair, empty, "-o", out / "x.stl", "--json", "-", "--threshold", "100", *FAST
     )
     assert result.exit_code == 0, result.output
     res = json.loads(result.stdout)["results"][0]
@@ -361,11 +354,11 @@ def test_an_empty_end_slice_closes_the_surface(tmp_path, out, pair):
         (0, "otsu", "the image is constant (every pixel is 0)"),
     ],
 )
-def test_nothing_to_reconstruct_names_the_threshold(tmp_path, out, fill, threshold, expected):
+def test_nothing_to_reconstruct_names_the_threshold(cli, tmp_path, out, fill, threshold, expected):
     paths = [tmp_path / "p0.png", tmp_path / "p1.png"]
     for path in paths:
         iio.imwrite(path, np.full((N, N), fill, np.uint8))
-    line = _one_error_line(_run("run", *paths, "--threshold", threshold, "-o", out / "x.stl"))
+    line = _one_error_line(cli("run", *paths, "--threshold", threshold, "-o", out / "x.stl"))
     assert "nothing to reconstruct" in line and expected in line
     assert "--threshold" in line
 
@@ -397,12 +390,12 @@ def _write_png(path, mask, mode):
     ("mode", "pil_mode"),
     [("RGB", "RGB"), ("RGBA", "RGBA"), ("L16", "I;16"), ("P", "P"), ("1", "1")],
 )
-def test_png_flavours_are_read_and_segmented_exactly(tmp_path, out, mode, pil_mode):
+def test_png_flavours_are_read_and_segmented_exactly(cli, tmp_path, out, mode, pil_mode):
     masks = [disk(6, value=1) > 0, disk(8, value=1) > 0]
     paths = [tmp_path / f"{mode}{k}.png" for k in range(2)]
     for path, mask in zip(paths, masks, strict=True):
         assert _write_png(path, mask, mode) == pil_mode
-    result = _run("run", *paths, "-o", out / "x.stl", "--json", "-", *FAST)
+    result = cli("run", *paths, "-o", out / "x.stl", "--json", "-", *FAST)
     assert result.exit_code == 0, result.output
     seg = json.loads(result.stdout)["results"][0]["segmentation"]
     assert seg["foreground_fraction"] == pytest.approx(sum(m.sum() for m in masks) / (2 * N * N))
@@ -411,22 +404,22 @@ def test_png_flavours_are_read_and_segmented_exactly(tmp_path, out, mode, pil_mo
 # =========================================================== 4D and 2D NIfTI
 
 
-def test_4d_nifti_needs_volume_index(tmp_path, out):
+def test_4d_nifti_needs_volume_index(cli, tmp_path, out):
     data = np.stack([np.stack([disk(6), disk(8)], axis=-1)] * 3, axis=-1)  # (24, 24, 2, 3)
     path = tmp_path / "four.nii.gz"
     nib.save(nib.Nifti1Image(data, np.eye(4)), path)
-    line = _one_error_line(_run("run", path, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", path, "-o", out / "x.stl", *FAST))
     assert "four.nii.gz" in line and "4D with 3 volumes" in line and "--volume-index" in line
     assert "0..2" in line
-    line = _one_error_line(_run("run", path, "--volume-index", "3", "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", path, "--volume-index", "3", "-o", out / "x.stl", *FAST))
     assert "--volume-index 3 is out of range" in line
-    assert _run("run", path, "--volume-index", "2", "-o", out / "x.stl", *FAST).exit_code == 0
+    assert cli("run", path, "--volume-index", "2", "-o", out / "x.stl", *FAST).exit_code == 0
 
 
-def test_2d_nifti_is_one_slice_and_refused_as_such(tmp_path, out):
+def test_2d_nifti_is_one_slice_and_refused_as_such(cli, tmp_path, out):
     path = tmp_path / "flat.nii"
     nib.save(nib.Nifti1Image(disk(6), np.eye(4)), path)
-    line = _one_error_line(_run("run", path, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", path, "-o", out / "x.stl", *FAST))
     assert "need at least two slices" in line and "got 1 (flat.nii[0])" in line
 
 
@@ -456,8 +449,8 @@ def test_2d_nifti_is_one_slice_and_refused_as_such(tmp_path, out):
         ("--crop-margin", "-1", "x>=0"),
     ],
 )
-def test_out_of_range_option_exits_2_with_the_range(out, pair, option, value, expected):
-    result = _run("run", *pair, "--nh", "3", option, value, "-o", out / "x.stl")
+def test_out_of_range_option_exits_2_with_the_range(cli, out, png_pair, option, value, expected):
+    result = cli("run", *png_pair, "--nh", "3", option, value, "-o", out / "x.stl")
     assert result.exit_code == 2, result.output
     assert option in result.stderr and expected in " ".join(result.stderr.split())
     assert "Traceback" not in result.output
@@ -465,16 +458,16 @@ def test_out_of_range_option_exits_2_with_the_range(out, pair, option, value, ex
 
 
 @pytest.mark.parametrize("values", [("0", "1", "1"), ("1", "nan", "1"), ("1", "1", "-2")])
-def test_bad_spacing_exits_2_before_reading(out, pair, monkeypatch, values):
+def test_bad_spacing_exits_2_before_reading(cli, out, png_pair, monkeypatch, values):
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
-    result = _run("run", *pair, "--spacing", *values, "-o", out / "x.stl")
+    result = cli("run", *png_pair, "--spacing", *values, "-o", out / "x.stl")
     assert result.exit_code == 2, result.output
     assert "--spacing" in result.stderr and "three positive numbers" in result.stderr
 
 
-def test_unknown_mesh_suffix_is_refused_before_any_work(out, pair, monkeypatch):
+def test_unknown_mesh_suffix_is_refused_before_any_work(cli, out, png_pair, monkeypatch):
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
-    line = _one_error_line(_run("run", *pair, "-o", out / "x.vtk"))
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.vtk"))
     assert ".stl, .obj, .ply" in line
 
 
@@ -489,7 +482,9 @@ def _must_not_run(name):
 
 
 @pytest.mark.parametrize("which", ["-o", "--volume", "--json"])
-def test_missing_output_folder_stops_before_reading(tmp_path, out, pair, monkeypatch, which):
+def test_missing_output_folder_stops_before_reading(
+    cli, tmp_path, out, png_pair, monkeypatch, which
+):
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     monkeypatch.setattr(fracrecon.job, "reconstruct", _must_not_run("reconstruct"))
     missing = tmp_path / "no" / "such"
@@ -500,11 +495,11 @@ def test_missing_output_folder_stops_before_reading(tmp_path, out, pair, monkeyp
     for option in ("--volume", "--json"):
         if targets[option] is not None:
             args += [option, targets[option]]
-    line = _one_error_line(_run("run", *pair, *args, *FAST))
+    line = _one_error_line(cli("run", *png_pair, *args, *FAST))
     assert str(missing) in line and "does not exist" in line
 
 
-def test_read_only_output_folder_stops_before_reading(out, pair, monkeypatch):
+def test_read_only_output_folder_stops_before_reading(cli, out, png_pair, monkeypatch):
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
@@ -512,33 +507,33 @@ def test_read_only_output_folder_stops_before_reading(out, pair, monkeypatch):
     # test_read_only_folder_by_mode checks the real thing when not root
     monkeypatch.setattr(fracrecon.io.atomic.tempfile, "mkstemp", refuse)
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
-    line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.stl", *FAST))
     assert "cannot write in the output folder" in line and "Permission denied" in line
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root may write anywhere")
-def test_read_only_folder_by_mode(out, pair, monkeypatch):
+def test_read_only_folder_by_mode(cli, out, png_pair, monkeypatch):
     monkeypatch.setattr(fracrecon.job, "reconstruct", _must_not_run("reconstruct"))
     os.chmod(out, 0o555)
     try:
-        line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
+        line = _one_error_line(cli("run", *png_pair, "-o", out / "x.stl", *FAST))
     finally:
         os.chmod(out, 0o755)
     assert "cannot write in the output folder" in line
 
 
-def test_output_that_is_a_folder_is_refused(out, pair, monkeypatch):
+def test_output_that_is_a_folder_is_refused(cli, out, png_pair, monkeypatch):
     (out / "x.stl").mkdir()
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
-    line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", "--force", *FAST))
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.stl", "--force", *FAST))
     assert "is a folder" in line
 
 
 # ================================ a solve that does not converge: written, reported
 
 
-def test_non_converging_solve_writes_the_mesh_and_says_so(out, pair):
-    result = _run("run", *pair, "--max-iter", "3", "-o", out / "x.stl", "--json", out / "r.json")
+def test_non_converging_solve_writes_the_mesh_and_says_so(cli, out, png_pair):
+    result = cli("run", *png_pair, "--max-iter", "3", "-o", out / "x.stl", "--json", out / "r.json")
     assert result.exit_code == 0, result.output
     assert "warning: gap 0 (a.png -> b.png) stopped at the iteration cap 3" in result.stderr
     assert "raise --max-iter" in result.stderr
@@ -578,7 +573,7 @@ def _outputs_in(folder):
     ],
 )
 def test_a_run_stopped_after_the_mesh_leaves_the_folder_as_it_was(
-    previous_outputs, pair, monkeypatch, exception, code, expected
+    cli, previous_outputs, png_pair, monkeypatch, exception, code, expected
 ):
     before = _listing(previous_outputs)
 
@@ -587,13 +582,15 @@ def test_a_run_stopped_after_the_mesh_leaves_the_folder_as_it_was(
         raise exception
 
     monkeypatch.setattr(fracrecon.job, "write_volume", stop)
-    result = _run("run", *pair, *_outputs_in(previous_outputs), "--force", *FAST)
+    result = cli("run", *png_pair, *_outputs_in(previous_outputs), "--force", *FAST)
     assert result.exit_code == code, result.output
     assert expected in result.stderr and "Traceback" not in result.output
     assert _listing(previous_outputs) == before
 
 
-def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair, monkeypatch):
+def test_an_interrupted_solve_leaves_the_folder_as_it_was(
+    cli, previous_outputs, png_pair, monkeypatch
+):
     before = _listing(previous_outputs)
     real = fracrecon.job.reconstruct
 
@@ -605,7 +602,7 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair
         return real(*args, progress=ctrl_c, **kwargs)
 
     monkeypatch.setattr(fracrecon.job, "reconstruct", interrupted)
-    result = _run("run", *pair, *_outputs_in(previous_outputs), "--force", "--tol", "0", *FAST)
+    result = cli("run", *png_pair, *_outputs_in(previous_outputs), "--force", "--tol", "0", *FAST)
     assert result.exit_code == 130, result.output
     assert "interrupted (Ctrl-C)" in result.stderr
     assert "no output file was written or changed" in result.stderr
@@ -613,7 +610,7 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(previous_outputs, pair
 
 
 def test_an_interrupted_label_each_run_leaves_no_mesh_of_the_labels_done(
-    tmp_path, out, monkeypatch
+    cli, tmp_path, out, monkeypatch
 ):
     labels = np.zeros((N, N, 2), np.uint8)
     labels[..., 0][disk(6) > 0] = 1
@@ -630,26 +627,26 @@ def test_an_interrupted_label_each_run_leaves_no_mesh_of_the_labels_done(
         return real(stack, segmentation)
 
     monkeypatch.setattr(fracrecon.job, "segment_to_mask_stack", second_is_interrupted)
-    result = _run("run", path, "--label", "each", "-o", out / "organ.stl", *FAST)
+    result = cli("run", path, "--label", "each", "-o", out / "organ.stl", *FAST)
     assert result.exit_code == 130, result.output
     assert calls == [1, 2]  # label 1 was meshed and written to its temporary file
     assert _listing(out) == {}
 
 
-def test_existing_output_is_kept_without_force(previous_outputs, pair, monkeypatch):
+def test_existing_output_is_kept_without_force(cli, previous_outputs, png_pair, monkeypatch):
     before = _listing(previous_outputs)
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
     for option, name in (("-o", "x.stl"), ("--volume", "v.nii.gz"), ("--json", "r.json")):
         args = ["-o", previous_outputs / "new.stl", option, previous_outputs / name]
         if option == "-o":
             args = args[2:]
-        line = _one_error_line(_run("run", *pair, *args, *FAST))
+        line = _one_error_line(cli("run", *png_pair, *args, *FAST))
         assert name in line and "exists; pass --force" in line
     assert _listing(previous_outputs) == before
 
 
-def test_force_replaces_every_output_only_when_the_run_succeeds(previous_outputs, pair):
-    result = _run("run", *pair, *_outputs_in(previous_outputs), "--force", "-q", *FAST)
+def test_force_replaces_every_output_only_when_the_run_succeeds(cli, previous_outputs, png_pair):
+    result = cli("run", *png_pair, *_outputs_in(previous_outputs), "--force", "-q", *FAST)
     assert result.exit_code == 0, result.output
     assert trimesh.load(previous_outputs / "x.stl", force="mesh").is_watertight
     assert nib.load(previous_outputs / "v.nii.gz").shape == (N, N, 4)
@@ -678,45 +675,49 @@ def test_force_replaces_every_output_only_when_the_run_succeeds(previous_outputs
     ],
 )
 def test_unexpected_exception_is_one_line_and_debug_shows_the_traceback(
-    out, pair, monkeypatch, exception, expected
+    cli, out, png_pair, monkeypatch, exception, expected
 ):
     def fail(*args, **kwargs):
         raise exception
 
     monkeypatch.setattr(fracrecon.job, "reconstruct", fail)
-    line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", *FAST))
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.stl", *FAST))
     assert expected in line
     # the out-of-memory line names its cures instead of the traceback switch
     assert ("--debug" in line) is not isinstance(exception, MemoryError)
-    result = _run("run", *pair, "-o", out / "x.stl", *FAST, debug=True)
+    result = cli("run", *png_pair, "-o", out / "x.stl", *FAST, debug=True)
     assert result.exit_code == 1
     assert "Traceback" in result.stderr and expected in result.stderr
     assert _listing(out) == {}
 
 
-def test_debug_shows_the_traceback_of_an_input_error(tmp_path, out):
-    result = _run("run", tmp_path / "nope.png", "-o", out / "x.stl", debug=True)
+def test_debug_shows_the_traceback_of_an_input_error(cli, tmp_path, out):
+    result = cli("run", tmp_path / "nope.png", "-o", out / "x.stl", debug=True)
     assert result.exit_code == 1
     assert "Traceback" in result.stderr and "InputError" in result.stderr
     assert result.stderr.strip().splitlines()[-1].startswith("error: input")
 
 
-def test_multi_line_library_message_is_printed_on_one_line(tmp_path, out, monkeypatch):
+def test_multi_line_library_message_is_printed_on_one_line(cli, tmp_path, out, monkeypatch):
     def fail(*args, **kwargs):
         raise InputError("first line\n  second line")
 
     monkeypatch.setattr(fracrecon.io, "read_stack", fail)
-    line = _one_error_line(_run("run", tmp_path / "a.png", "-o", out / "x.stl"))
+    line = _one_error_line(cli("run", tmp_path / "a.png", "-o", out / "x.stl"))
     assert line == "error: first line second line"
 
 
 # ================================================================= memory estimate
 
 
-def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, monkeypatch):
+def test_a_run_over_max_memory_stops_before_solving_with_the_figure(
+    cli, out, png_pair, monkeypatch
+):
     # the check runs inside reconstruct, once the crop window is known, before any solve
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
-    line = _one_error_line(_run("run", *pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST))
+    line = _one_error_line(
+        cli("run", *png_pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST)
+    )
     assert re.search(r"the run needs about \d+(\.\d+)? [KMG]iB for 2 slices", line), line
     assert "more than the --max-memory limit (100 KiB)" in line
     for cure in ("--dtype float32", "--nz", "--nh"):
@@ -724,15 +725,15 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(out, pair, m
     assert _listing(out) == {}
 
 
-def test_a_run_over_the_available_memory_stops_with_the_figure(out, pair, monkeypatch):
+def test_a_run_over_the_available_memory_stops_with_the_figure(cli, out, png_pair, monkeypatch):
     monkeypatch.setattr(fracrecon.memory, "available_memory", lambda: 50_000)
     real = fracrecon.pipeline.solve_one_gap
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
-    line = _one_error_line(_run("run", *pair, "-o", out / "x.stl", "--dtype", "float32", *FAST))
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.stl", "--dtype", "float32", *FAST))
     assert "more than the memory available now (48.8 KiB)" in line
     assert "--dtype float32" not in line  # already float32: not offered
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", real)
-    result = _run("run", *pair, "--max-memory", "1.5G", "-o", out / "x.stl", "-q", *FAST)
+    result = cli("run", *png_pair, "--max-memory", "1.5G", "-o", out / "x.stl", "-q", *FAST)
     assert result.exit_code == 0, result.output  # an explicit limit replaces the guess
 
 

@@ -1,16 +1,16 @@
-"""fracrecon evaluate: which slices are scored, reading the planes, records, the CLI."""
+"""fracrecon.evaluate: which slices are scored, reading the planes, records.
+
+``fracrecon evaluate`` on the command line is tested in tests/test_cli_evaluate.py.
+"""
 
 import json
 import math
 
-import nibabel as nib
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from fracrecon import evaluate as evaluation
 from fracrecon.baselines import BASELINES
-from fracrecon.cli import main
 from fracrecon.errors import InputError, ParameterError
 from fracrecon.evaluate import (
     evaluate,
@@ -98,12 +98,15 @@ def test_one_record_per_fch_method_and_s_and_one_per_baseline(tube):
         ("sdf", None, None),
     ]
     for r in result.records:
-        assert 0.0 <= r.dice <= 1.0 and r.wall_time >= 0
+        assert 0.0 <= r.dice <= 1.0 and r.wall_time > 0
         assert r.nz == result.params.nz
     assert all(r.iterations > 0 for r in result.records[:4])
     assert result.records[-1].iterations == 0
     # s < 1 keeps the thin tube; the records say how far each method is from the truth
     assert result.records[0].dice > 0.7
+    dice = {(r.method, r.s): r.dice for r in result.records}
+    assert min(dice["fch", 0.5], dice["fch-sdf", 0.5], dice["sdf", None]) > 0.85
+    assert max(dice["fch", 1.0], dice["fch-sdf", 1.0]) < 0.5  # s = 1 cuts the thin tube
 
 
 def test_the_z_box_option(tube):
@@ -170,80 +173,6 @@ def test_mci_baseline(tube):
     result = evaluate(tube.stack, keep_every=2, methods="mci", params=FAST)
     (record,) = result.records
     assert record.method == "mci" and 0.7 < record.dice <= 1.0
-
-
-def _nifti(tmp_path, phantom):
-    dy, dx = phantom.stack.spacing
-    dz = float(phantom.stack.positions[1] - phantom.stack.positions[0])
-    path = tmp_path / "mask.nii.gz"
-    data = phantom.stack.images.transpose(2, 1, 0)
-    nib.save(nib.Nifti1Image(data, np.diag([dx, dy, dz, 1.0])), path)
-    return path
-
-
-def test_cli_prints_the_table_for_a_nifti_mask(tmp_path, tube):
-    path = _nifti(tmp_path, tube)
-    result = CliRunner().invoke(
-        main,
-        ["evaluate", str(path), "--keep-every", "2", "--method", "fch,nearest,sdf", "--s",
-         "0.5", "--nh", "4", "--max-iter", "200", "--csv", str(tmp_path / "s.csv")],
-    )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    lines = result.output.splitlines()
-    assert "kept" in lines[0] and "Dice" in lines[1] and "HD95" in lines[1]
-    assert [line.split()[0] for line in lines[3:]] == ["fch", "nearest", "sdf"]
-    assert (tmp_path / "s.csv").read_text().count("\n") == 4
-
-
-def test_cli_json_on_stdout_has_one_record_per_method_and_s(tmp_path, tube):
-    path = _nifti(tmp_path, tube)
-    result = CliRunner().invoke(
-        main,
-        ["evaluate", str(path), "--keep-every", "3", "--method", "fch,fch-sdf,nearest",
-         "--s", "0.5,1", "--nh", "3", "--max-iter", "100", "--label", "1", "--json", "-"],
-    )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    report = json.loads(result.stdout)
-    pairs = [(r["method"], r["s"]) for r in report["records"]]
-    assert pairs == [
-        ("fch", 0.5),
-        ("fch", 1.0),
-        ("fch-sdf", 0.5),
-        ("fch-sdf", 1.0),
-        ("nearest", None),
-    ]
-    assert report["keep_every"] == 3 and report["kept"][:2] == [0, 3]
-    assert "Dice" in result.stderr  # the table moves to stderr
-
-
-@pytest.mark.parametrize(
-    "args, hint",
-    [
-        (["--method", "spline"], "--method"),
-        (["--s", "0.5,2"], "--s"),
-        (["--s", "a"], "--s"),
-        (["--nz", "3"], "--nz"),
-        (["--label", "each"], "--label"),
-        (["--keep-every", "1"], "--keep-every"),
-    ],
-)
-def test_cli_usage_errors(tmp_path, tube, args, hint):
-    path = _nifti(tmp_path, tube)
-    base = ["evaluate", str(path), "--keep-every", "2"]
-    result = CliRunner().invoke(main, base + args)
-    assert result.exit_code == 2 and hint in result.output
-
-
-def test_cli_input_errors_exit_1(tmp_path, tube):
-    path = _nifti(tmp_path, tube)
-    result = CliRunner().invoke(main, ["evaluate", str(path), "--keep-every", "99"])
-    assert result.exit_code == 1 and "error:" in result.output
-    out = tmp_path / "r.json"
-    out.write_text("{}")
-    result = CliRunner().invoke(
-        main, ["evaluate", str(path), "--keep-every", "2", "--json", str(out), "--method", "sdf"]
-    )
-    assert result.exit_code == 1 and "--force" in result.output
 
 
 def test_a_folder_of_png_slices_is_read_in_natural_order(tmp_path):

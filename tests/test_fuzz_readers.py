@@ -20,7 +20,6 @@ import pydicom
 import pytest
 from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
-from pydicom.data import get_testdata_file
 
 from fracrecon.errors import FracreconError
 from fracrecon.io import dicom as dicom_io
@@ -40,31 +39,37 @@ FUZZ = settings(
 )
 
 
+PNG_SEED = np.zeros((12, 12), dtype=np.uint8)
+PNG_SEED[3:9, 4:10] = 255
+DICOM_SEED = np.arange(8 * 8, dtype=np.uint16).reshape(8, 8)  # stored values, HU - 1024
+NIFTI_SEED = np.zeros((6, 6, 3), dtype=np.int16)  # (i, j, k): three slices along k
+NIFTI_SEED[1:5, 2:5, :] = 1
+
+
 def _png() -> bytes:
-    image = np.zeros((12, 12), dtype=np.uint8)
-    image[3:9, 4:10] = 255
-    return iio.imwrite("<bytes>", image, extension=".png")
-
-
-def _dicom() -> bytes:
-    ds = pydicom.dcmread(get_testdata_file("CT_small.dcm"))
-    raw = np.arange(8 * 8, dtype=np.uint16).reshape(8, 8)
-    ds.Rows, ds.Columns = raw.shape
-    ds.PixelData = raw.tobytes()
-    buffer = io.BytesIO()
-    ds.save_as(buffer)
-    return buffer.getvalue()
+    return iio.imwrite("<bytes>", PNG_SEED, extension=".png")
 
 
 def _nifti() -> bytes:
-    data = np.zeros((6, 6, 3), dtype=np.int16)
-    data[1:5, 2:5, :] = 1
-    img = nib.Nifti1Image(data, np.diag([0.8, 0.9, 2.0, 1.0]))
-    return img.to_bytes()
+    return nib.Nifti1Image(NIFTI_SEED, np.diag([0.8, 0.9, 2.0, 1.0])).to_bytes()
 
 
-VALID = {".png": _png(), ".dcm": _dicom(), ".nii": _nifti()}
-VALID[".nii.gz"] = gzip.compress(VALID[".nii"], mtime=0)
+SUFFIXES = [".png", ".dcm", ".nii", ".nii.gz"]
+
+
+@pytest.fixture(scope="module")
+def valid(ct_slice) -> dict[str, bytes]:
+    """A small valid file of each format, by suffix (the seeds of the mutations)."""
+    dicom = ct_slice(
+        DICOM_SEED,
+        series_uid="1.2.826.0.1.3680043.8.498.1",  # fixed: the same seed bytes every run
+        sop_uid="1.2.826.0.1.3680043.8.498.2",
+    )
+    buffer = io.BytesIO()
+    dicom.save_as(buffer)
+    files = {".png": _png(), ".dcm": buffer.getvalue(), ".nii": _nifti()}
+    files[".nii.gz"] = gzip.compress(files[".nii"], mtime=0)
+    return files
 
 
 @st.composite
@@ -100,25 +105,33 @@ def _read(suffix: str, payload: bytes) -> None:
             pass
 
 
-@pytest.mark.parametrize("suffix", list(VALID))
-def test_valid_seed_files_are_read(suffix, tmp_path):
+@pytest.mark.parametrize("suffix", SUFFIXES)
+def test_valid_seed_files_are_read(valid, suffix, tmp_path):
     path = tmp_path / f"slice{suffix}"
-    path.write_bytes(VALID[suffix])
-    assert len(read_stack([path])) >= 1
+    path.write_bytes(valid[suffix])
+    stack = read_stack([path])
+    expected = {
+        ".png": PNG_SEED[None],
+        ".dcm": DICOM_SEED[None] - 1024.0,  # slope 1, intercept -1024
+        ".nii": NIFTI_SEED.transpose(2, 1, 0),
+        ".nii.gz": NIFTI_SEED.transpose(2, 1, 0),
+    }[suffix]
+    assert len(stack) == len(expected)
+    np.testing.assert_array_equal(stack.images, expected)
 
 
-@pytest.mark.parametrize("suffix", list(VALID))
+@pytest.mark.parametrize("suffix", SUFFIXES)
 @FUZZ
 @given(payload=st.binary(max_size=2048))
 def test_random_bytes_raise_only_fracrecon_errors(suffix, payload):
     _read(suffix, payload)
 
 
-@pytest.mark.parametrize("suffix", list(VALID))
+@pytest.mark.parametrize("suffix", SUFFIXES)
 @FUZZ
 @given(data=st.data())
-def test_mutated_files_raise_only_fracrecon_errors(suffix, data):
-    _read(suffix, data.draw(mutated(VALID[suffix])))
+def test_mutated_files_raise_only_fracrecon_errors(valid, suffix, data):
+    _read(suffix, data.draw(mutated(valid[suffix])))
 
 
 # DICOM elements the reader interprets (its own list), and three more it meets, given
@@ -135,13 +148,13 @@ NUMBERISH = st.sampled_from(
 
 
 @st.composite
-def dicom_with_bad_elements(draw) -> bytes:
-    """The seed DICOM with a few interpreted elements replaced by raw bytes."""
+def dicom_with_bad_elements(draw, seed: bytes) -> bytes:
+    """The ``seed`` DICOM with a few interpreted elements replaced by raw bytes."""
     from pydicom.datadict import dictionary_VR, tag_for_keyword
     from pydicom.dataelem import RawDataElement
     from pydicom.tag import Tag
 
-    ds = pydicom.dcmread(io.BytesIO(VALID[".dcm"]))
+    ds = pydicom.dcmread(io.BytesIO(seed))
     for keyword in draw(st.lists(st.sampled_from(DICOM_KEYWORDS), min_size=1, max_size=4)):
         tag = Tag(tag_for_keyword(keyword))
         vr = draw(st.sampled_from([dictionary_VR(tag), "UN", "LO", "US", "DS"]))
@@ -158,11 +171,11 @@ def dicom_with_bad_elements(draw) -> bytes:
 
 
 @st.composite
-def nifti_with_bad_fields(draw) -> bytes:
-    """The seed NIfTI with a few header fields overwritten by random bytes or extremes."""
+def nifti_with_bad_fields(draw, seed: bytes) -> bytes:
+    """The ``seed`` NIfTI with a few header fields overwritten by random bytes or extremes."""
     header = nib.Nifti1Header()
     fields = [name for name in header.structarr.dtype.names if name != "magic"]
-    data = bytearray(VALID[".nii"])
+    data = bytearray(seed)
     for name in draw(st.lists(st.sampled_from(fields), min_size=1, max_size=4)):
         dtype = header.structarr.dtype.fields[name][0]
         offset = header.structarr.dtype.fields[name][1]
@@ -184,20 +197,21 @@ def nifti_with_bad_fields(draw) -> bytes:
 
 
 @FUZZ
-@given(payload=dicom_with_bad_elements())
-def test_dicom_with_corrupt_elements_raises_only_fracrecon_errors(payload):
-    _read(".dcm", payload)
+@given(data=st.data())
+def test_dicom_with_corrupt_elements_raises_only_fracrecon_errors(valid, data):
+    _read(".dcm", data.draw(dicom_with_bad_elements(valid[".dcm"])))
 
 
 @pytest.mark.parametrize("suffix", [".nii", ".nii.gz"])
 @FUZZ
-@given(payload=nifti_with_bad_fields())
-def test_nifti_with_corrupt_header_fields_raises_only_fracrecon_errors(suffix, payload):
+@given(data=st.data())
+def test_nifti_with_corrupt_header_fields_raises_only_fracrecon_errors(valid, suffix, data):
+    payload = data.draw(nifti_with_bad_fields(valid[".nii"]))
     _read(suffix, gzip.compress(payload, mtime=0) if suffix == ".nii.gz" else payload)
 
 
 @FUZZ
 @given(data=st.data())
-def test_mutated_nifti_inside_gzip_raises_only_fracrecon_errors(data):
+def test_mutated_nifti_inside_gzip_raises_only_fracrecon_errors(valid, data):
     # mutate the uncompressed header and data, then compress: reaches the NIfTI parser
-    _read(".nii.gz", gzip.compress(data.draw(mutated(VALID[".nii"])), mtime=0))
+    _read(".nii.gz", gzip.compress(data.draw(mutated(valid[".nii"])), mtime=0))

@@ -24,41 +24,49 @@ CORNER = np.array([-100.0, -50.0, 30.0])  # IPP of the lowest slice
 GAP = 2.5
 
 
-def make_slice(k: int, series_uid: str) -> tuple[pydicom.Dataset, np.ndarray, np.ndarray]:
-    """Slice k of an oblique series: dataset, raw stored values, IPP."""
-    ds = pydicom.dcmread(get_testdata_file("CT_small.dcm"))
-    rng = np.random.default_rng(k)
-    raw = rng.integers(0, 2000, size=(ROWS, COLUMNS), dtype=np.int16)
-    ds.Rows, ds.Columns = ROWS, COLUMNS
-    ds.PixelData = raw.tobytes()
-    ds.PixelSpacing = list(PIXEL_SPACING)
-    ds.RescaleSlope, ds.RescaleIntercept = SLOPE, INTERCEPT
-    ds.ImageOrientationPatient = [*ROW_COSINE, *COL_COSINE]
-    ipp = CORNER + k * GAP * NORMAL
-    ds.ImagePositionPatient = [float(v) for v in ipp]
-    ds.SliceLocation = -10.0 * k  # misleading: the reverse of the true order
-    ds.InstanceNumber = (3 * k + 2) % 7  # misleading as well
-    ds.SeriesInstanceUID = series_uid
-    ds.SOPInstanceUID = generate_uid()
-    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID
-    return ds, raw, ipp
+@pytest.fixture(scope="session")
+def make_slice(ct_slice):
+    """``make_slice(k, series_uid, stored=None)`` -> (dataset, stored values, IPP): slice k
+    of an oblique series, random stored values unless given."""
+
+    def make(k: int, series_uid: str, stored: np.ndarray | None = None):
+        if stored is None:
+            rng = np.random.default_rng(k)
+            stored = rng.integers(0, 2000, size=(ROWS, COLUMNS), dtype=np.int16)
+        ipp = CORNER + k * GAP * NORMAL
+        ds = ct_slice(
+            stored,
+            series_uid=series_uid,
+            ipp=ipp,
+            iop=[*ROW_COSINE, *COL_COSINE],
+            spacing=PIXEL_SPACING,
+            slope=SLOPE,
+            intercept=INTERCEPT,
+            slice_location=-10.0 * k,  # misleading: the reverse of the true order
+            instance_number=(3 * k + 2) % 7,  # misleading as well
+        )
+        return ds, stored, ipp
+
+    return make
 
 
-def write_series(folder, n=6, *, names=None, series_uid=None):
-    """Write n slices under shuffled names; returns {name: (raw, ipp)} in true order."""
-    folder.mkdir(exist_ok=True)
-    series_uid = series_uid or generate_uid()
-    names = names or ["b07.dcm", "a01.dcm", "IM0004", "z99.dcm", "c03.dicom", "m12.dcm"][:n]
-    truth = {}
-    for k, name in enumerate(names):
-        ds, raw, ipp = make_slice(k, series_uid)
-        ds.save_as(folder / name)
-        truth[name] = (raw, ipp)
-    return truth
+@pytest.fixture(scope="session")
+def write_series(make_slice, ct_series):
+    """``write_series(folder, n=6, *, names=None, series_uid=None)``: n slices under
+    shuffled names; returns {name: (stored values, IPP)} in true order."""
+
+    def write(folder, n=6, *, names=None, series_uid=None):
+        series_uid = series_uid or generate_uid()
+        names = names or ["b07.dcm", "a01.dcm", "IM0004", "z99.dcm", "c03.dicom", "m12.dcm"][:n]
+        built = [make_slice(k, series_uid) for k in range(len(names))]
+        ct_series(folder, [ds for ds, _, _ in built], names=names)
+        return {name: (raw, ipp) for name, (_, raw, ipp) in zip(names, built, strict=True)}
+
+    return write
 
 
 @pytest.fixture
-def series(tmp_path):
+def series(tmp_path, write_series):
     folder = tmp_path / "series"
     truth = write_series(folder)
     (folder / "README.txt").write_text("exported by a scanner\n")
@@ -108,7 +116,7 @@ def test_read_stack_folder(series):
     check_against_truth(read_stack([folder]), truth)
 
 
-def test_dicom_detected_by_magic_with_unknown_suffix(tmp_path):
+def test_dicom_detected_by_magic_with_unknown_suffix(write_series, tmp_path):
     truth = write_series(tmp_path / "s", n=3, names=["one.IMA", "two.IMA", "three.IMA"])
     stack = read_stack([tmp_path / "s" / n for n in truth])
     assert stack.sources == tuple(truth)
@@ -125,7 +133,7 @@ def test_spacing_override(series, caplog):
     np.testing.assert_allclose(stack.to_world(np.zeros((1, 3)))[0], first_ipp, atol=1e-9)
 
 
-def test_uneven_spacing_is_allowed_with_warning(tmp_path, caplog):
+def test_uneven_spacing_is_allowed_with_warning(make_slice, tmp_path, caplog):
     folder = tmp_path / "uneven"
     folder.mkdir()
     uid = generate_uid()
@@ -139,7 +147,7 @@ def test_uneven_spacing_is_allowed_with_warning(tmp_path, caplog):
     assert "uneven" in caplog.text and "s2.dcm" in caplog.text and "s3.dcm" in caplog.text
 
 
-def test_slice_location_fallback(tmp_path, caplog):
+def test_slice_location_fallback(make_slice, tmp_path, caplog):
     folder = tmp_path / "noipp"
     folder.mkdir()
     uid = generate_uid()
@@ -156,7 +164,7 @@ def test_slice_location_fallback(tmp_path, caplog):
     assert "SliceLocation" in caplog.text
 
 
-def test_duplicate_position(tmp_path):
+def test_duplicate_position(write_series, tmp_path):
     folder = tmp_path / "dup"
     write_series(folder, n=3, names=["a.dcm", "b.dcm", "c.dcm"])
     ds = pydicom.dcmread(folder / "a.dcm")
@@ -167,7 +175,7 @@ def test_duplicate_position(tmp_path):
     assert "'a.dcm'" in str(info.value) and "'a_copy.dcm'" in str(info.value)
 
 
-def test_mixed_series(tmp_path):
+def test_mixed_series(write_series, tmp_path):
     folder = tmp_path / "mixed"
     write_series(folder, n=3, names=["a.dcm", "b.dcm", "c.dcm"], series_uid="1.2.3.4")
     ds = pydicom.dcmread(folder / "c.dcm")
@@ -186,7 +194,7 @@ def test_mixed_series(tmp_path):
         ("PixelSpacing", [0.9, 0.9], "0.9"),
     ],
 )
-def test_differing_geometry(tmp_path, keyword, value, shown):
+def test_differing_geometry(write_series, tmp_path, keyword, value, shown):
     folder = tmp_path / "geom"
     write_series(folder, n=3, names=["a.dcm", "b.dcm", "c.dcm"])
     ds = pydicom.dcmread(folder / "b.dcm")
@@ -197,7 +205,7 @@ def test_differing_geometry(tmp_path, keyword, value, shown):
     assert shown in str(info.value) and "'b.dcm'" in str(info.value)
 
 
-def test_differing_size(tmp_path):
+def test_differing_size(write_series, tmp_path):
     folder = tmp_path / "size"
     write_series(folder, n=2, names=["a.dcm", "b.dcm"])
     ds = pydicom.dcmread(folder / "b.dcm")
@@ -208,7 +216,7 @@ def test_differing_size(tmp_path):
         read_series(folder)
 
 
-def test_multiframe_rejected(tmp_path):
+def test_multiframe_rejected(write_series, tmp_path):
     folder = tmp_path / "mf"
     write_series(folder, n=2, names=["a.dcm", "b.dcm"])
     ds = pydicom.dcmread(folder / "b.dcm")
@@ -272,7 +280,7 @@ def _read_peak(folder):
         tracemalloc.stop()
 
 
-def test_series_is_read_one_file_at_a_time_into_a_float32_stack(tmp_path):
+def test_series_is_read_one_file_at_a_time_into_a_float32_stack(make_slice, tmp_path):
     # Two 24-file series that differ only in image size: the peak grows by the float32
     # stack and a few slices in flight, about 4 bytes a pixel. Decoding every file first
     # and stacking float64 copies (the old way) cost about 20 bytes a pixel.
@@ -282,9 +290,7 @@ def test_series_is_read_one_file_at_a_time_into_a_float32_stack(tmp_path):
         folder = tmp_path / f"s{size}"
         folder.mkdir()
         for k in range(24):
-            ds, _, _ = make_slice(k, uid)
-            ds.Rows, ds.Columns = size, size
-            ds.PixelData = np.full((size, size), k, dtype=np.int16).tobytes()
+            ds, _, _ = make_slice(k, uid, np.full((size, size), k, dtype=np.int16))
             ds.save_as(folder / f"s{k:02d}.dcm")
         stack, peak = _read_peak(folder)
         assert stack.images.dtype == np.float32 and stack.images.shape == (24, size, size)

@@ -2,12 +2,10 @@
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
-from fracrecon.cli import main
 from fracrecon.errors import InputError, ParameterError
-from fracrecon.mesh import phase_to_mesh
+from fracrecon.mesh import phase_to_mesh, write_mesh
 from fracrecon.pipeline import crop_window, interface_width, reconstruct, stitch_positions
 from fracrecon.segment import Segmentation
 from fracrecon.solver import SolverParameters
@@ -100,22 +98,15 @@ def test_full_phase_is_minus_one_outside_the_window():
 
 def test_jobs_give_byte_identical_meshes(tmp_path):
     n = 64
-    for k, (cx, r) in enumerate([(28, 10), (32, 12), (36, 9), (33, 11)]):
-        from skimage.io import imsave
-
-        imsave(
-            tmp_path / f"s{k}.png",
-            (_disk((n, n), (cx, 32), r) * 255).astype(np.uint8),
-            check_contrast=False,
-        )
-    inputs = [str(tmp_path / f"s{k}.png") for k in range(4)]
+    masks = np.stack(
+        [_disk((n, n), (cx, 32), r) for cx, r in [(28, 10), (32, 12), (36, 9), (33, 11)]]
+    )
+    stack = SliceStack(images=masks.astype(np.uint8), positions=[0.0, 4.0, 8.0, 12.0])
+    params = SolverParameters(nh=4)
     outputs = []
-    for jobs in (1, 2, 1):
+    for jobs in (1, 2, 1):  # in this process, on two worker processes, and again
         out = tmp_path / f"j{jobs}_{len(outputs)}.stl"
-        result = CliRunner().invoke(
-            main, ["run", *inputs, "--nh", "4", "--jobs", str(jobs), "-o", str(out), "-q"]
-        )
-        assert result.exit_code == 0, result.output
+        write_mesh(reconstruct(stack, params, jobs=jobs).to_mesh(), out)
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1] == outputs[2]
 
