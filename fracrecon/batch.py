@@ -46,7 +46,7 @@ from .job import (
     write_json,
 )
 from .mesh import MESH_FORMAT_NAMES
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .pool import gap_pool
 from .segment import Segmentation
 from .solver import SolverParameters
@@ -211,6 +211,8 @@ class BatchOptions:
     crop_margin: float | None = DEFAULT_CROP_MARGIN
     mesh_format: str = "stl"
     volume: bool = False
+    smooth: int = 0
+    auto_nh: bool = False
 
     def __post_init__(self) -> None:
         if self.mesh_format not in MESH_FORMAT_NAMES:
@@ -320,6 +322,10 @@ def _recorded_parameters(job: BatchJob, settings: BatchOptions) -> dict:
         "format": settings.mesh_format,
         "volume": settings.volume,
     }
+    if settings.smooth:  # recorded only when used: older batches' records stay equal
+        record["smooth"] = settings.smooth
+    if settings.auto_nh:
+        record["nh"] = "auto"
     return json.loads(json.dumps(record))
 
 
@@ -359,6 +365,7 @@ def _solve_job(
     check_job_outputs([outputs], json_path=paths["json"], inputs=job.inputs, force=True)
     params = settings.params
     stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
+    params = resolve_steps(params, stack, auto=settings.auto_nh and "nh" not in job.overrides)
     description = Job(
         stack,
         params=params,
@@ -369,6 +376,7 @@ def _solve_job(
         crop_margin=settings.crop_margin,
         memory_limit=memory_limit,
         outputs=outputs,
+        smooth=settings.smooth,
     )
     del stack  # the job holds the pixels until they are segmented, then only the masks
     return solve_job(description, **kw), paths, _recorded_parameters(job, settings)

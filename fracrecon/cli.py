@@ -115,12 +115,14 @@ def _read(inputs, opts: dict):
         inputs,
         axis=opts["axis"],
         spacing=opts["spacing"],
-        default_slice_spacing=float(opts["nh"]),
+        # image files: slices nh pixels apart, the paper's cubic cells (10 for auto)
+        default_slice_spacing=10.0 if opts["nh"] == "auto" else float(opts["nh"]),
         volume_index=opts["volume_index"],
     )
 
 
 # ---- errors and exit codes ---------------------------------------------------------
+
 
 def _guard(
     ctx: click.Context, body, *, quiet: bool, verbose: bool, transaction: bool = False
@@ -234,7 +236,7 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, **opts) 
                 for record in r["gaps"]:
                     click.echo(gap_line(record), err=json_path == "-")
                 click.echo(mesh_line(r["output"], r["mesh"]), err=json_path == "-")
-        _emit_json(run_report(inputs, jobs[0].stack, settings.params, records), json_path)
+        _emit_json(run_report(inputs, jobs[0].stack, jobs[0].params, records), json_path)
 
     _guard(ctx, body, quiet=opts["quiet"], verbose=opts["verbose"], transaction=True)
 
@@ -594,6 +596,8 @@ def batch(ctx: click.Context, inputs, outdir, mesh_format, volume, scheduler, **
         crop_margin=settings.crop_margin,
         mesh_format=mesh_format,
         volume=volume,
+        smooth=settings.smooth,
+        auto_nh=settings.auto_nh,
     )
     quiet = opts["quiet"]
     failed: list = []

@@ -15,13 +15,14 @@ import re
 from dataclasses import dataclass
 
 import click
+from click.core import ParameterSource
 
 from .errors import ParameterError
 from .io._common import check_spacing
 from .job import Job, Outputs
-from .pipeline import DEFAULT_CROP_MARGIN, METHODS
+from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .segment import Segmentation
-from .solver import INITS, PAPER_CELL, SolverParameters
+from .solver import INITS, PAPER_CELL, SLICE_PROFILES, SolverParameters
 from .stack import SliceStack
 
 OPTION_OF = {
@@ -36,6 +37,7 @@ OPTION_OF = {
     "cell": "--cell-size",
     "dtype": "--dtype",
     "init": "--init",
+    "slice_profile": "--slice-profile",
     "threshold": "--threshold",
     "label": "--label",
     "invert": "--invert",
@@ -123,6 +125,21 @@ SOLVER_OPTIONS = {
     "cell": "cell_size",
     "dtype": "dtype",
     "init": "init",
+    "slice_profile": "slice_profile",
+}
+
+#: Named sets of option values (``--preset``); an option given on the command line wins.
+#: ``paper``: the seed paper's geometry and scheme (Section 4): cell 1/64, nh 10, its eps,
+#: the linear start, hard +1/-1 slice planes, no smoothing.
+PRESETS = {
+    "paper": {
+        "nh": 10,
+        "eps": None,
+        "cell_size": PAPER_CELL,
+        "init": "linear",
+        "slice_profile": "hard",
+        "smooth": 0,
+    },
 }
 
 
@@ -136,6 +153,16 @@ class Settings:
     method: str
     crop_margin: float | None
     memory_limit: int | str
+    smooth: int = 0
+    #: ``--nh auto``: the grid steps come from the stack's spacing (cubic cells)
+    auto_nh: bool = False
+    #: ``--nz`` was given (else the z box follows nh)
+    nz_given: bool = False
+
+    def params_for(self, stack: SliceStack) -> SolverParameters:
+        """The solver parameters for ``stack``: ``--nh auto`` resolved from its spacing
+        (the z box follows nh unless ``--nz`` was given)."""
+        return resolve_steps(self.params, stack, auto=self.auto_nh, nz_given=self.nz_given)
 
     def job(self, stack: SliceStack, outputs: Outputs, label: int | None = None) -> Job:
         """The :class:`~fracrecon.job.Job` of these settings (one label of ``each``)."""
@@ -148,13 +175,14 @@ class Settings:
             )
         return Job(
             stack,
-            params=self.params,
+            params=self.params_for(stack),
             segmentation=segmentation,
             method=self.method,
             crop_margin=self.crop_margin,
             memory_limit=self.memory_limit,
             outputs=outputs,
             label=label,
+            smooth=self.smooth,
         )
 
 
@@ -164,13 +192,31 @@ def solver_parameters(opts: dict, **given) -> SolverParameters:
     return SolverParameters(**values, **given)
 
 
+def apply_preset(opts: dict) -> dict:
+    """``opts`` with the values of ``--preset`` for every option left at its default."""
+    preset = opts.pop("preset", None)
+    if preset is None:
+        return opts
+    ctx = click.get_current_context(silent=True)
+    for name, value in PRESETS[preset].items():
+        given = ctx is not None and ctx.get_parameter_source(name) not in (
+            ParameterSource.DEFAULT,
+            None,
+        )
+        if name in opts and not given:
+            opts[name] = value
+    return opts
+
+
 def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
     """Parse the reconstruction options of ``run``, ``preview`` and ``batch`` (exit 2)."""
+    apply_preset(opts)
     threshold, label = threshold_and_label(
         opts["threshold"], opts["label"], each_refused=each_refused
     )
+    auto_nh = opts.get("nh") == "auto"
     try:
-        params = solver_parameters(opts)
+        params = solver_parameters(opts, nh=10) if auto_nh else solver_parameters(opts)
         check_spacing(opts.get("spacing"))
         segmentation = Segmentation(
             threshold=threshold,
@@ -188,7 +234,24 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
         method=opts["method"],
         crop_margin=None if opts["no_crop"] else opts["crop_margin"],
         memory_limit="available" if max_memory is None else max_memory,
+        smooth=opts.get("smooth", 0),
+        auto_nh=auto_nh,
+        nz_given=opts.get("nz") is not None,
     )
+
+
+class GridSteps(click.ParamType):
+    """``--nh``: an integer >= 2, or ``auto`` (cells cubic in mm, from the spacing)."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int) or value == "auto":
+            return value
+        try:
+            return int(value)
+        except ValueError:
+            self.fail(f"{value!r} is not an integer or 'auto'", param, ctx)
 
 
 def options(*decorators):
@@ -329,7 +392,14 @@ RECONSTRUCTION = (
         help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard, smoothest, but it cuts "
         "shapes a few cells across; see docs/accuracy.md).",
     ),
-    nh_option("Grid steps between two slices (nh - 1 solved planes per gap)."),
+    click.option(
+        "--nh",
+        type=GridSteps(),
+        default=10,
+        show_default=True,
+        help="Grid steps between two slices (nh - 1 solved planes per gap); 'auto': the slice "
+        "gap over the pixel spacing, so the cells are cubic in mm.",
+    ),
     click.option(
         "--nz",
         type=int,
@@ -346,6 +416,29 @@ RECONSTRUCTION = (
         help="Side of a grid cell in box units (the paper's unit square has 64).",
     ),
     DTYPE,
+    click.option(
+        "--slice-profile",
+        type=click.Choice(SLICE_PROFILES),
+        default="hard",
+        show_default=True,
+        help="What the slice planes hold: the paper's hard +1/-1 masks, or each slice's signed "
+        "distance mapped to the interface profile (smooth across the slices).",
+    ),
+    click.option(
+        "--smooth",
+        type=click.IntRange(min=0),
+        default=0,
+        show_default=True,
+        metavar="N",
+        help="Taubin smoothing passes of the mesh (volume-preserving); 0: none.",
+    ),
+    click.option(
+        "--preset",
+        type=click.Choice(sorted(PRESETS)),
+        default=None,
+        help="Named settings for the options not given: 'paper' is the seed paper's scheme "
+        "(cell 1/64, nh 10, its eps, linear start, hard slice planes, no smoothing).",
+    ),
     *THRESHOLD,
 )
 

@@ -31,7 +31,7 @@ from . import __version__
 from .errors import OutputError
 from .io import check_volume_path, write_volume
 from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
-from .mesh import MeshSummary, check_mesh_path, summarize, write_mesh
+from .mesh import MeshSummary, check_mesh_path, smooth_mesh, summarize, write_mesh
 from .pipeline import DEFAULT_CROP_MARGIN, Progress, Reconstruction, reconstruct
 from .preview import (
     DEFAULT_AZIM,
@@ -215,6 +215,8 @@ class Job:
     outputs : Outputs
     label : int, optional
         The label of ``--label each`` this job meshes (for its report).
+    smooth : int
+        Taubin smoothing passes of the mesh (:func:`fracrecon.mesh.smooth_mesh`); 0: none.
     """
 
     stack: SliceStack
@@ -225,6 +227,7 @@ class Job:
     memory_limit: int | str | None = "available"
     outputs: Outputs = field(default_factory=Outputs)
     label: int | None = None
+    smooth: int = 0
 
 
 @dataclass(frozen=True)
@@ -273,7 +276,7 @@ def solve_job(
 def finish_job(solved: Solved) -> Finished:
     """Mesh a solved job and write every output it asks for, all or none."""
     rec, out = solved.reconstruction, solved.job.outputs
-    mesh = rec.to_mesh()
+    mesh = smooth_mesh(rec.to_mesh(), solved.job.smooth)
     with output_transaction():
         if out.mesh is not None:
             write_mesh(mesh, out.mesh)
@@ -318,6 +321,7 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
             "foreground_fraction": masks.foreground_fraction,
             "empty_slices": list(masks.empty_slices),
         },
+        "smooth": job.smooth,
         "converged": rec.converged,
         "wall_time": solved.wall_time,
         "gaps": rec.gap_records(),

@@ -41,6 +41,7 @@ __all__ = [
     "load_mesh",
     "phase_to_mesh",
     "signed_volume",
+    "smooth_mesh",
     "summarize",
     "write_mesh",
 ]
@@ -188,6 +189,24 @@ def _triangles(vertices: np.ndarray, faces: np.ndarray, chunk: int) -> Iterator[
     faces = np.asarray(faces)
     for start in range(0, len(faces), chunk):
         yield vertices[faces[start : start + chunk]]
+
+
+def smooth_mesh(mesh: trimesh.Trimesh, iterations: int) -> trimesh.Trimesh:
+    """Taubin smoothing of ``mesh`` in place (``iterations`` passes), and the mesh.
+
+    Each pass is a Laplacian step of weight 0.5 followed by an inflating step of weight
+    -0.52 (``1/0.5 - 1/0.52 = 0.077``, inside the band Taubin's filter needs), which keeps
+    the enclosed volume to within a few percent where plain Laplacian smoothing shrinks
+    it (:func:`trimesh.smoothing.filter_taubin`, equal-weight Laplacian). Vertex positions
+    move; the faces do not change, so a closed mesh stays closed.
+    """
+    if not isinstance(iterations, int) or iterations < 0:
+        raise SolverError(f"smoothing iterations must be an integer >= 0, got {iterations!r}")
+    if iterations:
+        from trimesh.smoothing import filter_taubin
+
+        filter_taubin(mesh, lamb=0.5, nu=0.52, iterations=iterations)
+    return mesh
 
 
 def summarize(mesh: trimesh.Trimesh) -> MeshSummary:

@@ -12,6 +12,7 @@ at evenly divided positions of that gap, so uneven slice spacing is kept.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -26,7 +27,7 @@ from .baselines import BASELINES, interpolate_gap
 from .errors import InputError, ParameterError
 from .memory import check_memory
 from .pool import run_tasks
-from .solver import GapReport, SolverParameters, solve_gap
+from .solver import GapReport, SolverParameters, slice_phase, solve_gap
 from .stack import SliceStack
 
 if TYPE_CHECKING:
@@ -37,8 +38,10 @@ __all__ = [
     "METHODS",
     "Reconstruction",
     "crop_window",
+    "cubic_steps",
     "interface_width",
     "reconstruct",
+    "resolve_steps",
     "solve_one_gap",
     "stitch_positions",
 ]
@@ -198,6 +201,28 @@ def crop_window(
     y0, y1 = _expand(box[0], box[1], margin, size_y, fast)
     x0, x1 = _expand(box[2], box[3], margin, size_x, fast)
     return y0, y1, x0, x1
+
+
+def cubic_steps(stack: SliceStack) -> int:
+    """Grid steps per gap that make the cells (about) cubic in mm: ``--nh auto``.
+
+    The median slice gap over the finer pixel spacing, rounded, at least 2. Image files
+    read without a spacing have 1-unit pixels and slices ``nh`` units apart, so this
+    gives back that ``nh``.
+    """
+    gap = float(np.median(np.diff(stack.positions))) if len(stack) > 1 else 1.0
+    return max(2, round(gap / min(stack.spacing)))
+
+
+def resolve_steps(
+    params: SolverParameters, stack: SliceStack, *, auto: bool, nz_given: bool = False
+) -> SolverParameters:
+    """``params`` for ``stack`` with ``nh`` from :func:`cubic_steps` when ``auto``; the z
+    box then follows the new ``nh`` unless it was chosen (``nz_given``)."""
+    if not auto:
+        return params
+    nz = params.nz if nz_given else None
+    return dataclasses.replace(params, nh=cubic_steps(stack), nz=nz)
 
 
 def stitch_positions(slice_positions: np.ndarray, nh: int) -> np.ndarray:
@@ -430,7 +455,7 @@ def reconstruct(
         _run_here(tasks, paste, workers=workers, progress=progress, count=count)
     _warn_unconverged(reports, masks, params.max_iter)
     for k in range(len(masks)):  # slice by slice: no stack-sized temporary
-        volume[k * nh] = np.where(mask[k, gy0:gy1, gx0:gx1], 1.0, -1.0)
+        volume[k * nh] = slice_phase(mask[k, gy0:gy1, gx0:gx1], params)
     return Reconstruction(
         window_phase=volume,
         window=window,

@@ -48,7 +48,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import scipy.fft
 
-from .baselines import sdf_blend
+from .baselines import sdf_blend, signed_distance
 from .errors import ParameterError
 
 __all__ = [
@@ -62,6 +62,7 @@ __all__ = [
     "fractional_laplacian",
     "free_energy",
     "initial_phase",
+    "slice_phase",
     "solve_gap",
     "solve_memory",
     "box_planes",
@@ -72,6 +73,10 @@ PAPER_CELL = 1.0 / 64.0
 
 #: Starts of the iteration.
 INITS = ("linear", "sdf")
+
+#: What the slice planes hold: the paper's hard +1/-1 phases, or the slices' own signed
+#: distance mapped to the interface profile.
+SLICE_PROFILES = ("hard", "sdf")
 
 #: Cells transformed per scipy.fft call in the structured step (a 256x256 plane).
 _CHUNK_CELLS = 2**16
@@ -135,6 +140,11 @@ class SolverParameters:
         Start of the iteration: the paper's linear blend of the two +1/-1 phases, or the
         linear blend of the two slices' signed distance maps (in cells) mapped to the
         equilibrium profile ``tanh(d h / (sqrt(2) eps))`` of the interface.
+    slice_profile : {'hard', 'sdf'}
+        What the two slice planes hold, as data and start: the paper's +1/-1 phases of
+        the masks, or each mask's own signed distance mapped to the same profile
+        (:func:`slice_phase`), so the field is smooth across the slice planes while its
+        zero level still runs through the slices' contours.
     """
 
     s: float = 0.5
@@ -148,6 +158,7 @@ class SolverParameters:
     cell: float = PAPER_CELL
     dtype: str = "float64"
     init: str = "linear"
+    slice_profile: str = "hard"
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -171,6 +182,12 @@ class SolverParameters:
         )
         need(self.dtype in ("float64", "float32"), "dtype", "'float64' or 'float32'", self.dtype)
         need(self.init in INITS, "init", " or ".join(repr(i) for i in INITS), self.init)
+        need(
+            self.slice_profile in SLICE_PROFILES,
+            "slice_profile",
+            " or ".join(repr(p) for p in SLICE_PROFILES),
+            self.slice_profile,
+        )
         if self.eps is None:
             object.__setattr__(self, "eps", paper_eps(self.cell))
         need(finite(self.eps) and self.eps > 0, "eps", "> 0", self.eps)
@@ -424,6 +441,20 @@ def _inplace(result: np.ndarray, buffer: np.ndarray) -> None:
         buffer[...] = result
 
 
+def slice_phase(mask: np.ndarray, params: SolverParameters) -> np.ndarray:
+    """The phase a slice plane holds: ``params.slice_profile`` of a (Y, X) mask.
+
+    ``'hard'``: +1 inside, -1 outside. ``'sdf'``: ``tanh(d h / (sqrt(2) eps))`` of the
+    mask's signed distance ``d`` in cells (:func:`fracrecon.baselines.signed_distance`,
+    zero halfway between boundary pixels): the equilibrium profile of the interface, with
+    its zero level on the slice's contour. An empty or a full mask is -1 or +1.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if params.slice_profile == "hard" or not mask.any() or mask.all():
+        return np.where(mask, 1.0, -1.0)
+    return np.tanh(signed_distance(mask) * params.cell / (math.sqrt(2.0) * params.eps))
+
+
 def initial_phase(
     bottom: np.ndarray, top: np.ndarray, nh: int, params: SolverParameters | None = None
 ) -> np.ndarray:
@@ -523,6 +554,8 @@ def solve_gap(
     top = np.asarray(top, dtype=np.float64)
     _check_slice_pair(bottom, top)
     started = time.perf_counter()
+    if params.slice_profile != "hard":  # the slices' own profile, from their masks
+        bottom, top = slice_phase(bottom > 0, params), slice_phase(top > 0, params)
     dtype = np.dtype(params.dtype)
     nh, nz = params.nh, int(params.nz)  # type: ignore[arg-type]
     kb = (nz - (nh + 1)) // 2

@@ -299,3 +299,38 @@ def test_threshold_and_label_options_are_checked_alike(cli, tmp_path, monkeypatc
     result = cli(*args)
     assert result.exit_code == 2, result.output
     assert message in result.output
+
+
+def test_preset_paper_fills_in_only_what_was_not_given(cli, sample_pair, tmp_path):
+    import json
+
+    pair = sample_pair("oblique")
+    given = cli("run", *pair, "--preset", "paper", "--nh", "6", "--slice-profile", "sdf",
+                "-o", tmp_path / "a.stl", "--json", "-", "-q")  # fmt: skip
+    assert given.exit_code == 0, given.output
+    parameters = json.loads(given.stdout)["parameters"]
+    assert parameters["nh"] == 6 and parameters["slice_profile"] == "sdf"
+    assert parameters["init"] == "linear" and parameters["cell"] == 1 / 64
+    plain = cli("run", *pair, "--preset", "paper", "-o", tmp_path / "b.stl", "--json", "-", "-q")
+    assert json.loads(plain.stdout)["parameters"]["nh"] == 10
+
+
+def test_nh_auto_makes_cubic_cells_and_reports_them(cli, tmp_path, ct_slice, ct_series):
+    import json
+
+    import pydicom.uid
+
+    uid = pydicom.uid.generate_uid()
+    y, x = np.mgrid[:24, :24]
+    disk = np.where((y - 12) ** 2 + (x - 12) ** 2 < 36, 1724, 1064).astype(np.int16)
+    slices = [
+        ct_slice(disk, series_uid=uid, ipp=(0.0, 0.0, 3.0 * k), spacing=(0.75, 0.75))
+        for k in range(3)
+    ]
+    folder = tmp_path / "series"
+    ct_series(folder, slices)
+    result = cli("run", folder, "--nh", "auto", "-o", tmp_path / "x.stl", "--json", "-", "-q")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["parameters"]["nh"] == 4  # 3 mm gaps, 0.75 mm pixels
+    bad = cli("run", folder, "--nh", "many", "-o", tmp_path / "y.stl")
+    assert bad.exit_code == 2 and "'many' is not an integer or 'auto'" in bad.output

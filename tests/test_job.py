@@ -127,3 +127,15 @@ def test_a_failing_output_leaves_none_of_the_job_written(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         run_job(job)
     assert list(tmp_path.iterdir()) == []  # the mesh was written, then taken back
+
+
+def test_smoothing_is_applied_and_reported(tmp_path):
+    job = Job(_pixels(), params=PARAMS, segmentation=Segmentation(threshold=100.0), smooth=8)
+    job.outputs = Outputs(mesh=tmp_path / "x.stl")
+    smoothed = run_job(job)
+    plain = run_job(Job(_pixels(), params=PARAMS, segmentation=Segmentation(threshold=100.0)))
+    assert smoothed.record["smooth"] == 8 and plain.record["smooth"] == 0
+    assert np.array_equal(smoothed.mesh.faces, plain.mesh.faces)  # same faces, moved vertices
+    assert not np.allclose(smoothed.mesh.vertices, plain.mesh.vertices)
+    assert smoothed.summary.volume == pytest.approx(plain.summary.volume, rel=0.05)
+    assert smoothed.summary.area < plain.summary.area  # the staircase is shaved off

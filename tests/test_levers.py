@@ -1,0 +1,78 @@
+"""The surface levers: slice profile, cubic cells, mesh smoothing, the paper preset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from fracrecon.baselines import signed_distance
+from fracrecon.mesh import smooth_mesh
+from fracrecon.pipeline import cubic_steps, reconstruct, resolve_steps
+from fracrecon.solver import SolverParameters, slice_phase
+from fracrecon.stack import SliceStack
+
+
+def _disk(n, centre, radius):
+    y, x = np.mgrid[:n, :n]
+    return (y - centre[0]) ** 2 + (x - centre[1]) ** 2 < radius**2
+
+
+def test_the_sdf_slice_profile_is_the_interface_profile_of_the_distance():
+    mask = _disk(40, (19.5, 20.5), 9)
+    params = SolverParameters(slice_profile="sdf")
+    phase = slice_phase(mask, params)
+    expected = np.tanh(signed_distance(mask) * params.cell / (math.sqrt(2) * params.eps))
+    np.testing.assert_allclose(phase, expected)
+    assert np.array_equal(phase > 0, mask)  # the zero level is the slice's contour
+    assert np.all(np.abs(phase) < 1) and phase.max() > 0.99  # saturates away from it
+    hard = slice_phase(mask, SolverParameters())
+    assert set(np.unique(hard)) == {-1.0, 1.0} and np.array_equal(hard > 0, mask)
+    empty = np.zeros_like(mask)
+    assert np.all(slice_phase(empty, params) == -1.0)
+    assert np.all(slice_phase(~empty, params) == 1.0)
+
+
+def test_a_reconstruction_with_sdf_slices_keeps_the_slice_masks():
+    masks = np.stack([_disk(32, (15.5, 13.5), 7), _disk(32, (15.5, 18.5), 8)]).astype(np.uint8)
+    stack = SliceStack(images=masks, positions=[0.0, 4.0])
+    params = SolverParameters(nh=4, slice_profile="sdf", max_iter=300)
+    rec = reconstruct(stack, params)
+    full = rec.phase
+    for k in (0, 1):
+        plane = full[4 * k]
+        assert np.array_equal(plane > 0, masks[k] > 0)
+        assert len(np.unique(np.round(plane, 6))) > 3  # a profile, not +1/-1
+    assert rec.converged
+
+
+@pytest.mark.parametrize(
+    ("spacing", "gap", "steps"),
+    [((0.7, 0.7), 2.5, 4), ((1.0, 1.0), 4.0, 4), ((0.5, 0.8), 3.0, 6), ((1.0, 1.0), 1.0, 2)],
+)
+def test_cubic_steps_are_the_gap_over_the_pixel(spacing, gap, steps):
+    stack = SliceStack(
+        images=np.zeros((3, 8, 8), np.uint8), positions=[0.0, gap, 2 * gap], spacing=spacing
+    )
+    assert cubic_steps(stack) == steps
+    params = resolve_steps(SolverParameters(), stack, auto=True)
+    assert params.nh == steps and params.nz == SolverParameters(nh=steps).nz
+    kept = resolve_steps(SolverParameters(nz=40), stack, auto=True, nz_given=True)
+    assert (kept.nh, kept.nz) == (steps, 40)
+    assert resolve_steps(SolverParameters(), stack, auto=False) == SolverParameters()
+
+
+def test_taubin_smoothing_keeps_the_volume_and_removes_noise():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=10.0)
+    rng = np.random.default_rng(1)
+    noisy = sphere.copy()
+    noisy.vertices += rng.normal(0, 0.3, noisy.vertices.shape)
+    before = np.abs(np.linalg.norm(noisy.vertices, axis=1) - 10.0).mean()
+    smooth_mesh(noisy, 10)
+    after = np.abs(np.linalg.norm(noisy.vertices, axis=1) - 10.0).mean()
+    assert after < before / 2
+    assert noisy.volume == pytest.approx(sphere.volume, rel=0.02)
+    with pytest.raises(Exception, match="iterations"):
+        smooth_mesh(noisy, -1)
