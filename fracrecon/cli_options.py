@@ -38,6 +38,7 @@ OPTION_OF = {
     "dtype": "--dtype",
     "init": "--init",
     "slice_profile": "--slice-profile",
+    "interface": "--interface",
     "threshold": "--threshold",
     "label": "--label",
     "invert": "--invert",
@@ -126,6 +127,7 @@ SOLVER_OPTIONS = {
     "dtype": "dtype",
     "init": "init",
     "slice_profile": "slice_profile",
+    "interface": "interface",
 }
 
 #: Named sets of option values (``--preset``); an option given on the command line wins.
@@ -139,6 +141,7 @@ PRESETS = {
         "init": "linear",
         "slice_profile": "hard",
         "smooth": 0,
+        "interface": None,
     },
 }
 
@@ -215,6 +218,8 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
         opts["threshold"], opts["label"], each_refused=each_refused
     )
     auto_nh = opts.get("nh") == "auto"
+    if opts.get("interface") is not None and opts.get("eps") is not None:
+        raise click.UsageError("--eps and --interface both set the interface; give one")
     try:
         params = solver_parameters(opts, nh=10) if auto_nh else solver_parameters(opts)
         check_spacing(opts.get("spacing"))
@@ -416,6 +421,14 @@ RECONSTRUCTION = (
         help="Side of a grid cell in box units (the paper's unit square has 64).",
     ),
     DTYPE,
+    click.option(
+        "--interface",
+        type=float,
+        default=None,
+        metavar="CELLS",
+        help="Width of the equilibrium interface in cells at the chosen s (sets eps; "
+        "calibrated for 0.2 <= s <= 1) [default: the paper's eps].",
+    ),
     click.option(
         "--slice-profile",
         type=click.Choice(SLICE_PROFILES),

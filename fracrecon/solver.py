@@ -53,6 +53,8 @@ from .errors import ParameterError
 
 __all__ = [
     "PAPER_CELL",
+    "INTERFACE_STRETCH",
+    "interface_eps",
     "paper_eps",
     "SolverParameters",
     "GapReport",
@@ -83,6 +85,54 @@ _CHUNK_CELLS = 2**16
 
 #: float32 solves stop when ||phi^{n+1} - phi^n||_inf falls below this: 32 float32 epsilons.
 FLOAT32_FLOOR = 32 * float(np.finfo(np.float32).eps)
+
+
+#: ``(s, stretch)``: how much wider than ``W`` cells the equilibrium interface of order
+#: ``s`` is at ``eps = (W h / (2 sqrt 2 atanh 0.9))^s``, relative to ``s = 1``: measured
+#: by tools/calibrate_interface.py (a relaxed flat interface, W = 4, its -0.9..0.9 width).
+INTERFACE_STRETCH = (
+    (0.20, 20.3189),
+    (0.25, 8.1263),
+    (0.30, 4.6838),
+    (0.35, 3.2406),
+    (0.40, 2.4485),
+    (0.45, 1.9942),
+    (0.50, 1.6864),
+    (0.55, 1.5109),
+    (0.60, 1.3810),
+    (0.65, 1.2611),
+    (0.70, 1.1552),
+    (0.75, 1.1196),
+    (0.80, 1.0888),
+    (0.85, 1.0620),
+    (0.90, 1.0386),
+    (0.95, 1.0181),
+    (1.00, 1.0000),
+)
+
+
+def interface_eps(width: float, s: float, cell: float = PAPER_CELL) -> float:
+    """The ``eps`` whose equilibrium interface of order ``s`` is ``width`` cells wide.
+
+    ``eps = (width h / (2 sqrt 2 atanh 0.9 k_s))^s`` with ``k_s`` the measured stretch of
+    :data:`INTERFACE_STRETCH` (interpolated in log): at ``s = 1`` and 4 cells it is
+    :func:`paper_eps`, and at every other s the interface comes out as wide as the s = 1
+    one of the same ``width`` (the -0.9..0.9 distance). Calibrated for ``s >= 0.2``.
+
+    Raises
+    ------
+    ParameterError
+        ``width`` not positive, or ``s`` outside the calibrated range.
+    """
+    orders = [row[0] for row in INTERFACE_STRETCH]
+    if not (math.isfinite(width) and width > 0):
+        raise ParameterError(f"interface must be a width > 0 in cells, got {width!r}")
+    if not orders[0] <= s <= 1:
+        raise ParameterError(
+            f"interface is calibrated for {orders[0]:g} <= s <= 1, got s = {s}; give eps instead"
+        )
+    stretch = math.exp(np.interp(s, orders, [math.log(row[1]) for row in INTERFACE_STRETCH]))
+    return (width * cell / (2.0 * math.sqrt(2.0) * math.atanh(0.9) * stretch)) ** s
 
 
 def paper_eps(cell: float = PAPER_CELL) -> float:
@@ -117,7 +167,8 @@ class SolverParameters:
         ``s = 1`` the flow cuts shapes only a few cells across.
     eps : float or None
         Interface parameter in units of the box (the paper's unit square is 64 cells);
-        None gives :func:`paper_eps` of ``cell``.
+        None gives :func:`interface_eps` of ``interface`` when that is set, else
+        :func:`paper_eps` of ``cell``.
     dt : float
         Time step, ``> 0``.
     alpha : float
@@ -140,6 +191,11 @@ class SolverParameters:
         Start of the iteration: the paper's linear blend of the two +1/-1 phases, or the
         linear blend of the two slices' signed distance maps (in cells) mapped to the
         equilibrium profile ``tanh(d h / (sqrt(2) eps))`` of the interface.
+    interface : float or None
+        Width in cells of the equilibrium interface at order ``s``; when set it decides
+        ``eps`` (:func:`interface_eps`, recomputed for every ``s``). None: ``eps`` as
+        given, or the paper's, whose interface is 4 cells at s = 1 but a fraction of a
+        cell at s = 0.5.
     slice_profile : {'hard', 'sdf'}
         What the two slice planes hold, as data and start: the paper's +1/-1 phases of
         the masks, or each mask's own signed distance mapped to the same profile
@@ -159,6 +215,7 @@ class SolverParameters:
     dtype: str = "float64"
     init: str = "linear"
     slice_profile: str = "hard"
+    interface: float | None = None
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -188,6 +245,8 @@ class SolverParameters:
             " or ".join(repr(p) for p in SLICE_PROFILES),
             self.slice_profile,
         )
+        if self.interface is not None:  # it decides eps, also in a replace() with another s
+            object.__setattr__(self, "eps", interface_eps(self.interface, self.s, self.cell))
         if self.eps is None:
             object.__setattr__(self, "eps", paper_eps(self.cell))
         need(finite(self.eps) and self.eps > 0, "eps", "> 0", self.eps)

@@ -76,3 +76,42 @@ def test_taubin_smoothing_keeps_the_volume_and_removes_noise():
     assert noisy.volume == pytest.approx(sphere.volume, rel=0.02)
     with pytest.raises(Exception, match="iterations"):
         smooth_mesh(noisy, -1)
+
+
+def _relaxed_width(s: float, eps: float) -> float:
+    """-0.9..0.9 width (cells) of a relaxed flat interface (tools/calibrate_interface.py)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "tools" / "calibrate_interface.py"
+    spec = importlib.util.spec_from_file_location("calibrate_interface", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.interface_cells(s, eps)
+
+
+@pytest.mark.parametrize("s", [0.5, 0.75])
+def test_an_interface_of_w_cells_is_as_wide_at_every_s(s):
+    from fracrecon.solver import interface_eps, paper_eps
+
+    assert interface_eps(4.0, 1.0) == pytest.approx(paper_eps())
+    reference = _relaxed_width(1.0, interface_eps(3.0, 1.0))
+    assert _relaxed_width(s, interface_eps(3.0, s)) == pytest.approx(reference, rel=0.06)
+    # and the paper's eps at this s is far narrower: the staircase of issue 12
+    assert _relaxed_width(s, paper_eps()) < reference / 2
+
+
+def test_the_interface_decides_eps_for_every_s():
+    import dataclasses
+
+    from fracrecon.errors import ParameterError
+    from fracrecon.solver import interface_eps
+
+    params = SolverParameters(s=0.5, interface=3.0)
+    assert params.eps == pytest.approx(interface_eps(3.0, 0.5))
+    other = dataclasses.replace(params, s=1.0)
+    assert other.eps == pytest.approx(interface_eps(3.0, 1.0))
+    with pytest.raises(ParameterError, match="calibrated"):
+        SolverParameters(s=0.1, interface=3.0)
+    with pytest.raises(ParameterError, match="interface"):
+        SolverParameters(interface=-1.0)
