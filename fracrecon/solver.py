@@ -182,7 +182,8 @@ class SolverParameters:
         Tolerance of the paper's stopping test, ``>= 0`` (float64 solves; float32 solves
         stop at the rounding floor :data:`FLOAT32_FLOOR` instead).
     max_iter : int
-        Iteration cap, ``>= 1``.
+        Iteration cap, ``>= 0``; 0 returns the start (what the flow adds is measured
+        against it).
     cell : float
         Side of a grid cell in box units, ``> 0``; the paper's ``1/64``.
     dtype : {'float64', 'float32'}
@@ -232,9 +233,9 @@ class SolverParameters:
         need(isinstance(self.nh, int) and self.nh >= 2, "nh", "an integer >= 2", self.nh)
         need(finite(self.tol) and self.tol >= 0, "tol", ">= 0", self.tol)
         need(
-            isinstance(self.max_iter, int) and self.max_iter >= 1,
+            isinstance(self.max_iter, int) and self.max_iter >= 0,
             "max_iter",
-            "an integer >= 1",
+            "an integer >= 0",
             self.max_iter,
         )
         need(self.dtype in ("float64", "float32"), "dtype", "'float64' or 'float32'", self.dtype)
@@ -273,9 +274,10 @@ class GapReport:
     ----------
     iterations : int
         Steps taken.
-    stopped_by : {'tol', 'floor', 'max_iter', 'constant', 'direct'}
+    stopped_by : {'tol', 'floor', 'max_iter', 'start', 'constant', 'direct'}
         Which test ended the loop: the paper's tolerance test, the float32 rounding floor
         (:data:`FLOAT32_FLOOR`, float32 solves only) or the iteration cap;
+        ``'start'`` for ``max_iter = 0`` (the start, no step: not a convergence);
         ``'constant'`` for a gap between two equal constant slices (nothing to solve),
         ``'direct'`` for a non-iterative baseline method.
     final_update : float
@@ -642,7 +644,7 @@ def solve_gap(
     update_prev = math.nan
     update = math.nan
     change = math.nan
-    stopped_by = "max_iter"
+    stopped_by = "max_iter" if params.max_iter else "start"
     iterations = 0
     spare = np.empty_like(phi)  # the step writes into it; the two arrays swap every step
     for n in range(1, params.max_iter + 1):

@@ -115,7 +115,7 @@ def test_figure5_two_cylinders_merge_only_at_s1(cli, sample_pair, tmp_path, s, b
         ("--alpha", "2"),
         ("--nh", "1"),
         ("--dt", "-1"),
-        ("--max-iter", "0"),
+        ("--max-iter", "-1"),
         ("--threshold", "abc"),
         ("--label", "x"),
     ],

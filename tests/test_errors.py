@@ -437,7 +437,7 @@ def test_2d_nifti_is_one_slice_and_refused_as_such(cli, tmp_path, out):
         ("--dt", "-1", "> 0"),
         ("--dt", "0", "> 0"),
         ("--tol", "-1", ">= 0"),
-        ("--max-iter", "0", ">= 1"),
+        ("--max-iter", "-1", ">= 0"),
         ("--eps", "0", "> 0"),
         ("--cell-size", "0", "> 0"),
         ("--nz", "5", ">= nh + 3"),

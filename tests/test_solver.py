@@ -241,7 +241,7 @@ def test_default_box_is_fft_friendly_and_holds_slab_and_dummy():
         ({"nh": 1}, "nh"),
         ({"nh": 2.5}, "nh"),
         ({"tol": -1e-3}, "tol"),
-        ({"max_iter": 0}, "max_iter"),
+        ({"max_iter": -1}, "max_iter"),
         ({"eps": 0}, "eps"),
         ({"nz": 12, "nh": 10}, "nz"),
         ({"dtype": "float16"}, "dtype"),
@@ -298,3 +298,16 @@ def test_slab_step_plane_by_plane_on_big_planes_equals_the_plain_step(dtype):
     assert np.all(out[: kb + 1] == 7.0) and np.all(out[kt:] == 7.0)
     with pytest.raises(ParameterError, match="out must be"):
         ch.step(phi, slab=(kb, kt), out=phi)
+
+
+def test_zero_steps_give_the_start():
+    from fracrecon.solver import initial_phase
+
+    y, x = np.mgrid[:20, :20]
+    bottom = np.where((y - 10) ** 2 + (x - 9) ** 2 < 25, 1.0, -1.0)
+    top = np.where((y - 10) ** 2 + (x - 11) ** 2 < 30, 1.0, -1.0)
+    for init in ("linear", "sdf"):
+        params = SolverParameters(nh=4, max_iter=0, init=init)
+        solution = solve_gap(bottom, top, params)
+        assert solution.report.iterations == 0 and solution.report.stopped_by == "start"
+        np.testing.assert_array_equal(solution.phase, initial_phase(bottom, top, 4, params))
