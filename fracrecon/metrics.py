@@ -44,6 +44,26 @@ larger than the distance to a neighbouring scored slice can be shortened by a co
 there when the surface slopes: this is the 3D distance to the sampled true surface,
 which is what a surface distance means, sampled at the scored slices only.
 
+Mesh against the true surface
+-----------------------------
+:func:`surface_error` scores a whole mesh against a surface known exactly, through a
+distance function such as :meth:`fracrecon.phantoms.Phantom.truth_distance`:
+
+- The mesh is sampled on a barycentric lattice (:func:`fracrecon.compare.surface_samples`:
+  a triangle with longest edge ``L`` gets ``(n + 1)(n + 2) / 2`` points,
+  ``n = ceil(L / spacing)``), so every point of the mesh is within ``spacing`` of a
+  sample. Sample ``i`` on triangle ``t`` has the weight ``w_i = A_t / n_t``, the
+  triangle's area over its sample count, so the weights of a triangle add up to its
+  area and the statistics are area averages over the mesh, whatever the triangle sizes.
+- With ``d_i`` the distance of sample ``i`` to the true surface and ``W = sum w_i``
+  (the mesh area): ``mean = sum w_i d_i / W``; ``rms = sqrt(sum w_i d_i^2 / W)``;
+  ``p95`` is the smallest ``d_j`` such that the samples with ``d_i <= d_j`` carry at
+  least 95% of ``W`` (the weighted inverse distribution function, no interpolation:
+  95% of the mesh area, as sampled, is within ``p95`` of the truth); ``max`` is the
+  largest ``d_i``.
+- ``area_error = 100 (area - true_area) / true_area``, in percent, with ``area`` the
+  mesh's exact area (the sum of its triangles').
+
 References
 ----------
 .. [1] O. Maier et al., MedPy, ``medpy.metric.binary`` (``dc``, ``jc``, ``hd95``,
@@ -53,7 +73,9 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
@@ -61,8 +83,14 @@ from scipy.spatial import cKDTree
 
 from .errors import ParameterError
 
+if TYPE_CHECKING:
+    import trimesh
+
 __all__ = [
     "Scores",
+    "SurfaceError",
+    "surface_error",
+    "weighted_percentile",
     "dice",
     "jaccard",
     "relative_volume_error",
@@ -256,3 +284,145 @@ def _positions(positions: np.ndarray | None, count: int) -> np.ndarray:
             f"positions must be {count} finite numbers (one per slice), got {positions.shape[0]}"
         )
     return positions
+
+
+@dataclass(frozen=True)
+class SurfaceError:
+    """How far a mesh is from a true surface (see "Mesh against the true surface" in the
+    module docstring).
+
+    Attributes
+    ----------
+    rms, p95, max, mean : float
+        Area-weighted RMS, 95th percentile, maximum and mean of the distance from the
+        mesh's samples to the true surface, mm.
+    area : float
+        Area of the mesh, mm^2.
+    area_error : float or None
+        ``100 (area - true_area) / true_area``, percent; None without ``true_area``.
+    samples : int
+        Number of samples on the mesh.
+    sample_spacing : float
+        Lattice spacing of the samples, mm: every mesh point is within it of a sample.
+    """
+
+    rms: float
+    p95: float
+    max: float
+    mean: float
+    area: float
+    area_error: float | None
+    samples: int
+    sample_spacing: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def weighted_percentile(values: np.ndarray, weights: np.ndarray, percentile: float) -> float:
+    """The smallest value whose cumulative weight reaches ``percentile`` % of the total.
+
+    With the values sorted, ``v_1 <= v_2 <= ...``, this is ``v_j`` for the first ``j``
+    with ``w_1 + ... + w_j >= percentile / 100 * sum(w)``: the inverse of the weighted
+    distribution function, without interpolation (numpy's ``inverted_cdf`` method when
+    the weights are equal). ``percentile = 100`` gives the largest value of positive
+    weight.
+
+    Parameters
+    ----------
+    values : (N,) array of float
+    weights : (N,) array of float
+        Non-negative, with a positive sum.
+    percentile : float
+        In ``[0, 100]``.
+    """
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if values.shape != weights.shape or values.size == 0:
+        raise ParameterError(
+            f"values and weights must be one non-empty length, got {values.size} and {weights.size}"
+        )
+    if not (np.all(np.isfinite(weights)) and np.all(weights >= 0) and weights.sum() > 0):
+        raise ParameterError("weights must be finite, non-negative and not all zero")
+    if not 0 <= percentile <= 100:
+        raise ParameterError(f"percentile must be in [0, 100], got {percentile!r}")
+    order = np.argsort(values, kind="stable")
+    cumulative = np.cumsum(weights[order])
+    # a relative slack of 1e-12 so that a cumulative weight equal to the target in exact
+    # arithmetic is not missed by rounding
+    target = percentile / 100 * cumulative[-1] * (1 - 1e-12)
+    j = int(np.searchsorted(cumulative, target, side="left"))
+    j = min(j, len(order) - 1)
+    while weights[order[j]] == 0 and j + 1 < len(order) and cumulative[j] < cumulative[-1]:
+        j += 1  # skip values without weight at the boundary
+    return float(values[order[j]])
+
+
+def surface_error(
+    mesh: trimesh.Trimesh,
+    distance: Callable[[np.ndarray], np.ndarray],
+    *,
+    sample_spacing: float | None = None,
+    true_area: float | None = None,
+) -> SurfaceError:
+    """Area-weighted distance of a mesh to a true surface, and its area error.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The surface to score, in the units of ``distance`` (mm).
+    distance : callable
+        ``distance(points)`` with ``points`` an (N, 3) array returns the (N,) unsigned
+        distances to the true surface, e.g.
+        :meth:`fracrecon.phantoms.Phantom.truth_distance`.
+    sample_spacing : float, optional
+        Lattice spacing of the samples on the mesh, mm; default a quarter of the mesh's
+        mean edge length.
+    true_area : float, optional
+        Area of the true surface, mm^2, for ``area_error``
+        (:attr:`fracrecon.phantoms.Phantom.true_area`).
+
+    Returns
+    -------
+    SurfaceError
+        ``rms``, ``p95``, ``max``, ``mean`` of the distances, weighted by area (module
+        docstring), the mesh area and the area error.
+    """
+    from .compare import surface_samples
+
+    faces = np.asarray(mesh.faces)
+    if faces.ndim != 2 or len(faces) == 0:
+        raise ParameterError("the mesh has no triangles to sample")
+    areas = np.asarray(mesh.area_faces, dtype=np.float64)
+    area = float(areas.sum())
+    if not (math.isfinite(area) and area > 0):
+        raise ParameterError(f"the mesh must have a positive finite area, got {area!r}")
+    if true_area is not None and not (math.isfinite(true_area) and true_area > 0):
+        raise ParameterError(f"true_area must be a positive number of mm^2, got {true_area!r}")
+    if sample_spacing is None:
+        sample_spacing = float(np.mean(mesh.edges_unique_length)) / 4
+    if not (math.isfinite(sample_spacing) and sample_spacing > 0):
+        raise ParameterError(
+            f"sample_spacing must be a positive number of mm, got {sample_spacing!r}"
+        )
+    points, owners = surface_samples(mesh, sample_spacing)
+    counts = np.bincount(owners, minlength=len(faces))
+    weights = areas[owners] / counts[owners]
+    d = np.asarray(distance(points), dtype=np.float64)
+    if d.shape != (len(points),):
+        raise ParameterError(
+            f"distance returned shape {d.shape} for {len(points)} points; it must return (N,)"
+        )
+    if not np.all(np.isfinite(d)) or np.any(d < 0):
+        raise ParameterError("distance must return finite, non-negative (unsigned) distances")
+    total = float(weights.sum())
+    return SurfaceError(
+        rms=math.sqrt(float(np.dot(weights, d**2)) / total),
+        p95=weighted_percentile(d, weights, 95.0),
+        max=float(d.max()),
+        mean=float(np.dot(weights, d)) / total,
+        area=area,
+        area_error=None if true_area is None else 100.0 * (area - true_area) / true_area,
+        samples=len(points),
+        sample_spacing=float(sample_spacing),
+    )

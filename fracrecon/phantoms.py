@@ -28,7 +28,7 @@ name                   what it tests                                     volume
 ``straight_cylinder``  a capped cylinder along the stack: every slice    ``pi r^2 h``
                        the same disk, flat ends between slices
 ``moving_disk``        a steeply slanted tube: its disk moves sideways   ``pi r^2 h``
-                       by more than its diameter from slice to slice      (Cavalieri)
+                       by more than its diameter from slice to slice     (Cavalieri)
 ====================== ================================================= ======================
 
 The surface: level functions
@@ -55,26 +55,41 @@ former ``Q < r^2`` tests.
 
 Distance to the true surface
 ----------------------------
-:meth:`Phantom.truth_distance` is the exact ``|level|`` where the level is a signed
-distance (``level_is_distance``). For the others it is the distance to a **reference
-surface**: the marching-cubes surface of the level function on a cubic grid of step
-``REFERENCE_STEP = 0.2`` mm (:meth:`Phantom.reference_surface`), a triangle mesh whose
-exact point-to-triangle distance is taken on the triangles near each query point. How
-far that reference is from the true surface was measured against the exact distance
-(points within 3 mm of the surface, default 48-pixel phantoms, 0.2 mm step):
+:meth:`Phantom.truth_distance` is exact where a closed form or a safe numerical one
+exists (:attr:`Phantom.exact_distance`): ``|level|`` for ``sphere``, ``torus`` and
+``straight_cylinder``, a one-dimensional minimisation for ``moving_disk`` (exact to
+about 1e-9 mm). For ``oblique_ellipsoid``, ``bent_tube``, ``branching_tube`` and
+``touching_blobs`` it is the distance to a **reference surface**: the marching-cubes
+surface of the level function on a cubic grid of step ``REFERENCE_STEP = 0.2`` mm
+(:meth:`Phantom.reference_surface`), with the exact point-to-triangle distance to its
+triangles near each query point (:meth:`Phantom.reference_distance`).
 
-- on the **sphere** (smooth, radius 12.96 mm) the reference distance differs from the
-  exact one by at most 0.0006 mm (RMS 0.0002 mm), 0.3% of the step;
-  ``REFERENCE_TOLERANCE = 0.002`` mm is the bound the tests hold it to.
-- on the **straight cylinder** (a sharp 90-degree rim) by at most 0.04 mm, and that
-  only within about one step of the rim, where marching cubes cuts the edge (RMS
-  0.003 mm); ``REFERENCE_EDGE_TOLERANCE = 0.05`` mm.
+How far the reference is from the truth was measured against the exact distance at
+20000 points within 3 mm of the surface (default 48-pixel phantoms, 0.2 mm step):
 
-The faceting error of a smooth part shrinks as ``step^2 / radius``, the cut at a sharp
-edge as ``step``. The phantoms whose reference is used have sharp edges where their
-flat ends meet the tube (``bent_tube``, ``branching_tube``, ``moving_disk``) or a crease
-where two parts meet (``touching_blobs``, the fork of ``branching_tube``): there the
-edge tolerance holds, elsewhere the smooth one.
+- **Smooth parts**: the sphere of radius 12.96 mm: at most 0.0011 mm (RMS 0.0006 mm);
+  a sphere of 4.32 mm: 0.0034 mm; the torus: 0.0032 mm. The error is about
+  ``0.4 step^2 / rho``, ``rho`` the smallest radius of curvature: at most 0.006 mm on
+  the phantoms that use the reference (``rho`` 2.65 mm on the ellipsoid, 2.8 mm or more
+  on the tubes). ``REFERENCE_TOLERANCE = 0.0015`` mm is the bound the tests hold the
+  default sphere to. The reference's area is within 0.02% there (the ellipsoid's
+  against Legendre's formula: -0.019%).
+- **Sharp edges**: marching cubes cuts a 90-degree edge by about half a step. On the
+  straight cylinder the reference distance is off by up to 0.11 mm (0.57 step) for the
+  points whose nearest surface point is within about a step of a rim, which includes
+  every point of the wedge outside the rim, however far; for the points whose nearest
+  surface point is 0.5 mm or more from a rim, the smooth bound holds (0.001 mm). RMS
+  over all points 0.009 mm; the area is 0.5% short. ``REFERENCE_EDGE_TOLERANCE = 0.12``
+  mm. The flat ends of ``bent_tube`` and ``branching_tube`` have such rims;
+  ``touching_blobs`` and the fork have creases.
+- A thin or acute shape is beyond it: ``moving_disk``'s side is a ribbon 1.26 mm
+  thick whose edges have a 0.13 mm radius of curvature, and its ends meet the side at
+  12 degrees; there the reference is off by up to 0.7 mm, which is why it has an exact
+  distance.
+
+Halving the step quarters the smooth error and halves the edge error, at eight times
+the grid (a step of 0.1 mm moves the ellipsoid's reference by at most 0.0044 mm and the
+bent tube's, at its rims, by 0.084 mm).
 """
 
 from __future__ import annotations
@@ -120,16 +135,18 @@ DEFAULT_SLICE_SPACING = 1.5
 
 #: Grid step of the marching-cubes reference surface, mm.
 REFERENCE_STEP = 0.2
-#: Largest difference between the reference and the exact distance on smooth parts, mm
-#: (measured on the sphere at ``REFERENCE_STEP``: 0.0006 mm; see the module docstring).
-REFERENCE_TOLERANCE = 0.002
-#: The same within about one step of a sharp edge, mm (measured on the straight
-#: cylinder's rim: 0.04 mm).
-REFERENCE_EDGE_TOLERANCE = 0.05
+#: Largest difference between the reference and the exact distance on the default sphere
+#: at ``REFERENCE_STEP``, mm (measured: 0.0011 mm; module docstring).
+REFERENCE_TOLERANCE = 0.0015
+#: The same for points whose nearest surface point is within about a step of a 90-degree
+#: edge, mm (measured on the straight cylinder's rims: 0.11 mm).
+REFERENCE_EDGE_TOLERANCE = 0.12
 
 _COARSE = 5  # coarse scan step for the reference's bounding box, in reference steps
+# (at least 1/128 of the field of view)
 _MAX_REFERENCE_POINTS = 30_000_000  # grid points of the reference, about 120 MB float32
-_NEIGHBOURS = 4  # reference triangles checked per query point
+_NEIGHBOURS = 16  # reference triangles checked per query point
+_CHUNK = 65536  # query points at a time
 
 #: ``level(x, y, z)``: mm in the phantom's frame -> level (mm), elementwise.
 Level = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -142,22 +159,37 @@ class _Reference:
     vertices: np.ndarray
     faces: np.ndarray
     step: float
-    samples: cKDTree
-    owners: np.ndarray
+    triangles: np.ndarray
+    centroids: cKDTree
+    radius: float
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Exact distance from frame points to the triangles of their nearest samples."""
+        """Exact distance from frame points to the triangles of their nearest centroids.
+
+        The triangles of a marching-cubes surface fit in a grid cell, so the nearest
+        triangle's centroid is within ``radius`` (the largest centroid-to-vertex
+        distance, about ``step``) of the nearest point; the 16 nearest centroids reach
+        about ``1.4 step`` across a flat patch and so include it (checked against the
+        exact distance, module docstring). A triangle whose centroid is farther than
+        the best distance so far plus ``radius`` cannot be nearer, and is skipped.
+        """
         from trimesh.triangles import closest_point
 
-        k = min(_NEIGHBOURS, self.samples.n)
-        _, index = self.samples.query(points, k=k)
-        index = np.asarray(index).reshape(len(points), k)
-        triangles = self.vertices[self.faces]
+        k = min(_NEIGHBOURS, self.centroids.n)
         best = np.full(len(points), np.inf)
-        for column in range(k):
-            faces = self.owners[index[:, column]]
-            closest = closest_point(triangles[faces], points)
-            best = np.minimum(best, np.linalg.norm(closest - points, axis=1))
+        for start in range(0, len(points), _CHUNK):
+            part = points[start : start + _CHUNK]
+            reach, index = self.centroids.query(part, k=k, workers=-1)
+            reach, index = (np.asarray(a).reshape(len(part), k) for a in (reach, index))
+            nearest = best[start : start + len(part)]  # a view: updated in place
+            for column in range(k):
+                todo = np.flatnonzero(reach[:, column] - self.radius < nearest)
+                if todo.size == 0:
+                    break
+                triangles = self.triangles[index[todo, column]]
+                closest = closest_point(triangles, part[todo])
+                distance = np.linalg.norm(closest - part[todo], axis=1)
+                nearest[todo] = np.minimum(nearest[todo], distance)
         return best
 
 
@@ -183,9 +215,11 @@ class Phantom:
     true_area : float or None
         Analytic surface area, mm^2, where it is known in closed form (elliptic
         integrals included); None for ``branching_tube``.
-    level_is_distance : bool
-        The level is the exact signed distance, so :meth:`truth_distance` is
-        ``|level|``; otherwise it is the distance to the reference surface.
+    exact_distance : callable or None
+        ``exact_distance(x, y, z)``: the exact unsigned distance (mm) from frame points to
+        the surface, where it is known: ``|level|`` where the level is the signed
+        distance, a numerical minimisation for ``moving_disk``; None where
+        :meth:`truth_distance` falls back on the reference surface.
     """
 
     name: str
@@ -195,7 +229,7 @@ class Phantom:
     level: Level = field(repr=False, compare=False)
     centre: np.ndarray = field(repr=False, compare=False)
     true_area: float | None = None
-    level_is_distance: bool = False
+    exact_distance: Level | None = field(default=None, repr=False, compare=False)
     _references: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -239,23 +273,25 @@ class Phantom:
         Returns
         -------
         (N,) ndarray
-            ``|level|`` where the level is the exact signed distance
-            (``level_is_distance``); otherwise :meth:`reference_distance`, within
-            ``REFERENCE_TOLERANCE`` of the exact distance on smooth parts and
-            ``REFERENCE_EDGE_TOLERANCE`` near sharp edges (module docstring).
+            :attr:`exact_distance` where the phantom has one; otherwise
+            :meth:`reference_distance`, within about ``0.4 step^2 / rho`` of the exact
+            distance on smooth parts of curvature radius ``rho`` (0.006 mm or less at
+            the default step) and ``REFERENCE_EDGE_TOLERANCE`` for points whose
+            nearest surface point is within a step of a sharp edge (module docstring).
         """
-        if self.level_is_distance:
-            return np.abs(self.level_at(points))
+        if self.exact_distance is not None:
+            q = self.to_frame(points)
+            return np.asarray(self.exact_distance(q[:, 0], q[:, 1], q[:, 2]), dtype=np.float64)
         return self.reference_distance(points, step=step)
 
     def reference_distance(self, points: np.ndarray, *, step: float | None = None) -> np.ndarray:
         """Distance (mm) from world points ``(N, 3)`` to the reference surface.
 
         The exact point-to-triangle distance to the reference mesh
-        (:meth:`reference_surface`), taken over the triangles of the 4 samples nearest to
-        each point (samples every ``step`` on the mesh). Used by :meth:`truth_distance`
-        where no closed form exists; available for every phantom so that it can be
-        checked against the closed form.
+        (:meth:`reference_surface`), taken over the 16 triangles whose centroids are
+        nearest to each point. Used by :meth:`truth_distance` where no exact distance
+        exists; available for every phantom so that it can be checked against one.
+        ``step`` as for :meth:`reference_surface`.
         """
         q = self.to_frame(points)
         return self._reference(step).distance(q)
@@ -263,11 +299,20 @@ class Phantom:
     def reference_surface(self, *, step: float | None = None) -> trimesh.Trimesh:
         """The marching-cubes surface of the level function, in world mm.
 
+        Built once per step and kept (a few tenths of a second for the default
+        phantoms). Its distance to the true surface is stated in the module docstring.
+
         Parameters
         ----------
         step : float, optional
             Cubic grid step, mm; default ``REFERENCE_STEP``, made coarser (and logged)
-            if the grid around the shape would exceed 3e7 points.
+            if the grid around the shape would exceed 3e7 points. An explicit step that
+            needs more raises :class:`~fracrecon.errors.ParameterError`.
+
+        Returns
+        -------
+        trimesh.Trimesh
+            Not processed (vertices as marching cubes made them).
         """
         import trimesh
 
@@ -303,15 +348,13 @@ def _build_reference(level: Level, field: tuple[np.ndarray, np.ndarray], step: f
     """
     from skimage.measure import marching_cubes
 
-    from .compare import surface_samples
-
     explicit = step is not None
     step = float(REFERENCE_STEP if step is None else step)
     if not (math.isfinite(step) and step > 0):
         raise ParameterError(f"the reference step must be a positive number of mm, got {step!r}")
     lo, hi = field
-    coarse = _COARSE * step
-    axes = [np.arange(a, b + coarse / 2, coarse) for a, b in zip(lo, hi)]
+    coarse = max(_COARSE * step, float(np.max(hi - lo)) / 128)
+    axes = [np.arange(a, b + coarse / 2, coarse) for a, b in zip(lo, hi, strict=True)]
     near = level(*np.meshgrid(*axes, indexing="ij")) <= coarse * math.sqrt(3) / 2
     if not near.any():
         raise ParameterError("the phantom's level function has no zero set in its field of view")
@@ -340,13 +383,16 @@ def _build_reference(level: Level, field: tuple[np.ndarray, np.ndarray], step: f
         raise ParameterError("the phantom's surface reaches the edge of its reference grid")
     vertices, faces, _, _ = marching_cubes(volume, 0.0, spacing=(step, step, step))
     vertices = vertices.astype(np.float64) + box_lo
-
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    samples, owners = surface_samples(mesh, step)
+    triangles = vertices[faces]
+    centroids = triangles.mean(axis=1)
+    radius = float(np.linalg.norm(triangles - centroids[:, None], axis=2).max())
     return _Reference(
-        vertices=vertices, faces=faces, step=step, samples=cKDTree(samples), owners=owners
+        vertices=vertices,
+        faces=faces,
+        step=step,
+        triangles=triangles,
+        centroids=cKDTree(centroids),
+        radius=radius,
     )
 
 
@@ -367,6 +413,15 @@ def _root_minus(square: np.ndarray, radius: float) -> np.ndarray:
     return (square - radius**2) / (np.sqrt(square) + radius)
 
 
+def _unsigned(level: Level) -> Level:
+    """``|level|``: the exact distance where ``level`` is a signed distance."""
+
+    def distance(x, y, z):
+        return np.abs(level(x, y, z))
+
+    return distance
+
+
 def _sample(
     name: str,
     level: Level,
@@ -378,7 +433,7 @@ def _sample(
     spacing: tuple[float, float],
     slice_spacing: float,
     true_area: float | None = None,
-    level_is_distance: bool = False,
+    exact_distance: Level | None = None,
 ) -> Phantom:
     """Sample ``level(x, y, z) < 0`` (mm, centred on the origin) on a stack of slices.
 
@@ -417,7 +472,7 @@ def _sample(
         level=level,
         centre=centre,
         true_area=None if true_area is None else float(true_area),
-        level_is_distance=level_is_distance,
+        exact_distance=exact_distance,
     )
 
 
@@ -511,7 +566,7 @@ def torus(
         spacing=spacing,
         slice_spacing=slice_spacing,
         true_area=4.0 * math.pi**2 * big * small,
-        level_is_distance=True,
+        exact_distance=_unsigned(level),
     )
 
 
@@ -695,7 +750,7 @@ def sphere(
         spacing=spacing,
         slice_spacing=slice_spacing,
         true_area=4.0 * math.pi * r**2,
-        level_is_distance=True,
+        exact_distance=_unsigned(level),
     )
 
 
@@ -739,7 +794,7 @@ def straight_cylinder(
         spacing=spacing,
         slice_spacing=slice_spacing,
         true_area=2 * math.pi * r * h + 2 * math.pi * r**2,
-        level_is_distance=True,
+        exact_distance=_unsigned(level),
     )
 
 
@@ -754,6 +809,58 @@ def _slanted_cylinder_area(radius: float, height: float, slope: float) -> float:
     m = slope**2 / (1 + slope**2)
     lateral = 4 * radius * height * math.sqrt(1 + slope**2) * float(special.ellipe(m))
     return lateral + 2 * math.pi * radius**2
+
+
+def _slanted_tube_distance(radius: float, height: float, slope: float, u: tuple) -> Level:
+    """Exact distance to the surface of ``{|p_xy - slope z u| < r, |z| < h / 2}``.
+
+    In the coordinates ``a`` (along the in-plane unit vector ``u``), ``b`` (across it)
+    and ``z``, the side is ``(slope s + r cos t, r sin t, s)`` with ``|s| <= h / 2``. For
+    a fixed ``t`` the squared distance is a quadratic in ``s``, minimised in closed form
+    and clipped to the ends; what remains, a smooth function of ``t`` alone with at
+    most two minima, is sampled at 256 angles and each of its two lowest sampled minima
+    refined by golden-section search to ``1e-11`` rad. The ends are disks, at a closed
+    form distance. The result is the smallest of the three, exact to about ``1e-9`` mm.
+    """
+    r, half = radius, height / 2
+    angles = np.linspace(0.0, 2 * math.pi, 256, endpoint=False)
+    width = angles[1]
+    golden = (math.sqrt(5) - 1) / 2
+
+    def side(t: np.ndarray, a: np.ndarray, b: np.ndarray, z: np.ndarray) -> np.ndarray:
+        da = r * np.cos(t) - a  # s such that slope s + da is nearest to 0 and s to z
+        s = np.clip((z - slope * da) / (1 + slope**2), -half, half)
+        return (slope * s + da) ** 2 + (r * np.sin(t) - b) ** 2 + (s - z) ** 2
+
+    def disk(a: np.ndarray, b: np.ndarray, z: np.ndarray, end: float) -> np.ndarray:
+        rho = np.hypot(a - slope * end, b)
+        return np.hypot(np.maximum(rho - r, 0.0), z - end)
+
+    def lateral(a: np.ndarray, b: np.ndarray, z: np.ndarray) -> np.ndarray:
+        a, b, z = a[:, None], b[:, None], z[:, None]
+        values = side(angles[None, :], a, b, z)
+        minima = (values <= np.roll(values, 1, axis=1)) & (values <= np.roll(values, -1, axis=1))
+        lowest = np.argsort(np.where(minima, values, np.inf), axis=1)[:, :2]
+        lo, hi = angles[lowest] - width, angles[lowest] + width
+        for _ in range(50):  # golden section: the bracket shrinks to 2 width 0.618^50
+            left, right = hi - golden * (hi - lo), lo + golden * (hi - lo)
+            better = side(left, a, b, z) < side(right, a, b, z)
+            hi = np.where(better, right, hi)
+            lo = np.where(better, lo, left)
+        return np.sqrt(side((lo + hi) / 2, a, b, z).min(axis=1))
+
+    def distance(x, y, z):
+        x, y, z = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, y, z)))
+        shape = x.shape
+        x, y, z = x.reshape(-1), y.reshape(-1), z.reshape(-1)
+        a, b = x * u[0] + y * u[1], y * u[0] - x * u[1]
+        out = np.minimum(disk(a, b, z, half), disk(a, b, z, -half))
+        for start in range(0, len(a), 4096):
+            part = slice(start, start + 4096)
+            out[part] = np.minimum(out[part], lateral(a[part], b[part], z[part]))
+        return out.reshape(shape)
+
+    return distance
 
 
 def moving_disk(
@@ -779,7 +886,8 @@ def moving_disk(
     between slices at 1.5 and at 0.5 mm slices.
 
     Volume ``pi r^2 h`` (Cavalieri: every section is the same disk); area by
-    :func:`_slanted_cylinder_area`. Level: the in-plane signed distance to the circle
+    :func:`_slanted_cylinder_area`; exact distance by :func:`_slanted_tube_distance`.
+    Level: the in-plane signed distance to the circle
     divided by ``sqrt(1 + tan(tilt)^2)``, which makes it 1-Lipschitz, and ``|z| - h / 2``
     at the ends.
     """
@@ -808,6 +916,7 @@ def moving_disk(
         spacing=spacing,
         slice_spacing=slice_spacing,
         true_area=_slanted_cylinder_area(r, h, slope),
+        exact_distance=_slanted_tube_distance(r, h, slope, (ux, uy)),
     )
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from fracrecon.segment import segment
 
@@ -35,6 +36,8 @@ AREAS = {
     "fig6c_bottom": math.pi * 0.3**2 / math.sqrt(0.5),
     "fig6d_top": 3 * math.pi * 0.12**2 / math.sqrt(0.5),
     "fig6d_bottom": math.pi * 0.3**2 / math.sqrt(0.5),
+    "moving_disk_top": math.pi * 0.15**2,
+    "moving_disk_bottom": math.pi * 0.15**2,
 }
 
 
@@ -98,6 +101,18 @@ def test_orientation_x_is_column_y_is_row():
     top = read("fig6d_top") > 0
     assert top[:, : N // 2].any() and top[:, N // 2 :].any()
     assert not top[N // 2, N // 2 :].any()
+
+
+def test_the_moving_disk_moves_more_than_its_diameter():
+    bottom, top = read("moving_disk_bottom") > 0, read("moving_disk_top") > 0
+    assert not (bottom & top).any()  # the two sections do not overlap
+    (rb, cb), (rt, ct) = (np.argwhere(m).mean(axis=0) for m in (bottom, top))
+    diameter = 2 * 0.15 * N  # pixels
+    assert math.hypot(rt - rb, ct - cb) > diameter
+    assert ct - cb == pytest.approx(0.5 * N, abs=0.25) and rt == pytest.approx(rb)
+    # the gap between them is wider than a disk's radius: no shared edge or corner
+    assert not (ndimage.binary_dilation(bottom, iterations=int(0.15 * N)) & top).any()
+    np.testing.assert_array_equal(np.roll(bottom, N // 2, axis=1), top)
 
 
 def test_square_is_closed_interval():

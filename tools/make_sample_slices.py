@@ -1,4 +1,4 @@
-"""Write the seed paper's Section 4 test slices as 64x64 PNG masks.
+"""Write the seed paper's Section 4 test slices, and a moving disk, as 64x64 PNG masks.
 
 Usage::
 
@@ -10,6 +10,11 @@ Usage::
 square (x along columns, y along rows) and is inside where the paper's inequality holds.
 ``README.md`` in the same folder lists the cases with their foreground pixel counts.
 The output is deterministic: a rerun writes byte-identical files.
+
+Besides the paper's cases there is ``moving_disk``: a disk of radius 0.15 that moves
+0.5 sideways between the two slices, more than its diameter, so the two sections do not
+overlap at all (a vessel crossing the slices at a shallow angle; the phantom
+:func:`fracrecon.phantoms.moving_disk` is the same in 3D).
 
 Reference: Choi & Lee, "Three-dimensional volume reconstruction based on modified
 fractional Cahn-Hilliard equation", Section 4 (Figures 2-6).
@@ -105,6 +110,7 @@ CASES: tuple[Case, ...] = (
         ),
         (Ellipse(0.5, 0.5, 0.3, wx=0.5),),
     ),
+    Case("moving_disk", "none (ours)", (Ellipse(0.75, 0.5, 0.15),), (Ellipse(0.25, 0.5, 0.15),)),
 )
 
 
@@ -120,13 +126,17 @@ def rasterize(shapes: Sequence[Shape], n: int = N) -> np.ndarray:
 
 def _readme(rows: list[tuple[Case, int, int]]) -> str:
     lines = [
-        "# Sample slices: the seed paper's Section 4 test cases",
+        "# Sample slices: the seed paper's Section 4 test cases, and a moving disk",
         "",
         "Made by `tools/make_sample_slices.py` (do not edit by hand; rerun the script).",
         f"Each PNG is {N}x{N}, 8-bit, 0 outside and 255 inside. Pixel (row j, column i) has",
         f"its centre at x = (i + 0.5)/{N}, y = (j + 0.5)/{N} on the unit square (x along",
         "columns, y along rows) and is inside where the formula holds; a slice with several",
         "formulas is their union. Counts are foreground pixels.",
+        "",
+        "`moving_disk` is not in the paper: its disk moves by more than its diameter between",
+        "the two slices, so the sections do not overlap (a vessel crossing the slices at a",
+        "shallow angle; `fracrecon.phantoms.moving_disk` is the same in 3D).",
         "",
         "| files | paper | top formula | bottom formula | top pixels | bottom pixels |",
         "|---|---|---|---|---|---|",
