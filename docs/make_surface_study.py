@@ -1,0 +1,261 @@
+"""The surface study of issue 12: every lever and method against the true surface.
+
+Run from the repository root::
+
+    python docs/make_surface_study.py            # writes docs/surface-study.md
+    python docs/make_surface_study.py --quick    # two shapes, K = 4 only (a smoke test)
+
+Every phantom of :mod:`fracrecon.phantoms` is sampled on 1 mm pixels and 1 mm slices;
+every K-th slice is kept (K = 2, 4, 8: gaps of K mm, as a radiologist's every-few-slices
+masks are) and the kept stack is rebuilt by each method. The mesh is scored against the
+phantom's true surface (:func:`fracrecon.metrics.surface_error`: RMS and 95th percentile
+of the distance from area-weighted mesh samples to the true surface, area error), and
+the phase at the removed slices against their truth (held-out Dice, pooled).
+
+Rows:
+
+- ``fch ...``: the fractional Cahn-Hilliard reconstruction with the levers named in the
+  row added one at a time to today's default (nh 10, the paper's eps, linear start,
+  hard slice planes, no smoothing); ``start`` rows are the same pipeline with
+  ``max_iter = 0``, to measure what the flow adds over its own start.
+- ``nearest``, ``sdf``, ``mci``: the baselines, meshed by the same marching cubes, with
+  and without the same smoothing.
+- ``slicer``: 3D Slicer's default surface of the raw label map: the kept slices as
+  K-mm voxels, discrete flying edges, windowed-sinc smoothing (20 iterations, passband
+  0.01, what its smoothing factor 0.5 means), run with VTK when it is installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fracrecon.baselines import BASELINES  # noqa: E402
+from fracrecon.evaluate import phase_at  # noqa: E402
+from fracrecon.mesh import smooth_mesh  # noqa: E402
+from fracrecon.metrics import surface_error  # noqa: E402
+from fracrecon.phantoms import PHANTOMS, make_phantom  # noqa: E402
+from fracrecon.pipeline import reconstruct  # noqa: E402
+from fracrecon.solver import SolverParameters  # noqa: E402
+
+SPACING = (1.0, 1.0)
+KS = (2, 4, 8)
+SMOOTH = 20  # Taubin passes where a row says "smoothed"
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One row: a method and its options."""
+
+    name: str
+    method: str = "fch"
+    params: dict = dataclasses.field(default_factory=dict)
+    smooth: int = 0
+    auto_nh: bool = False
+
+
+def variants() -> list[Variant]:
+    paper = Variant("fch default (paper)")
+    auto = {"auto_nh": True}
+    lever = {"init": "sdf", "slice_profile": "sdf", "interface": 3.0}
+    rows = [
+        paper,
+        Variant("fch + nh auto", **auto),
+        Variant("fch + nh auto + interface 3", params={"interface": 3.0}, **auto),
+        Variant("fch + nh auto + interface 3 + sdf start", params={"interface": 3.0, "init": "sdf"}, **auto),
+        Variant("fch + nh auto + interface 3 + sdf start + sdf slices", params=lever, **auto),
+        Variant("start of the row above (0 steps)", params={**lever, "max_iter": 0}, **auto),
+        Variant("fch all levers, smoothed", params=lever, smooth=SMOOTH, **auto),
+        Variant("fch all levers s=1, smoothed", params={**lever, "s": 1.0}, smooth=SMOOTH, **auto),
+        Variant("fch interface 2, smoothed", params={**lever, "interface": 2.0}, smooth=SMOOTH, **auto),
+    ]  # fmt: skip
+    for method in BASELINES:
+        rows.append(Variant(method, method=method, auto_nh=True))
+        rows.append(Variant(f"{method}, smoothed", method=method, smooth=SMOOTH, auto_nh=True))
+    return rows
+
+
+def kept_stack(phantom, keep_every: int):
+    """The kept slices' masks, and the removed slices' indices between them."""
+    stack = phantom.stack
+    kept = np.arange(0, len(stack), keep_every)
+    removed = np.array([k for k in range(int(kept[-1])) if k % keep_every])
+    masks = dataclasses.replace(
+        stack,
+        images=(stack.images[kept] > 0).astype(np.uint8),
+        positions=stack.positions[kept],
+        sources=tuple(stack.sources[k] for k in kept),
+    )
+    return masks, removed
+
+
+def held_out_dice(rec, phantom, removed: np.ndarray) -> float:
+    planes, _ = phase_at(rec.phase, rec.plane_positions, phantom.stack.positions[removed])
+    truth = phantom.stack.images[removed] > 0
+    guess = planes > 0
+    return float(2 * (guess & truth).sum() / max(guess.sum() + truth.sum(), 1))
+
+
+def slicer_surface(masks):
+    """3D Slicer's default closed surface of a label map (needs VTK), as a trimesh."""
+    import trimesh
+    import vtk
+    from vtk.util import numpy_support
+
+    data = np.pad(masks.images, 1).astype(np.uint8)  # (Z, Y, X), closed at every side
+    image = vtk.vtkImageData()
+    image.SetDimensions(data.shape[2], data.shape[1], data.shape[0])
+    gaps = np.diff(masks.positions)
+    image.SetSpacing(masks.spacing[1], masks.spacing[0], float(gaps.mean()))
+    image.GetPointData().SetScalars(
+        numpy_support.numpy_to_vtk(data.reshape(-1), deep=True, array_type=vtk.VTK_UNSIGNED_CHAR)
+    )
+    surface = vtk.vtkDiscreteFlyingEdges3D()
+    surface.SetInputData(image)
+    surface.SetValue(0, 1)
+    smoother = vtk.vtkWindowedSincPolyDataFilter()
+    smoother.SetInputConnection(surface.GetOutputPort())
+    smoother.SetNumberOfIterations(20)
+    smoother.SetPassBand(10.0 ** (-4.0 * 0.5))
+    smoother.BoundarySmoothingOff()
+    smoother.FeatureEdgeSmoothingOff()
+    smoother.NonManifoldSmoothingOn()
+    smoother.NormalizeCoordinatesOn()
+    smoother.Update()
+    poly = smoother.GetOutput()
+    points = numpy_support.vtk_to_numpy(poly.GetPoints().GetData()).astype(np.float64)
+    cells = numpy_support.vtk_to_numpy(poly.GetPolys().GetData()).reshape(-1, 4)[:, 1:]
+    # index (x, y, z) of the padded grid -> the stack's world frame
+    xyp = points - np.array([masks.spacing[1], masks.spacing[0], gaps.mean()])
+    xyp[:, 0] /= masks.spacing[1]
+    xyp[:, 1] /= masks.spacing[0]
+    xyp[:, 2] += masks.positions[0]
+    return trimesh.Trimesh(vertices=masks.to_world(xyp), faces=cells, process=True)
+
+
+def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
+    masks, removed = kept_stack(phantom, keep_every)
+    started = time.perf_counter()
+    params = SolverParameters(**{"nh": keep_every if variant.auto_nh else 10, **variant.params})
+    rec = reconstruct(masks, params, method=variant.method)
+    mesh = smooth_mesh(rec.to_mesh(), variant.smooth)
+    seconds = time.perf_counter() - started
+    error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
+    return {
+        "rms": error.rms,
+        "p95": error.p95,
+        "area": error.area_error,
+        "dice": held_out_dice(rec, phantom, removed),
+        "bodies": int(mesh.body_count),
+        "seconds": seconds,
+        "iterations": int(sum(g.iterations for g in rec.gaps)),
+    }
+
+
+def slicer_row(phantom, keep_every: int) -> dict | None:
+    try:
+        import vtk  # noqa: F401
+    except ImportError:
+        return None
+    masks, _ = kept_stack(phantom, keep_every)
+    started = time.perf_counter()
+    mesh = slicer_surface(masks)
+    seconds = time.perf_counter() - started
+    error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
+    return {
+        "rms": error.rms,
+        "p95": error.p95,
+        "area": error.area_error,
+        "dice": math.nan,
+        "bodies": int(mesh.body_count),
+        "seconds": seconds,
+        "iterations": 0,
+    }
+
+
+def table(headers: list[str], rows: list[list]) -> list[str]:
+    lines = ["| " + " | ".join(headers) + " |", "| " + " | ".join("---" for _ in headers) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def fmt(value: float, spec: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "surface-study.md")
+    args = parser.parse_args()
+    logging.getLogger("fracrecon").setLevel(logging.ERROR)
+    shapes = ("sphere", "torus") if args.quick else tuple(PHANTOMS)
+    ks = (4,) if args.quick else KS
+    rows = variants()
+    started = time.perf_counter()
+    results: dict[tuple[str, str, int], dict] = {}
+    for shape in shapes:
+        phantom = make_phantom(shape, spacing=SPACING, slice_spacing=1.0)
+        for k in ks:
+            for variant in rows:
+                results[(variant.name, shape, k)] = score_variant(variant, phantom, k)
+            slicer = slicer_row(phantom, k)
+            if slicer is not None:
+                results[("slicer (raw label map, windowed sinc)", shape, k)] = slicer
+            print(f"{shape} K={k} done ({time.perf_counter() - started:.0f} s)", flush=True)
+    names = [v.name for v in rows] + sorted({n for n, _, _ in results} - {v.name for v in rows})
+    out = [
+        "# Surface study (issue 12)",
+        "",
+        f"Generated by `python docs/make_surface_study.py`{' --quick' if args.quick else ''}; "
+        f"do not edit by hand. Machine: {platform.machine()}, CPython "
+        f"{platform.python_version()}, numpy {np.__version__}; "
+        f"{time.perf_counter() - started:.0f} s in all.",
+        "",
+        "Each phantom on 1 mm pixels and 1 mm slices, every K-th slice kept (K mm gaps); "
+        "the mesh against the true surface (RMS and 95th percentile of the distance from "
+        "area-weighted mesh samples, mm; area error %), the phase at the removed slices "
+        "against their truth (held-out Dice). Means over the shapes: "
+        + ", ".join(shapes) + ".",
+        "",
+    ]
+    for k in ks:
+        body = []
+        for name in names:
+            cells = [results[(name, s, k)] for s in shapes if (name, s, k) in results]
+            if not cells:
+                continue
+            mean = {key: float(np.nanmean([c[key] for c in cells])) for key in cells[0]}
+            body.append([
+                name, fmt(mean["rms"], ".3f"), fmt(mean["p95"], ".3f"),
+                fmt(mean["area"], "+.1f"), fmt(mean["dice"], ".3f"),
+                f"{mean['seconds']:.2f}",
+            ])  # fmt: skip
+        out += [f"## K = {k} (gaps of {k} mm)", ""]
+        out += table(["method", "RMS mm", "p95 mm", "area %", "Dice", "s per case"], body)
+        out += [""]
+    out += ["## Every case", ""]
+    body = []
+    for (name, shape, k), r in results.items():
+        body.append([
+            shape, k, name, fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"), fmt(r["area"], "+.1f"),
+            fmt(r["dice"], ".3f"), r["bodies"], r["iterations"],
+        ])  # fmt: skip
+    out += table(["shape", "K", "method", "RMS mm", "p95 mm", "area %", "Dice", "bodies", "steps"], body)
+    args.out.write_text("\n".join(out) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
