@@ -65,20 +65,24 @@ class Variant:
     auto_nh: bool = False
 
 
+#: The candidate default of the scan: cubic cells, a one-cell interface at s = 0.5, the
+#: signed-distance start and slice planes, the flow run to its steady state.
+CANDIDATE = {"s": 0.5, "interface": 1.0, "init": "sdf", "slice_profile": "sdf"}
+
+
 def variants() -> list[Variant]:
-    paper = Variant("fch default (paper)")
     auto = {"auto_nh": True}
-    lever = {"init": "sdf", "slice_profile": "sdf", "interface": 3.0}
     rows = [
-        paper,
+        Variant("fch today's default (the paper's)"),
         Variant("fch + nh auto", **auto),
-        Variant("fch + nh auto + interface 3", params={"interface": 3.0}, **auto),
-        Variant("fch + nh auto + interface 3 + sdf start", params={"interface": 3.0, "init": "sdf"}, **auto),
-        Variant("fch + nh auto + interface 3 + sdf start + sdf slices", params=lever, **auto),
-        Variant("start of the row above (0 steps)", params={**lever, "max_iter": 0}, **auto),
-        Variant("fch all levers, smoothed", params=lever, smooth=SMOOTH, **auto),
-        Variant("fch all levers s=1, smoothed", params={**lever, "s": 1.0}, smooth=SMOOTH, **auto),
-        Variant("fch interface 2, smoothed", params={**lever, "interface": 2.0}, smooth=SMOOTH, **auto),
+        Variant("fch candidate (nh auto, interface 1, sdf start and slices)", params=CANDIDATE,
+                **auto),
+        Variant("candidate's start (0 steps)", params={**CANDIDATE, "max_iter": 0}, **auto),
+        Variant("candidate, smoothed", params=CANDIDATE, smooth=SMOOTH, **auto),
+        Variant("candidate with hard slices", params={**CANDIDATE, "slice_profile": "hard"},
+                **auto),
+        Variant("candidate with the linear start", params={**CANDIDATE, "init": "linear"}, **auto),
+        Variant("candidate with the paper's eps", params={**CANDIDATE, "interface": None}, **auto),
     ]  # fmt: skip
     for method in BASELINES:
         rows.append(Variant(method, method=method, auto_nh=True))
@@ -184,6 +188,12 @@ def slicer_row(phantom, keep_every: int) -> dict | None:
     }
 
 
+def _mean(values: list) -> float:
+    """Mean of the known values (None: not known for that shape, e.g. an area)."""
+    known = [float(v) for v in values if v is not None and not math.isnan(float(v))]
+    return float(np.mean(known)) if known else math.nan
+
+
 def table(headers: list[str], rows: list[list]) -> list[str]:
     lines = ["| " + " | ".join(headers) + " |", "| " + " | ".join("---" for _ in headers) + " |"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -191,7 +201,8 @@ def table(headers: list[str], rows: list[list]) -> list[str]:
 
 
 def fmt(value: float, spec: str) -> str:
-    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+    missing = value is None or (isinstance(value, float) and math.isnan(value))
+    return "-" if missing else format(value, spec)
 
 
 def main() -> None:
@@ -236,7 +247,7 @@ def main() -> None:
             cells = [results[(name, s, k)] for s in shapes if (name, s, k) in results]
             if not cells:
                 continue
-            mean = {key: float(np.nanmean([c[key] for c in cells])) for key in cells[0]}
+            mean = {key: _mean([c[key] for c in cells]) for key in cells[0]}
             body.append([
                 name, fmt(mean["rms"], ".3f"), fmt(mean["p95"], ".3f"),
                 fmt(mean["area"], "+.1f"), fmt(mean["dice"], ".3f"),
@@ -252,7 +263,8 @@ def main() -> None:
             shape, k, name, fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"), fmt(r["area"], "+.1f"),
             fmt(r["dice"], ".3f"), r["bodies"], r["iterations"],
         ])  # fmt: skip
-    out += table(["shape", "K", "method", "RMS mm", "p95 mm", "area %", "Dice", "bodies", "steps"], body)
+    headers = ["shape", "K", "method", "RMS mm", "p95 mm", "area %", "Dice", "bodies", "steps"]
+    out += table(headers, body)
     args.out.write_text("\n".join(out) + "\n")
     print(f"wrote {args.out}")
 
