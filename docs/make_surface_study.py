@@ -51,7 +51,7 @@ from fracrecon.solver import SolverParameters  # noqa: E402
 
 SPACING = (1.0, 1.0)
 KS = (2, 4, 8)
-SMOOTH = 20  # Taubin passes where a row says "smoothed"
+SMOOTH = 20  # Taubin passes where a row says "smoothed" (without a number)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +63,8 @@ class Variant:
     params: dict = dataclasses.field(default_factory=dict)
     smooth: int = 0
     auto_nh: bool = False
+    #: with auto_nh: nh = nh_factor * K (cells that many times flatter than cubic)
+    nh_factor: int = 1
 
 
 #: The candidate default of the scan: cubic cells, a one-cell interface at s = 0.5, the
@@ -83,6 +85,13 @@ def variants() -> list[Variant]:
                 **auto),
         Variant("candidate with the linear start", params={**CANDIDATE, "init": "linear"}, **auto),
         Variant("candidate with the paper's eps", params={**CANDIDATE, "interface": None}, **auto),
+        Variant("candidate, smoothed 150", params=CANDIDATE, smooth=150, **auto),
+        Variant("candidate, linear start, smoothed 400", params={**CANDIDATE, "init": "linear"},
+                smooth=400, **auto),
+        Variant("candidate, nh 2K, smoothed 150", params=CANDIDATE, smooth=150, nh_factor=2,
+                **auto),
+        Variant("candidate's start, smoothed 150", params={**CANDIDATE, "max_iter": 0},
+                smooth=150, **auto),
     ]  # fmt: skip
     for method in BASELINES:
         rows.append(Variant(method, method=method, auto_nh=True))
@@ -151,7 +160,8 @@ def slicer_surface(masks):
 def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     masks, removed = kept_stack(phantom, keep_every)
     started = time.perf_counter()
-    params = SolverParameters(**{"nh": keep_every if variant.auto_nh else 10, **variant.params})
+    nh = keep_every * variant.nh_factor if variant.auto_nh else 10
+    params = SolverParameters(**{"nh": nh, **variant.params})
     rec = reconstruct(masks, params, method=variant.method)
     mesh = smooth_mesh(rec.to_mesh(), variant.smooth)
     seconds = time.perf_counter() - started

@@ -402,6 +402,7 @@ RECONSTRUCTION = (
         type=GridSteps(),
         default=10,
         show_default=True,
+        metavar="N|auto",
         help="Grid steps between two slices (nh - 1 solved planes per gap); 'auto': the slice "
         "gap over the pixel spacing, so the cells are cubic in mm.",
     ),
