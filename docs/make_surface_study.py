@@ -157,6 +157,20 @@ def slicer_surface(masks):
     return trimesh.Trimesh(vertices=masks.to_world(xyp), faces=cells, process=True)
 
 
+def _scores(mesh, phantom, *, dice: float, seconds: float, iterations: int) -> dict:
+    """One row's figures: the mesh against the true surface, and what the run cost."""
+    error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
+    return {
+        "rms": error.rms,
+        "p95": error.p95,
+        "area": error.area_error,
+        "dice": dice,
+        "bodies": int(mesh.body_count),
+        "seconds": seconds,
+        "iterations": iterations,
+    }
+
+
 def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     masks, removed = kept_stack(phantom, keep_every)
     started = time.perf_counter()
@@ -165,16 +179,9 @@ def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     rec = reconstruct(masks, params, method=variant.method)
     mesh = smooth_mesh(rec.to_mesh(), variant.smooth)
     seconds = time.perf_counter() - started
-    error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
-    return {
-        "rms": error.rms,
-        "p95": error.p95,
-        "area": error.area_error,
-        "dice": held_out_dice(rec, phantom, removed),
-        "bodies": int(mesh.body_count),
-        "seconds": seconds,
-        "iterations": int(sum(g.iterations for g in rec.gaps)),
-    }
+    steps = int(sum(g.iterations for g in rec.gaps))
+    dice = held_out_dice(rec, phantom, removed)
+    return _scores(mesh, phantom, dice=dice, seconds=seconds, iterations=steps)
 
 
 def slicer_row(phantom, keep_every: int) -> dict | None:
@@ -186,16 +193,7 @@ def slicer_row(phantom, keep_every: int) -> dict | None:
     started = time.perf_counter()
     mesh = slicer_surface(masks)
     seconds = time.perf_counter() - started
-    error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
-    return {
-        "rms": error.rms,
-        "p95": error.p95,
-        "area": error.area_error,
-        "dice": math.nan,
-        "bodies": int(mesh.body_count),
-        "seconds": seconds,
-        "iterations": 0,
-    }
+    return _scores(mesh, phantom, dice=math.nan, seconds=seconds, iterations=0)
 
 
 def _mean(values: list) -> float:
