@@ -87,7 +87,7 @@ class Reconstruction:
     gap_windows : tuple of (y0, y1, x0, x1) or None
         The in-plane box each gap was solved on (None: nothing to solve).
     wall_time : float
-        Seconds for segmentation, solves and stitching.
+        Seconds for the solves and stitching (the job's report adds segmentation).
     method : str
         How the gaps were filled (see :data:`METHODS`).
     """
