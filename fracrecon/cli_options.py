@@ -22,7 +22,7 @@ from .io._common import check_spacing
 from .job import Job, Outputs
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .segment import Segmentation
-from .solver import INITS, PAPER_CELL, SLICE_PROFILES, SolverParameters
+from .solver import INITS, ITERATIONS, PAPER_CELL, SLICE_PROFILES, SolverParameters
 from .stack import SliceStack
 
 OPTION_OF = {
@@ -39,6 +39,7 @@ OPTION_OF = {
     "init": "--init",
     "slice_profile": "--slice-profile",
     "interface": "--interface",
+    "iteration": "--iteration",
     "threshold": "--threshold",
     "label": "--label",
     "invert": "--invert",
@@ -128,6 +129,7 @@ SOLVER_OPTIONS = {
     "init": "init",
     "slice_profile": "slice_profile",
     "interface": "interface",
+    "iteration": "iteration",
 }
 
 #: Named sets of option values (``--preset``); an option given on the command line wins.
@@ -142,6 +144,7 @@ PRESETS = {
         "slice_profile": "hard",
         "smooth": 0,
         "interface": None,
+        "iteration": "plain",
     },
 }
 
@@ -423,6 +426,14 @@ RECONSTRUCTION = (
     ),
     DTYPE,
     click.option(
+        "--iteration",
+        type=click.Choice(ITERATIONS),
+        default="plain",
+        show_default=True,
+        help="The paper's fixed-point iteration and stopping test, or Anderson mixing of it "
+        "(the same steady state in fewer steps; stops when ||G(phi) - phi|| < 1e-10).",
+    ),
+    click.option(
         "--interface",
         type=float,
         default=None,
@@ -451,7 +462,8 @@ RECONSTRUCTION = (
         type=click.Choice(sorted(PRESETS)),
         default=None,
         help="Named settings for the options not given: 'paper' is the seed paper's scheme "
-        "(cell 1/64, nh 10, its eps, linear start, hard slice planes, no smoothing).",
+        "(cell 1/64, nh 10, its eps, linear start, hard slice planes, no smoothing, the plain "
+        "iteration).",
     ),
     *THRESHOLD,
 )

@@ -65,6 +65,7 @@ __all__ = [
     "free_energy",
     "initial_phase",
     "slice_phase",
+    "AndersonMixer",
     "solve_gap",
     "solve_memory",
     "box_planes",
@@ -75,6 +76,14 @@ PAPER_CELL = 1.0 / 64.0
 
 #: Starts of the iteration.
 INITS = ("linear", "sdf")
+
+#: Iteration schemes: the paper's fixed-point iteration, or Anderson mixing of it.
+ITERATIONS = ("plain", "anderson")
+
+#: Anderson mixing starts once the plain update falls below this: the first steps move
+#: whole interface cells, and mixing them can land on another of the (pinned) steady
+#: states of a sharp interface instead of the plain iteration's.
+ANDERSON_START = 1e-2
 
 #: What the slice planes hold: the paper's hard +1/-1 phases, or the slices' own signed
 #: distance mapped to the interface profile.
@@ -197,6 +206,15 @@ class SolverParameters:
         ``eps`` (:func:`interface_eps`, recomputed for every ``s``). None: ``eps`` as
         given, or the paper's, whose interface is 4 cells at s = 1 but a fraction of a
         cell at s = 0.5.
+    iteration : {'plain', 'anderson'}
+        ``'plain'``: the paper's iteration, each step the splitting step then the slice
+        reset, stopped by the paper's test. ``'anderson'``: Anderson mixing of that same
+        map over the last ``depth`` steps (:class:`AndersonMixer`), stopped when the
+        residual ``||G(phi) - phi||_inf`` falls below ``residual_tol``.
+    depth : int
+        Anderson's mixing depth m, ``>= 1``.
+    residual_tol : float
+        Anderson's stopping tolerance on the residual, ``> 0``.
     slice_profile : {'hard', 'sdf'}
         What the two slice planes hold, as data and start: the paper's +1/-1 phases of
         the masks, or each mask's own signed distance mapped to the same profile
@@ -217,6 +235,9 @@ class SolverParameters:
     init: str = "linear"
     slice_profile: str = "hard"
     interface: float | None = None
+    iteration: str = "plain"
+    depth: int = 5
+    residual_tol: float = 1e-10
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -240,6 +261,21 @@ class SolverParameters:
         )
         need(self.dtype in ("float64", "float32"), "dtype", "'float64' or 'float32'", self.dtype)
         need(self.init in INITS, "init", " or ".join(repr(i) for i in INITS), self.init)
+        need(
+            self.iteration in ITERATIONS,
+            "iteration",
+            " or ".join(repr(i) for i in ITERATIONS),
+            self.iteration,
+        )
+        need(
+            isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1", self.depth
+        )
+        need(
+            finite(self.residual_tol) and self.residual_tol > 0,
+            "residual_tol",
+            "> 0",
+            self.residual_tol,
+        )
         need(
             self.slice_profile in SLICE_PROFILES,
             "slice_profile",
@@ -274,9 +310,10 @@ class GapReport:
     ----------
     iterations : int
         Steps taken.
-    stopped_by : {'tol', 'floor', 'max_iter', 'start', 'constant', 'direct'}
+    stopped_by : {'tol', 'floor', 'residual', 'max_iter', 'start', 'constant', 'direct'}
         Which test ended the loop: the paper's tolerance test, the float32 rounding floor
-        (:data:`FLOAT32_FLOOR`, float32 solves only) or the iteration cap;
+        (:data:`FLOAT32_FLOOR`, float32 solves only), Anderson's residual test or the
+        iteration cap;
         ``'start'`` for ``max_iter = 0`` (the start, no step: not a convergence);
         ``'constant'`` for a gap between two equal constant slices (nothing to solve),
         ``'direct'`` for a non-iterative baseline method.
@@ -569,6 +606,75 @@ def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
     return SOLVE_BOXES * box + SOLVE_HALF_SPECTRA * half_spectrum + SOLVE_SLABS * slab
 
 
+class AndersonMixer:
+    """Anderson acceleration of a fixed-point map ``x <- G(x)`` on arrays of one shape.
+
+    Keeps the last ``depth`` differences of the residuals ``r = G(x) - x`` and of the
+    map's values ``g = G(x)``, and mixes them: ``x_new = g - dG gamma`` with ``gamma`` the
+    least-squares fit ``min ||r - dR gamma||_2``. The small Gram matrix ``dR^T dR`` is
+    updated one column per step (``depth`` dot products), so a step costs about
+    ``3 depth`` passes over the arrays next to the map's transforms. The history is
+    cleared (a restart) when the residual grows by more than ``restart``, and the mixed
+    iterate is kept within ``[-bound, bound]``. Deterministic: the same inputs give the
+    same iterates bit for bit.
+    """
+
+    def __init__(
+        self, shape: tuple[int, ...], dtype, depth: int, *, restart: float = 2.0, bound: float = 2.0
+    ) -> None:
+        self.depth = depth
+        self.restart = restart
+        self.bound = bound
+        self._dr = np.zeros((depth, *shape), dtype=dtype)
+        self._dg = np.zeros((depth, *shape), dtype=dtype)
+        self._gram = np.zeros((depth, depth))
+        self._r_prev = np.empty(shape, dtype=dtype)
+        self._g_prev = np.empty(shape, dtype=dtype)
+        self._count = 0  # columns held
+        self._next = 0  # slot the next column goes to
+        self._have_prev = False
+        self._norm_prev = math.inf
+        self.restarts = 0
+
+    def clear(self) -> None:
+        self._count = self._next = 0
+        self._have_prev = False
+        self._norm_prev = math.inf
+
+    def mix(self, g: np.ndarray, r: np.ndarray) -> None:
+        """Replace ``g = G(x)`` by the mixed next iterate, given ``r = G(x) - x``."""
+        norm = float(np.sqrt(np.vdot(r, r).real))
+        if self._have_prev and norm > self.restart * self._norm_prev:
+            self.clear()
+            self.restarts += 1
+        if self._have_prev:
+            k = self._next
+            np.subtract(r, self._r_prev, out=self._dr[k])
+            np.subtract(g, self._g_prev, out=self._dg[k])
+            self._count = min(self._count + 1, self.depth)
+            self._next = (k + 1) % self.depth
+            for j in range(self._count):
+                self._gram[k, j] = self._gram[j, k] = float(np.vdot(self._dr[k], self._dr[j]).real)
+        np.copyto(self._r_prev, r)
+        np.copyto(self._g_prev, g)
+        self._have_prev = True
+        self._norm_prev = norm
+        m = self._count
+        if m == 0:
+            return
+        gram = self._gram[:m, :m]
+        rhs = np.array([float(np.vdot(self._dr[j], r).real) for j in range(m)])
+        scale = max(float(np.trace(gram)) / m, 1e-300)
+        try:
+            gamma = np.linalg.solve(gram + 1e-10 * scale * np.eye(m), rhs)
+        except np.linalg.LinAlgError:
+            self.clear()
+            return
+        for j in range(m):
+            g -= gamma[j] * self._dg[j]
+        np.clip(g, -self.bound, self.bound, out=g)
+
+
 def _check_slice_pair(bottom: np.ndarray, top: np.ndarray) -> None:
     if bottom.ndim != 2 or bottom.shape != top.shape:
         raise ParameterError(
@@ -637,13 +743,8 @@ def solve_gap(
     # over the box: measure it on the slab only
     diff = np.empty((nh + 1, *bottom.shape), dtype=dtype)
 
-    # float32: the update is quantised (float32 spacing near 1 is 6e-8), consecutive
-    # updates are often equal long before a steady state and the paper's test fires early;
-    # stop instead when the update is within the rounding floor
-    floor = FLOAT32_FLOOR if dtype == np.float32 else None
-    update_prev = math.nan
+    stopping = _stopping_rule(params, dtype, diff.shape)
     update = math.nan
-    change = math.nan
     stopped_by = "max_iter" if params.max_iter else "start"
     iterations = 0
     spare = np.empty_like(phi)  # the step writes into it; the two arrays swap every step
@@ -657,18 +758,12 @@ def solve_gap(
         # copies are implied and not written.
         np.subtract(new[kb : kt + 1], phi[kb : kt + 1], out=diff)
         update = float(max(diff.max(), -diff.min()))
-        phi, spare = new, phi
         iterations = n
-        if n > 1:
-            change = abs(update - update_prev)
-            if floor is not None:
-                if update < floor:
-                    stopped_by = "floor"
-                    break
-            elif change < params.tol:
-                stopped_by = "tol"
-                break
-        update_prev = update
+        stop = stopping(n, update, new[kb : kt + 1], diff)
+        phi, spare = new, phi
+        if stop is not None:
+            stopped_by = stop
+            break
         if progress is not None and n % progress_every == 0:
             progress(n, update)
     if progress is not None:
@@ -676,8 +771,56 @@ def solve_gap(
 
     slab = np.ascontiguousarray(phi[kb : kt + 1], dtype=np.float64)
     seconds = time.perf_counter() - started
+    change = stopping.change
     report = GapReport(iterations, stopped_by, update, change, seconds, shape, _thinnest(slab))
     return GapSolution(phase=slab, report=report)
+
+
+class _PaperTest:
+    """The paper's test on consecutive updates ``|u_n - u_(n-1)| < tol``; in float32 the
+    update against the rounding floor instead (the update is quantised there: 6e-8 near
+    1, so consecutive updates are often equal long before a steady state)."""
+
+    def __init__(self, tol: float, floor: float | None) -> None:
+        self.tol, self.floor = tol, floor
+        self.previous = self.change = math.nan
+
+    def __call__(self, n: int, update: float, new: np.ndarray, residual: np.ndarray):
+        stop = None
+        if n > 1:
+            self.change = abs(update - self.previous)
+            if self.floor is not None:
+                stop = "floor" if update < self.floor else None
+            elif self.change < self.tol:
+                stop = "tol"
+        self.previous = update
+        return stop
+
+
+class _AndersonTest:
+    """Anderson's rule: stop when the residual (the plain step's update) is below the
+    tolerance, else mix ``new`` in place once the update is below :data:`ANDERSON_START`."""
+
+    def __init__(self, params: SolverParameters, floor: float | None, shape, dtype) -> None:
+        self.tol = params.residual_tol if floor is None else max(params.residual_tol, floor)
+        self.mixer = AndersonMixer(shape, dtype, params.depth)
+        self.change = math.nan
+
+    def __call__(self, n: int, update: float, new: np.ndarray, residual: np.ndarray):
+        if update < self.tol:
+            return "residual"
+        if update < ANDERSON_START:  # plain steps until the interface has settled
+            self.mixer.mix(new, residual)
+        return None
+
+
+def _stopping_rule(params: SolverParameters, dtype: np.dtype, shape):
+    """The per-step rule of ``params.iteration``: ``rule(n, update, new, residual)`` gives
+    the name of the test that stops the loop, or None (and may mix ``new``)."""
+    floor = FLOAT32_FLOOR if dtype == np.float32 else None
+    if params.iteration == "anderson":
+        return _AndersonTest(params, floor, shape, dtype)
+    return _PaperTest(params.tol, floor)
 
 
 def _thinnest(slab: np.ndarray) -> int:
