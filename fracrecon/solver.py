@@ -595,7 +595,8 @@ def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
     -------
     int
         :data:`SOLVE_BOXES` boxes and :data:`SOLVE_HALF_SPECTRA` half spectra of the
-        ``(nz, Y, X)`` box in the solve dtype, plus :data:`SOLVE_SLABS` float64 slabs.
+        ``(nz, Y, X)`` box in the solve dtype, plus :data:`SOLVE_SLABS` float64 slabs;
+        with Anderson mixing also its ``2 depth + 2`` slabs in the solve dtype.
     """
     y, x = (int(n) for n in plane_shape)
     item = np.dtype(params.dtype).itemsize
@@ -603,7 +604,10 @@ def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
     box = nz * y * x * item
     half_spectrum = nz * y * (x // 2 + 1) * 2 * item
     slab = (params.nh + 1) * y * x * 8
-    return SOLVE_BOXES * box + SOLVE_HALF_SPECTRA * half_spectrum + SOLVE_SLABS * slab
+    mixing = 0
+    if params.iteration == "anderson":  # depth residual and value differences, and the last pair
+        mixing = (2 * params.depth + 2) * (params.nh + 1) * y * x * item
+    return SOLVE_BOXES * box + SOLVE_HALF_SPECTRA * half_spectrum + SOLVE_SLABS * slab + mixing
 
 
 class AndersonMixer:

@@ -81,3 +81,26 @@ def test_iteration_parameters_are_checked():
     ):
         with pytest.raises(ParameterError, match=name):
             SolverParameters(**kwargs)
+
+
+def test_the_memory_model_counts_the_mixing_history():
+    import tracemalloc
+
+    from fracrecon.solver import solve_memory
+
+    y, x = np.mgrid[:96, :96]
+    bottom = np.where((y - 48) ** 2 + (x - 45) ** 2 < 400, 1.0, -1.0)
+    top = np.where((y - 48) ** 2 + (x - 51) ** 2 < 600, 1.0, -1.0)
+    peaks = {}
+    for iteration in ("plain", "anderson"):
+        params = SolverParameters(nh=6, nz=64, max_iter=40, tol=0.0, iteration=iteration,
+                                  residual_tol=1e-300)  # fmt: skip
+        tracemalloc.start()
+        try:
+            solve_gap(bottom, top, params)
+            peaks[iteration] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert 0.85 < solve_memory((96, 96), params) / peaks[iteration] < 1.15
+    extra = solve_memory((96, 96), SolverParameters(nh=6, nz=64, iteration="anderson"))
+    assert extra - solve_memory((96, 96), SolverParameters(nh=6, nz=64)) == 12 * 7 * 96 * 96 * 8
