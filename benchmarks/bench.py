@@ -589,14 +589,66 @@ def bench_scaling(quick: bool) -> dict:
 # -------------------------------------------------------------------------- main
 
 
+def bench_iteration(quick: bool) -> dict:
+    """Steps and time per gap, plain iteration against Anderson mixing (issue 13)."""
+    from fracrecon.io import read_stack
+    from fracrecon.phantoms import make_phantom
+    from fracrecon.segment import segment
+
+    samples = Path(__file__).resolve().parent.parent / "sample_slices"
+    gaps = []
+    names = ("oblique", "cylinder") if quick else ("oblique", "cylinder", "two_cylinders", "fig6b")
+    for name in names:
+        stack = read_stack([samples / f"{name}_bottom.png", samples / f"{name}_top.png"])
+        mask = segment(stack.images).mask
+        gaps.append((f"sample {name}", mask[0], mask[1]))
+    for shape in ("sphere",) if quick else ("sphere", "torus", "bent_tube"):
+        mask = make_phantom(shape, spacing=(1.0, 1.0), slice_spacing=1.0).mask
+        middle = len(mask) // 2
+        gaps.append((f"phantom {shape}, 4 mm gap", mask[middle - 2], mask[middle + 2]))
+    rows, ratios = [], []
+    for s in (0.5, 1.0):
+        for label, bottom, top in gaps:
+            b, t = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
+            runs = {}
+            for iteration in ("plain", "anderson"):
+                params = SolverParameters(s=s, nh=4 if "phantom" in label else 10,
+                                          iteration=iteration)  # fmt: skip
+                times = []
+                for _ in range(1 if quick else 3):
+                    started = time.perf_counter()
+                    solution = solve_gap(b, t, params, workers=1)
+                    times.append(time.perf_counter() - started)
+                runs[iteration] = (solution, float(np.median(times)))
+            (plain, tp), (mixed, ta) = runs["plain"], runs["anderson"]
+            steps_ratio = plain.report.iterations / max(mixed.report.iterations, 1)
+            if s == 1.0:
+                ratios.append(steps_ratio)
+            diff = float(np.abs(plain.phase - mixed.phase).max())
+            rows.append([
+                label, s, plain.report.iterations, mixed.report.iterations, f"{steps_ratio:.1f}",
+                f"{tp:.3f}", f"{ta:.3f}", f"{diff:.1e}",
+            ])  # fmt: skip
+    headers = ["gap", "s", "plain steps", "Anderson steps", "steps ratio", "plain s", "Anderson s",
+               "max |difference|"]  # fmt: skip
+    median = float(np.median(ratios))
+    return {
+        "rows": rows,
+        "median_steps_ratio_s1": median,
+        "table": table(headers, rows) + f"\n\nMedian steps ratio at s = 1: {median:.1f}.",
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller, fewer repeats")
     parser.add_argument("--json", type=Path, help="write the numbers to this file")
-    parser.add_argument("--only", choices=["step", "series", "memory", "scaling"], action="append")
+    parser.add_argument(
+        "--only", choices=["step", "series", "memory", "scaling", "iteration"], action="append"
+    )
     parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
     args = parser.parse_args()
-    only = set(args.only or ["step", "series", "memory", "scaling"])
+    only = set(args.only or ["step", "series", "memory", "scaling", "iteration"])
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -613,6 +665,7 @@ def main() -> None:
         "series": "2. CT-like series",
         "memory": "2b. Memory against series length",
         "scaling": "3. Scaling",
+        "iteration": "4. Plain iteration against Anderson mixing",
     }
     benches = {
         "step": bench_step,
@@ -620,10 +673,11 @@ def main() -> None:
         "series": bench_series,
         "memory": bench_memory,
         "scaling": bench_scaling,
+        "iteration": bench_iteration,
     }
     if "step" in only:
         only.add("fft")
-    for key in ("step", "fft", "series", "memory", "scaling"):
+    for key in ("step", "fft", "series", "memory", "scaling", "iteration"):
         if key in only:
             print(f"running {key}...", file=sys.stderr)
             results[key] = benches[key](args.quick)
@@ -650,7 +704,7 @@ def render_docs(results: dict, titles: dict) -> str:
         "across runs.",
         "",
     ]
-    for key in ("step", "fft", "series", "memory", "scaling"):
+    for key in ("step", "fft", "series", "memory", "scaling", "iteration"):
         if key in results:
             lines += [f"## {titles[key]}", "", results[key]["table"], ""]
             lines += EXPLAIN.get(key, [])
@@ -658,6 +712,15 @@ def render_docs(results: dict, titles: dict) -> str:
 
 
 EXPLAIN = {
+    "iteration": [
+        "One gap each, in one process with one FFT thread: the bundled sample pairs (64x64, "
+        "nh 10, the default box) and a 4 mm gap of three phantoms (1 mm pixels, nh 4). "
+        "`--iteration anderson` mixes the last 5 steps of the same fixed-point map once the "
+        "plain update is below 1e-2 and stops on the residual (1e-10); `plain` is the "
+        "paper's iteration and test. The last column is the largest difference between the "
+        "two results (no cell changes side in any row).",
+        "",
+    ],
     "step": [
         "Every step of the scheme needs two forward real FFTs (phi and the cubic term) and one "
         "inverse; the floor is those three transforms of the same box and dtype, timed in the "
