@@ -85,6 +85,10 @@ ITERATIONS = ("plain", "anderson")
 #: states of a sharp interface instead of the plain iteration's.
 ANDERSON_START = 1e-2
 
+#: Steps without a new smallest residual after which Anderson mixing gives up on a gap
+#: and the plain iteration (with the paper's test) finishes it.
+ANDERSON_PATIENCE = 30
+
 #: What the slice planes hold: the paper's hard +1/-1 phases, or the slices' own signed
 #: distance mapped to the interface profile.
 SLICE_PROFILES = ("hard", "sdf")
@@ -803,17 +807,37 @@ class _PaperTest:
 
 class _AndersonTest:
     """Anderson's rule: stop when the residual (the plain step's update) is below the
-    tolerance, else mix ``new`` in place once the update is below :data:`ANDERSON_START`."""
+    tolerance, else mix ``new`` in place once the update is below :data:`ANDERSON_START`.
+
+    Where mixing stalls (no new smallest residual for :data:`ANDERSON_PATIENCE` steps,
+    as on a sharp interface pinned to the grid, where the map is nearly non-smooth), the
+    gap goes on with plain steps and the paper's test, as ``iteration='plain'`` would.
+    """
 
     def __init__(self, params: SolverParameters, floor: float | None, shape, dtype) -> None:
         self.tol = params.residual_tol if floor is None else max(params.residual_tol, floor)
         self.mixer = AndersonMixer(shape, dtype, params.depth)
+        self.plain = _PaperTest(params.tol, floor)
+        self.best = math.inf
+        self.since_best = 0
+        self.stalled = False
         self.change = math.nan
 
     def __call__(self, n: int, update: float, new: np.ndarray, residual: np.ndarray):
         if update < self.tol:
             return "residual"
+        if self.stalled:
+            stop = self.plain(n, update, new, residual)
+            self.change = self.plain.change
+            return stop
         if update < ANDERSON_START:  # plain steps until the interface has settled
+            if update < self.best:
+                self.best, self.since_best = update, 0
+            else:
+                self.since_best += 1
+            if self.since_best >= ANDERSON_PATIENCE:
+                self.stalled = True  # this step is taken as it is: a plain step
+                return None
             self.mixer.mix(new, residual)
         return None
 

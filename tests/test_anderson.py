@@ -104,3 +104,19 @@ def test_the_memory_model_counts_the_mixing_history():
         assert 0.85 < solve_memory((96, 96), params) / peaks[iteration] < 1.15
     extra = solve_memory((96, 96), SolverParameters(nh=6, nz=64, iteration="anderson"))
     assert extra - solve_memory((96, 96), SolverParameters(nh=6, nz=64)) == 12 * 7 * 96 * 96 * 8
+
+
+def test_a_stalled_mixing_hands_the_gap_to_the_plain_iteration():
+    from fracrecon.solver import ANDERSON_PATIENCE, _AndersonTest
+
+    rule = _AndersonTest(SolverParameters(iteration="anderson"), None, (4,), np.float64)
+    new, residual = np.zeros(4), np.full(4, 4e-3)
+    # a residual that no longer shrinks (a sharp interface pinned to the grid)
+    for n in range(1, ANDERSON_PATIENCE + 2):
+        assert rule(n, 4e-3, new, residual) is None
+    assert rule.stalled
+    before = new.copy()
+    assert rule(100, 4e-3, new, residual) is None  # plain from here: the paper's test ...
+    assert rule(101, 4e-3, new, residual) == "tol"  # ... stops on equal updates
+    np.testing.assert_array_equal(new, before)  # and nothing is mixed any more
+    assert rule(102, 1e-11, new, residual) == "residual"
