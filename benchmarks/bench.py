@@ -333,6 +333,7 @@ def bench_series(quick: bool) -> dict:
                 }
             )
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
+        mci_warm = _mci_warm_seconds(folder) if any(r[0] == "ITK mci" for r in runs) else None
         float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float64 vs float32
         print(f"  float32 vs float64: {float32}", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
@@ -413,7 +414,15 @@ def bench_series(quick: bool) -> dict:
         f"{100 * float32['volume_rel']:+.3f}%, largest distance from a vertex of one mesh to "
         f"the other's vertices {float32['max_vertex_mm']:.3f} mm (pixels are 0.7 mm)."
     )
+    if mci_warm is not None:
+        text += (
+            f"\n\nITK mci warm (its second call in one process, so the one-off import of ITK "
+            f"is excluded; interpolation and stitching on the same output grid, no reading or "
+            f"meshing): {mci_warm:.2f} s, against {full['wall_s']:.1f} s for the whole fch run "
+            f"with `--jobs 1` and {records[1]['wall_s']:.1f} s with `--jobs 2`."
+        )
     return {
+        "mci_warm_s": mci_warm,
         "float32_vs_float64": float32,
         "slices": slices,
         "size": n,
@@ -422,6 +431,22 @@ def bench_series(quick: bool) -> dict:
         "uncropped_estimate_s": estimate_uncropped,
         "table": text,
     }
+
+
+def _mci_warm_seconds(folder: Path) -> float:
+    """Seconds of ITK's contour interpolation of the series, warm: the second of two
+    calls in this process (the first loads ITK), on the grid fch uses (nh 10)."""
+    from fracrecon.io import read_stack
+    from fracrecon.pipeline import reconstruct
+    from fracrecon.segment import Segmentation, segment_to_mask_stack
+
+    masks, _ = segment_to_mask_stack(read_stack([folder]), Segmentation(threshold=110))
+    seconds = []
+    for _ in range(2):
+        started = time.perf_counter()
+        reconstruct(masks, SolverParameters(), method="mci", jobs=1)
+        seconds.append(time.perf_counter() - started)
+    return seconds[-1]
 
 
 # ------------------------------------------------------- 2b. memory against length
