@@ -351,15 +351,8 @@ def _iterations(report: dict) -> int:
     return sum(g.get("iterations", 0) for r in report["results"] for g in r["gaps"])
 
 
-def _solve_job(
-    job: BatchJob, options: BatchOptions, folder: Path, *, memory_limit, **kw
-) -> tuple[Solved, dict, dict]:
-    """Check the outputs, read, segment and reconstruct one job; nothing is written.
-
-    Returns the solved job, its paths and the parameters its report records.
-    """
-    settings = job_settings(job, options)
-    paths = job_paths(job.name, folder, settings)
+def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_limit, **kw) -> Solved:
+    """Check the outputs, read, segment and reconstruct one job; nothing is written."""
     outputs = Outputs(mesh=paths["mesh"], volume=paths.get("volume"))
     # the job's files are replaced when it is (re)done; none may be one of its inputs
     check_job_outputs([outputs], json_path=paths["json"], inputs=job.inputs, force=True)
@@ -379,7 +372,7 @@ def _solve_job(
         smooth=settings.smooth,
     )
     del stack  # the job holds the pixels until they are segmented, then only the masks
-    return solve_job(description, **kw), paths, _recorded_parameters(job, settings)
+    return solve_job(description, **kw)
 
 
 def _finish_job(job: BatchJob, paths: dict, recorded: dict, solved: Solved) -> dict:
@@ -516,9 +509,12 @@ def run_batch(
                 ledger.running(index, job)
                 start = time.perf_counter()
                 try:
-                    skipped = _skipped(job, options, folder, force)
+                    settings = job_settings(job, options)
+                    paths = job_paths(job.name, folder, settings)
+                    recorded = _recorded_parameters(job, settings)
+                    skipped = None if force else _skipped(job, paths, recorded)
                     if skipped is None:
-                        solved, paths, recorded = _solve_job(job, options, folder, **solve)
+                        solved = _solve_job(job, settings, paths, **solve)
                         ledger.settle()  # the previous job's files first
                         future = finisher.submit(_finish_job, job, paths, recorded, solved)
                         ledger.finishing(index, job, start, future)
@@ -548,11 +544,9 @@ def _source(job: BatchJob) -> str:
     return ";".join(str(p) for p in job.inputs)
 
 
-def _skipped(job: BatchJob, options: BatchOptions, folder: Path, force: bool) -> JobResult | None:
+def _skipped(job: BatchJob, paths: dict, recorded: dict) -> JobResult | None:
     """The 'skipped' result of a job done before with the same parameters, else None."""
-    settings = job_settings(job, options)
-    paths = job_paths(job.name, folder, settings)
-    if force or not _is_done(paths, _recorded_parameters(job, settings)):
+    if not _is_done(paths, recorded):
         return None
     report = json.loads(paths["json"].read_text())
     return JobResult(job.name, _source(job), "skipped", iterations=_iterations(report))

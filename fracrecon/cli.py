@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import logging
 import sys
 import traceback
 from collections.abc import Iterator
@@ -61,8 +60,6 @@ from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh
 from .runtime import guarded
 from .segment import Segmentation, label_values
 from .solver import SolverParameters
-
-logger = logging.getLogger("fracrecon")
 
 
 class _ProgressLine:

@@ -25,25 +25,29 @@ from .segment import Segmentation
 from .solver import INITS, ITERATIONS, PAPER_CELL, SLICE_PROFILES, SolverParameters
 from .stack import SliceStack
 
+#: SolverParameters field -> click parameter name
+SOLVER_OPTIONS = {
+    "s": "s",
+    "eps": "eps",
+    "dt": "dt",
+    "alpha": "alpha",
+    "nh": "nh",
+    "nz": "nz",
+    "tol": "tol",
+    "max_iter": "max_iter",
+    "cell": "cell_size",
+    "dtype": "dtype",
+    "init": "init",
+    "slice_profile": "slice_profile",
+    "interface": "interface",
+    "iteration": "iteration",
+}
+
+#: Parameter field -> command-line option, for messages: the solver's options by their
+#: click names, and the segmentation's.
 OPTION_OF = {
-    "s": "--s",
-    "eps": "--eps",
-    "dt": "--dt",
-    "alpha": "--alpha",
-    "nh": "--nh",
-    "nz": "--nz",
-    "tol": "--tol",
-    "max_iter": "--max-iter",
-    "cell": "--cell-size",
-    "dtype": "--dtype",
-    "init": "--init",
-    "slice_profile": "--slice-profile",
-    "interface": "--interface",
-    "iteration": "--iteration",
-    "threshold": "--threshold",
-    "label": "--label",
-    "invert": "--invert",
-    "spacing": "--spacing",
+    **{field: "--" + name.replace("_", "-") for field, name in SOLVER_OPTIONS.items()},
+    **{field: f"--{field}" for field in ("threshold", "label", "invert", "spacing")},
 }
 
 
@@ -113,24 +117,6 @@ def usage_error(exc: ParameterError) -> click.BadParameter:
     field = str(exc).split(" ", 1)[0]
     return click.BadParameter(str(exc), param_hint=f"'{OPTION_OF.get(field, field)}'")
 
-
-#: SolverParameters field -> click parameter name
-SOLVER_OPTIONS = {
-    "s": "s",
-    "eps": "eps",
-    "dt": "dt",
-    "alpha": "alpha",
-    "nh": "nh",
-    "nz": "nz",
-    "tol": "tol",
-    "max_iter": "max_iter",
-    "cell": "cell_size",
-    "dtype": "dtype",
-    "init": "init",
-    "slice_profile": "slice_profile",
-    "interface": "interface",
-    "iteration": "iteration",
-}
 
 #: Named sets of option values (``--preset``); an option given on the command line wins.
 #: ``paper``: the seed paper's geometry and scheme (Section 4): cell 1/64, nh 10, its eps,
