@@ -118,8 +118,8 @@ class Reconstruction:
 
     @property
     def masks(self) -> np.ndarray:
-        """(Z, Y, X) bool: inside of each input slice."""
-        return self.stack.images.astype(bool, copy=False)
+        """(Z, Y, X) bool: inside of each input slice (a view of the mask stack)."""
+        return _mask_of(self.stack)
 
     def to_mesh(self, *, level: float = 0.0) -> trimesh.Trimesh:
         """The closed surface ``phase == level`` in world mm.
