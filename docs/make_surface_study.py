@@ -46,62 +46,70 @@ from fracrecon.evaluate import phase_at  # noqa: E402
 from fracrecon.mesh import smooth_mesh  # noqa: E402
 from fracrecon.metrics import surface_error  # noqa: E402
 from fracrecon.phantoms import PHANTOMS, make_phantom  # noqa: E402
-from fracrecon.pipeline import reconstruct  # noqa: E402
+from fracrecon.pipeline import cubic_steps, reconstruct  # noqa: E402
+from fracrecon.presets import DEFAULTS, PRESETS, solver_values  # noqa: E402
 from fracrecon.solver import SolverParameters  # noqa: E402
 
 SPACING = (1.0, 1.0)
 KS = (2, 4, 8)
-SMOOTH = 20  # Taubin passes where a row says "smoothed" (without a number)
+#: every stack is padded with empty slices to a multiple of this plus one, so at every K
+#: its first and last kept slices are empty and every method closes the shape itself
+PAD_TO = 8
 
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-    """One row: a method and its options."""
+    """One row: a method and its options (those of :data:`fracrecon.presets.DEFAULTS`
+    unless ``paper``, then the ones the row names)."""
 
     name: str
     method: str = "fch"
-    params: dict = dataclasses.field(default_factory=dict)
-    smooth: int = 0
-    auto_nh: bool = False
-    #: with auto_nh: nh = nh_factor * K (cells that many times flatter than cubic)
-    nh_factor: int = 1
-
-
-#: The candidate default of the scan: cubic cells, a one-cell interface at s = 0.5, the
-#: signed-distance start and slice planes, the flow run to its steady state.
-CANDIDATE = {"s": 0.5, "interface": 1.0, "init": "sdf", "slice_profile": "sdf"}
+    options: dict = dataclasses.field(default_factory=dict)
+    paper: bool = False
 
 
 def variants() -> list[Variant]:
-    auto = {"auto_nh": True}
+    smooth = {"smooth": DEFAULTS["smooth"]}
     rows = [
-        Variant("fch today's default (the paper's)"),
-        Variant("fch + nh auto", **auto),
-        Variant("fch candidate (nh auto, interface 1, sdf start and slices)", params=CANDIDATE,
-                **auto),
-        Variant("candidate's start (0 steps)", params={**CANDIDATE, "max_iter": 0}, **auto),
-        Variant("candidate, smoothed", params=CANDIDATE, smooth=SMOOTH, **auto),
-        Variant("candidate with hard slices", params={**CANDIDATE, "slice_profile": "hard"},
-                **auto),
-        Variant("candidate with the linear start", params={**CANDIDATE, "init": "linear"}, **auto),
-        Variant("candidate with the paper's eps", params={**CANDIDATE, "interface": None}, **auto),
-        Variant("candidate, smoothed 150", params=CANDIDATE, smooth=150, **auto),
-        Variant("candidate, linear start, smoothed 400", params={**CANDIDATE, "init": "linear"},
-                smooth=400, **auto),
-        Variant("candidate, nh 2K, smoothed 150", params=CANDIDATE, smooth=150, nh_factor=2,
-                **auto),
-        Variant("candidate's start, smoothed 150", params={**CANDIDATE, "max_iter": 0},
-                smooth=150, **auto),
+        Variant("fch default"),
+        Variant("default's start (0 steps)", options={"max_iter": 0}),
+        Variant("default, unsmoothed", options={"smooth": 0}),
+        Variant("default's start, unsmoothed", options={"max_iter": 0, "smooth": 0}),
+        Variant("default with the flow at the ends", options={"ends": "flow"}),
+        Variant("default with the plain sdf start", options={"init": "sdf"}),
+        Variant("default with the linear start", options={"init": "linear"}),
+        Variant("default with hard slice planes", options={"slice_profile": "hard"}),
+        Variant("default with interface 2", options={"interface": 2.0}),
+        Variant("default at s = 1", options={"s": 1.0}),
+        Variant("default, smoothed 400", options={"smooth": 400}),
+        Variant("paper preset (the old default)", paper=True),
+        Variant("paper preset, smoothed", options=smooth, paper=True),
     ]  # fmt: skip
     for method in BASELINES:
-        rows.append(Variant(method, method=method, auto_nh=True))
-        rows.append(Variant(f"{method}, smoothed", method=method, smooth=SMOOTH, auto_nh=True))
+        rows.append(Variant(method, method=method, options={"smooth": 0}))
+        rows.append(Variant(f"{method}, smoothed", method=method, options=smooth))
     return rows
+
+
+def padded(stack):
+    """``stack`` with empty slices added on top, up to a multiple of PAD_TO gaps."""
+    extra = (-(len(stack) - 1)) % PAD_TO
+    if not extra:
+        return stack
+    step = float(np.median(np.diff(stack.positions)))
+    return dataclasses.replace(
+        stack,
+        images=np.concatenate([stack.images, np.zeros((extra, *stack.images.shape[1:]),
+                                                       stack.images.dtype)]),
+        positions=np.concatenate([stack.positions,
+                                  stack.positions[-1] + step * np.arange(1, extra + 1)]),
+        sources=tuple(stack.sources) + tuple(f"pad{k}" for k in range(extra)),
+    )  # fmt: skip
 
 
 def kept_stack(phantom, keep_every: int):
     """The kept slices' masks, and the removed slices' indices between them."""
-    stack = phantom.stack
+    stack = padded(phantom.stack)
     kept = np.arange(0, len(stack), keep_every)
     removed = np.array([k for k in range(int(kept[-1])) if k % keep_every])
     masks = dataclasses.replace(
@@ -114,8 +122,8 @@ def kept_stack(phantom, keep_every: int):
 
 
 def held_out_dice(rec, phantom, removed: np.ndarray) -> float:
-    planes, _ = phase_at(rec.phase, rec.plane_positions, phantom.stack.positions[removed])
-    truth = phantom.stack.images[removed] > 0
+    planes, _ = phase_at(rec.phase, rec.plane_positions, padded(phantom.stack).positions[removed])
+    truth = padded(phantom.stack).images[removed] > 0
     guess = planes > 0
     return float(2 * (guess & truth).sum() / max(guess.sum() + truth.sum(), 1))
 
@@ -174,14 +182,41 @@ def _scores(mesh, phantom, *, dice: float, seconds: float, iterations: int) -> d
 def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     masks, removed = kept_stack(phantom, keep_every)
     started = time.perf_counter()
-    nh = keep_every * variant.nh_factor if variant.auto_nh else 10
-    params = SolverParameters(**{"nh": nh, **variant.params})
+    options = {**(PRESETS["paper"] if variant.paper else DEFAULTS), **variant.options}
+    if variant.method != "fch":
+        options = {**DEFAULTS, **variant.options}  # a baseline: cubic cells, its smoothing
+    params = SolverParameters(**solver_values(options, nh=cubic_steps(masks)))
     rec = reconstruct(masks, params, method=variant.method)
-    mesh = smooth_mesh(rec.to_mesh(), variant.smooth)
+    mesh = smooth_mesh(rec.to_mesh(), options.get("smooth", 0))
     seconds = time.perf_counter() - started
     steps = int(sum(g.iterations for g in rec.gaps))
     dice = held_out_dice(rec, phantom, removed)
     return _scores(mesh, phantom, dice=dice, seconds=seconds, iterations=steps)
+
+
+def cylinder_interior(keep_every: int) -> float:
+    """The default's cross-section between two equal disks against the disk, in %.
+
+    The straight cylinder's kept slices that hold its disk (every pair of them two equal
+    disks), rebuilt with the defaults; the inside area of every plane between two slices
+    (the phase > 0, in pixels) against the slices' own, averaged: the volume error of a
+    straight piece of tube, with no cap in it.
+    """
+    phantom = make_phantom("straight_cylinder", spacing=SPACING, slice_spacing=1.0)
+    masks, _ = kept_stack(phantom, keep_every)
+    full = np.flatnonzero(masks.images.reshape(len(masks), -1).any(axis=1))
+    disks = dataclasses.replace(
+        masks,
+        images=masks.images[full],
+        positions=masks.positions[full],
+        sources=tuple(masks.sources[k] for k in full),
+    )
+    params = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(disks)))
+    rec = reconstruct(disks, params)
+    inside = (rec.phase > 0).reshape(len(rec.phase), -1).sum(axis=1)
+    between = np.ones(len(inside), bool)
+    between[:: params.nh] = False
+    return float(100.0 * (inside[between].mean() / disks.images[0].sum() - 1.0))
 
 
 def slicer_row(phantom, keep_every: int) -> dict | None:
@@ -245,8 +280,7 @@ def main() -> None:
         "Each phantom on 1 mm pixels and 1 mm slices, every K-th slice kept (K mm gaps); "
         "the mesh against the true surface (RMS and 95th percentile of the distance from "
         "area-weighted mesh samples, mm; area error %), the phase at the removed slices "
-        "against their truth (held-out Dice). Means over the shapes: "
-        + ", ".join(shapes) + ".",
+        "against their truth (held-out Dice). Means over the shapes: " + ", ".join(shapes) + ".",
         "",
     ]
     for k in ks:
@@ -264,6 +298,18 @@ def main() -> None:
         out += [f"## K = {k} (gaps of {k} mm)", ""]
         out += table(["method", "RMS mm", "p95 mm", "area %", "Dice", "s per case"], body)
         out += [""]
+    out += ["## The acceptance checks of issue 12", ""]
+    checks = []
+    for k in ks:
+        disk = results.get(("fch default", "moving_disk", k))
+        checks.append([
+            k, "-" if disk is None else disk["bodies"], f"{cylinder_interior(k):+.2f}",
+        ])  # fmt: skip
+    out += table(
+        ["K", "moving disk: bodies of the default", "straight cylinder between two disks: "
+         "default's cross-section area error %"], checks,
+    )  # fmt: skip
+    out += [""]
     out += ["## Every case", ""]
     body = []
     for (name, shape, k), r in results.items():

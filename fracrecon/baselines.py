@@ -33,6 +33,9 @@ from .errors import ParameterError
 
 __all__ = [
     "BASELINES",
+    "aligned_blend",
+    "overlap_shift",
+    "sdf_blend",
     "MCI_HINT",
     "mci_available",
     "mci_gap",
@@ -85,7 +88,12 @@ def signed_distance(mask: np.ndarray, spacing: tuple[float, float] = (1.0, 1.0))
 
 
 def sdf_blend(
-    bottom: np.ndarray, top: np.ndarray, nh: int, spacing: tuple[float, float] = (1.0, 1.0)
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    spacing: tuple[float, float] = (1.0, 1.0),
+    *,
+    end_depth: float = 1.0,
 ) -> np.ndarray:
     """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap.
 
@@ -96,26 +104,108 @@ def sdf_blend(
     shape within the first plane or two of the gap: on a 64x64 slice the diagonal is 90
     pixels, so one tenth of the way the shape has already lost 9 pixels all round.) A
     full slice next to a partial one is treated the same way with the signs swapped.
+
+    ``end_depth`` scales that constant: ``-end_depth * max(d_other)``. At 1 the shape
+    closes half-way; below 1 it closes later (at ``1 / (1 + end_depth)`` of the gap) and
+    fuller, a dome rather than a cone: 0.5 closes it two thirds of the way, with about
+    the cap volume of a sphere's pole cut at a random height (fracrecon's start uses
+    0.5, docs/surface-study.md).
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
     d_bottom = signed_distance(bottom, spacing)
     d_top = signed_distance(top, spacing)
-    d_bottom, d_top = _end_distance(bottom, d_bottom, d_top), _end_distance(top, d_top, d_bottom)
+    d_bottom, d_top = (
+        _end_distance(bottom, d_bottom, d_top, end_depth),
+        _end_distance(top, d_top, d_bottom, end_depth),
+    )
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     return (1.0 - theta) * d_bottom[None] + theta * d_top[None]
 
 
-def _end_distance(mask: np.ndarray, distance: np.ndarray, other: np.ndarray) -> np.ndarray:
+def overlap_shift(bottom: np.ndarray, top: np.ndarray) -> tuple[float, float]:
+    """The in-plane shift ``(dy, dx)`` in pixels that best lays ``bottom`` onto ``top``.
+
+    The peak of the masks' cross-correlation (their overlap in pixels at every integer
+    shift, by FFT on a zero-padded grid, so nothing wraps round), refined to sub-pixel by
+    a parabola through the peak and its neighbours along each axis. Zero shift wins a
+    tie, and a slice that is empty or full gives ``(0, 0)``: there is nothing to align.
+    """
+    bottom = np.asarray(bottom, dtype=bool)
+    top = np.asarray(top, dtype=bool)
+    if not (bottom.any() and top.any()) or bottom.all() or top.all():
+        return (0.0, 0.0)
+    ny, nx = bottom.shape
+    size = (2 * ny, 2 * nx)
+    corr = np.fft.irfft2(
+        np.fft.rfft2(top.astype(np.float64), size)
+        * np.conj(np.fft.rfft2(bottom.astype(np.float64), size)),
+        size,
+    )
+    corr = np.round(corr)  # overlaps are whole pixel counts; rounding makes ties exact
+    peak = np.unravel_index(int(np.argmax(corr)), corr.shape)
+    if corr[peak] <= corr[0, 0]:
+        return (0.0, 0.0)
+    shift = []
+    for axis, (k, n) in enumerate(zip(peak, size, strict=True)):
+        before = corr[(k - 1) % n, peak[1]] if axis == 0 else corr[peak[0], (k - 1) % n]
+        after = corr[(k + 1) % n, peak[1]] if axis == 0 else corr[peak[0], (k + 1) % n]
+        curve = before - 2.0 * corr[peak] + after
+        offset = 0.5 * (before - after) / curve if curve < 0 else 0.0
+        shift.append(float((k if k < n // 2 else k - n) + np.clip(offset, -0.5, 0.5)))
+    return (shift[0], shift[1])
+
+
+def aligned_blend(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    spacing: tuple[float, float] = (1.0, 1.0),
+    *,
+    end_depth: float = 1.0,
+) -> np.ndarray:
+    """:func:`sdf_blend` along the shift that lays one slice onto the other.
+
+    Plane ``theta`` blends the bottom slice's signed distance moved by ``theta * D`` and
+    the top slice's moved back by ``(1 - theta) * D``, with ``D`` the
+    :func:`overlap_shift` of the two masks, so a section that slides sideways between
+    the slices (an oblique vessel, a tilted organ) is carried along its path instead of
+    fading out at one place and in at another: a disk that moves by more than its
+    diameter stays one slanted tube, where the plain blend cuts it in two. The end
+    planes are the slices' own distances; with no shift (and where the shape ends in
+    the gap) it is :func:`sdf_blend` with its ``end_depth``.
+    """
+    bottom = np.asarray(bottom, dtype=bool)
+    top = np.asarray(top, dtype=bool)
+    dy, dx = overlap_shift(bottom, top)
+    if dy == 0.0 and dx == 0.0:
+        return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
+    d_bottom = signed_distance(bottom, spacing)
+    d_top = signed_distance(top, spacing)
+    out = np.empty((nh + 1, *bottom.shape))
+    out[0], out[nh] = d_bottom, d_top
+    for k in range(1, nh):
+        theta = k / nh
+        moved_bottom = ndimage.shift(d_bottom, (theta * dy, theta * dx), order=1, mode="nearest")
+        moved_top = ndimage.shift(
+            d_top, (-(1 - theta) * dy, -(1 - theta) * dx), order=1, mode="nearest"
+        )
+        out[k] = (1.0 - theta) * moved_bottom + theta * moved_top
+    return out
+
+
+def _end_distance(
+    mask: np.ndarray, distance: np.ndarray, other: np.ndarray, depth: float = 1.0
+) -> np.ndarray:
     """``distance`` of ``mask``, or the end-of-shape constant when ``mask`` is empty or
     full and the other slice is neither (see :func:`sdf_blend`)."""
     other_uniform = bool(np.all(other == other.flat[0]))
     if other_uniform:
         return distance
     if not mask.any():
-        return np.full(mask.shape, -float(other.max()))
+        return np.full(mask.shape, -depth * float(other.max()))
     if mask.all():
-        return np.full(mask.shape, -float(other.min()))
+        return np.full(mask.shape, -depth * float(other.min()))
     return distance
 
 

@@ -21,8 +21,9 @@ from .errors import ParameterError
 from .io._common import check_spacing
 from .job import Job, Outputs
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
+from .presets import DEFAULTS, PRESETS
 from .segment import Segmentation
-from .solver import INITS, ITERATIONS, PAPER_CELL, SLICE_PROFILES, SolverParameters
+from .solver import ENDS, INITS, ITERATIONS, PAPER_CELL, SLICE_PROFILES, SolverParameters
 from .stack import SliceStack
 
 #: SolverParameters field -> click parameter name
@@ -41,6 +42,7 @@ SOLVER_OPTIONS = {
     "slice_profile": "slice_profile",
     "interface": "interface",
     "iteration": "iteration",
+    "ends": "ends",
 }
 
 #: Parameter field -> command-line option, for messages: the solver's options by their
@@ -118,23 +120,6 @@ def usage_error(exc: ParameterError) -> click.BadParameter:
     return click.BadParameter(str(exc), param_hint=f"'{OPTION_OF.get(field, field)}'")
 
 
-#: Named sets of option values (``--preset``); an option given on the command line wins.
-#: ``paper``: the seed paper's geometry and scheme (Section 4): cell 1/64, nh 10, its eps,
-#: the linear start, hard +1/-1 slice planes, no smoothing.
-PRESETS = {
-    "paper": {
-        "nh": 10,
-        "eps": None,
-        "cell_size": PAPER_CELL,
-        "init": "linear",
-        "slice_profile": "hard",
-        "smooth": 0,
-        "interface": None,
-        "iteration": "plain",
-    },
-}
-
-
 @dataclass(frozen=True)
 class Settings:
     """A command's options as the library's objects."""
@@ -207,8 +192,15 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
         opts["threshold"], opts["label"], each_refused=each_refused
     )
     auto_nh = opts.get("nh") == "auto"
-    if opts.get("interface") is not None and opts.get("eps") is not None:
-        raise click.UsageError("--eps and --interface both set the interface; give one")
+    if opts.get("eps") is not None and opts.get("interface") is not None:
+        ctx = click.get_current_context(silent=True)
+        if ctx is not None and ctx.get_parameter_source("interface") in (
+            ParameterSource.DEFAULT,
+            None,
+        ):
+            opts["interface"] = None  # --eps given: it replaces the default interface
+        else:
+            raise click.UsageError("--eps and --interface both set the interface; give one")
     try:
         params = solver_parameters(opts, nh=10) if auto_nh else solver_parameters(opts)
         check_spacing(opts.get("spacing"))
@@ -317,7 +309,8 @@ SOLVER = (
         "--eps",
         type=float,
         default=None,
-        help="Interface parameter in box units [default: the paper's 4h/(2 sqrt2 atanh 0.9)].",
+        help="Interface parameter in box units, instead of --interface [default: from --interface; "
+        "--preset paper: the paper's 4h/(2 sqrt2 atanh 0.9)].",
     ),
     click.option(
         "--tol",
@@ -372,16 +365,17 @@ RECONSTRUCTION = (
     click.option(
         "--init",
         type=click.Choice(INITS),
-        default="linear",
+        default=DEFAULTS["init"],
         show_default=True,
-        help="Start of the fch iteration: the paper's linear blend of the slices, or the blend "
-        "of their signed distance maps.",
+        help="Start of the fch iteration: the paper's linear blend of the slices, the blend "
+        "of their signed distance maps, or that blend carried along the shift that lays one "
+        "slice onto the other (oblique vessels stay joined).",
     ),
     click.option(
         "--s",
         "s",
         type=float,
-        default=0.5,
+        default=DEFAULTS["s"],
         show_default=True,
         help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard, smoothest, but it cuts "
         "shapes a few cells across; see docs/accuracy.md).",
@@ -389,7 +383,7 @@ RECONSTRUCTION = (
     click.option(
         "--nh",
         type=GridSteps(),
-        default=10,
+        default=DEFAULTS["nh"],
         show_default=True,
         metavar="N|auto",
         help="Grid steps between two slices (nh - 1 solved planes per gap); 'auto': the slice "
@@ -414,7 +408,7 @@ RECONSTRUCTION = (
     click.option(
         "--iteration",
         type=click.Choice(ITERATIONS),
-        default="plain",
+        default=DEFAULTS["iteration"],
         show_default=True,
         help="The paper's fixed-point iteration and stopping test, or Anderson mixing of it "
         "(the same steady state in fewer steps; stops when ||G(phi) - phi|| < 1e-10).",
@@ -422,15 +416,16 @@ RECONSTRUCTION = (
     click.option(
         "--interface",
         type=float,
-        default=None,
+        default=DEFAULTS["interface"],
+        show_default=True,
         metavar="CELLS",
         help="Width of the equilibrium interface in cells at the chosen s (sets eps; "
-        "calibrated for 0.2 <= s <= 1) [default: the paper's eps].",
+        "calibrated for 0.2 <= s <= 1); --eps instead gives eps itself.",
     ),
     click.option(
         "--slice-profile",
         type=click.Choice(SLICE_PROFILES),
-        default="hard",
+        default=DEFAULTS["slice_profile"],
         show_default=True,
         help="What the slice planes hold: the paper's hard +1/-1 masks, or each slice's signed "
         "distance mapped to the interface profile (smooth across the slices).",
@@ -438,18 +433,26 @@ RECONSTRUCTION = (
     click.option(
         "--smooth",
         type=click.IntRange(min=0),
-        default=0,
+        default=DEFAULTS["smooth"],
         show_default=True,
         metavar="N",
         help="Taubin smoothing passes of the mesh (volume-preserving); 0: none.",
+    ),
+    click.option(
+        "--ends",
+        type=click.Choice(ENDS),
+        default=DEFAULTS["ends"],
+        show_default=True,
+        help="A gap where the shape ends (one slice empty): keep the signed-distance start "
+        "(a dome closing two thirds of the way), or run the flow there too (the paper).",
     ),
     click.option(
         "--preset",
         type=click.Choice(sorted(PRESETS)),
         default=None,
         help="Named settings for the options not given: 'paper' is the seed paper's scheme "
-        "(cell 1/64, nh 10, its eps, linear start, hard slice planes, no smoothing, the plain "
-        "iteration).",
+        "(cell 1/64, nh 10, its eps, linear start, hard slice planes, the flow in every gap, "
+        "no smoothing, the plain iteration).",
     ),
     *THRESHOLD,
 )

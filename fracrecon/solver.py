@@ -43,12 +43,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import scipy.fft
 
-from .baselines import sdf_blend, signed_distance
+from .baselines import aligned_blend, sdf_blend, signed_distance
 from .errors import ParameterError
 
 __all__ = [
@@ -75,7 +75,16 @@ __all__ = [
 PAPER_CELL = 1.0 / 64.0
 
 #: Starts of the iteration.
-INITS = ("linear", "sdf")
+INITS = ("linear", "sdf", "aligned")
+
+#: ``end_depth`` of the aligned start where the shape ends in a gap (one slice empty): it
+#: closes two thirds of the way, as a dome (:func:`~fracrecon.baselines.sdf_blend`;
+#: the measurement is in docs/surface-study.md).
+START_END_DEPTH = 0.5
+
+#: What a gap where the shape ends (one slice empty or full) gets: the flow, as between
+#: any two slices (the paper), or its start as it is.
+ENDS = ("flow", "start")
 
 #: Iteration schemes: the paper's fixed-point iteration, or Anderson mixing of it.
 ITERATIONS = ("plain", "anderson")
@@ -224,6 +233,12 @@ class SolverParameters:
         the masks, or each mask's own signed distance mapped to the same profile
         (:func:`slice_phase`), so the field is smooth across the slice planes while its
         zero level still runs through the slices' contours.
+    ends : {'flow', 'start'}
+        A gap where the shape ends (one slice empty or full, the other not): ``'flow'``
+        solves it like any other (the paper); ``'start'`` keeps its start, whose cap is
+        the signed-distance dome of :data:`START_END_DEPTH` (the flow there grows a cap
+        towards the empty slice, which at 2 mm gaps costs surface accuracy:
+        docs/surface-study.md).
     """
 
     s: float = 0.5
@@ -242,6 +257,7 @@ class SolverParameters:
     iteration: str = "plain"
     depth: int = 5
     residual_tol: float = 1e-10
+    ends: str = "flow"
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -286,6 +302,7 @@ class SolverParameters:
             " or ".join(repr(p) for p in SLICE_PROFILES),
             self.slice_profile,
         )
+        need(self.ends in ENDS, "ends", " or ".join(repr(e) for e in ENDS), self.ends)
         if self.interface is not None:  # it decides eps, also in a replace() with another s
             object.__setattr__(self, "eps", interface_eps(self.interface, self.s, self.cell))
         if self.eps is None:
@@ -564,12 +581,17 @@ def initial_phase(
 
     ``init='linear'`` (the paper): ``(1 - theta) bottom + theta top``. ``init='sdf'``:
     the same blend of the slices' signed distances ``d`` (in cells), mapped to the
-    interface profile ``tanh(d h / (sqrt(2) eps))``.
+    interface profile ``tanh(d h / (sqrt(2) eps))``. ``init='aligned'``: that blend
+    carried along the shift that lays one slice onto the other
+    (:func:`fracrecon.baselines.aligned_blend`).
     """
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     if params is None or params.init == "linear":
         return (1.0 - theta) * bottom[None] + theta * top[None]
-    distance = sdf_blend(bottom > 0, top > 0, nh)
+    if params.init == "aligned":
+        distance = aligned_blend(bottom > 0, top > 0, nh, end_depth=START_END_DEPTH)
+    else:
+        distance = sdf_blend(bottom > 0, top > 0, nh)
     return np.tanh(distance * params.cell / (math.sqrt(2.0) * params.eps))
 
 
@@ -683,6 +705,13 @@ class AndersonMixer:
         np.clip(g, -self.bound, self.bound, out=g)
 
 
+def _is_end(bottom: np.ndarray, top: np.ndarray) -> bool:
+    """Whether the shape ends in this gap: one slice all inside or all outside, the other
+    not (both uniform is a constant gap)."""
+    uniform = [bool(np.all(p > 0) or np.all(p <= 0)) for p in (bottom, top)]
+    return uniform[0] != uniform[1]
+
+
 def _check_slice_pair(bottom: np.ndarray, top: np.ndarray) -> None:
     if bottom.ndim != 2 or bottom.shape != top.shape:
         raise ParameterError(
@@ -729,6 +758,8 @@ def solve_gap(
     top = np.asarray(top, dtype=np.float64)
     _check_slice_pair(bottom, top)
     started = time.perf_counter()
+    if params.ends == "start" and _is_end(bottom, top):
+        params = replace(params, max_iter=0)
     if params.slice_profile != "hard":  # the slices' own profile, from their masks
         bottom, top = slice_phase(bottom > 0, params), slice_phase(top > 0, params)
     dtype = np.dtype(params.dtype)

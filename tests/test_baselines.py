@@ -5,7 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from fracrecon.baselines import interpolate_gap, sdf_blend, signed_distance
+from fracrecon.baselines import (
+    aligned_blend,
+    interpolate_gap,
+    overlap_shift,
+    sdf_blend,
+    signed_distance,
+)
 from fracrecon.errors import ParameterError
 from fracrecon.pipeline import reconstruct
 from fracrecon.solver import SolverParameters, initial_phase
@@ -123,3 +129,32 @@ def test_sdf_closes_a_shape_at_the_middle_of_a_gap_to_an_empty_slice(empty_end):
     planes = interpolate_gap(disk, full, nh, method="sdf")
     assert np.all(planes[nh // 2 + 1 :] > 0) and np.any(planes[nh // 2 - 1] <= 0)
     assert (planes[nh // 2] <= 0).sum() <= 4
+
+
+@pytest.mark.parametrize("shift", [(0.0, 0.0), (7.0, -12.0), (3.4, 5.6)])
+def test_overlap_shift_finds_the_translation_of_a_disk(shift):
+    bottom = _disk(80, (30.0, 34.0), 8.0)
+    top = _disk(80, (30.0 + shift[1], 34.0 + shift[0]), 8.0)
+    dy, dx = overlap_shift(bottom, top)
+    # a rasterized disk moves in whole pixels at its edge: the shift to within half a pixel
+    assert abs(dy - shift[0]) <= 0.5 and abs(dx - shift[1]) <= 0.5
+
+
+def test_overlap_shift_of_an_empty_slice_is_zero():
+    assert overlap_shift(np.zeros((20, 20), bool), _disk(20, (9.5, 9.5), 4.0)) == (0.0, 0.0)
+
+
+def test_aligned_blend_carries_a_disk_that_moves_more_than_its_diameter():
+    # a disk of radius 5 moves 16 pixels: the plain blend cuts it, the aligned one moves it
+    bottom, top = _disk(64, (20.0, 24.0), 5.0), _disk(64, (36.0, 24.0), 5.0)
+    nh = 4
+    aligned = aligned_blend(bottom, top, nh)
+    assert np.array_equal(aligned[0], signed_distance(bottom))
+    assert np.array_equal(aligned[nh], signed_distance(top))
+    for k in range(nh + 1):
+        inside = aligned[k] > 0
+        assert inside.sum() == pytest.approx(bottom.sum(), rel=0.05)
+        ys, xs = np.nonzero(inside)
+        assert xs.mean() == pytest.approx(20.0 + 16.0 * k / nh, abs=0.5)
+    plain = sdf_blend(bottom, top, nh)
+    assert not (plain[nh // 2] > 0).any()  # the plain blend has nothing at mid-gap

@@ -34,6 +34,8 @@ def test_png_pair_to_watertight_stl_with_json_on_stdout(cli, sample_pair, tmp_pa
         *sample_pair("cylinder"),
         "--nh",
         "4",
+        "--smooth",
+        "0",  # the caps on the slices: no smoothing
         "-o",
         out,
         "--json",
@@ -65,6 +67,8 @@ def test_figure2_oblique_cylinder_neck_holds_at_nh10_and_breaks_at_nh14(
     result = cli(
         "run",
         *sample_pair("oblique"),
+        "--preset",
+        "paper",
         "--s",
         "1",
         "--nz",
@@ -94,6 +98,8 @@ def test_figure5_two_cylinders_merge_only_at_s1(cli, sample_pair, tmp_path, s, b
     result = cli(
         "run",
         *sample_pair("two_cylinders"),
+        "--preset",
+        "paper",
         "--s",
         s,
         "--nz",
@@ -334,3 +340,41 @@ def test_nh_auto_makes_cubic_cells_and_reports_them(cli, tmp_path, ct_slice, ct_
     assert json.loads(result.stdout)["parameters"]["nh"] == 4  # 3 mm gaps, 0.75 mm pixels
     bad = cli("run", folder, "--nh", "many", "-o", tmp_path / "y.stl")
     assert bad.exit_code == 2 and "'many' is not an integer or 'auto'" in bad.output
+
+
+def test_no_flags_run_the_documented_defaults_and_paper_restores_the_seed(
+    cli, sample_pair, tmp_path
+):
+    import json
+
+    from fracrecon.presets import DEFAULTS, PRESETS
+    from fracrecon.solver import paper_eps
+
+    pair = sample_pair("oblique")
+    plain = cli("run", *pair, "-o", tmp_path / "a.stl", "--json", "-", "-q")
+    assert plain.exit_code == 0, plain.output
+    report = json.loads(plain.stdout)
+    got = report["parameters"]
+    for name in ("s", "interface", "init", "slice_profile", "ends", "iteration"):
+        assert got[name] == DEFAULTS[name], name
+    assert got["nh"] == 10  # 'auto' on image files: slices nh = 10 pixels apart
+    assert report["results"][0]["mesh"]["watertight"]
+    paper = cli("run", *pair, "--preset", "paper", "-o", tmp_path / "b.stl", "--json", "-", "-q")
+    got = json.loads(paper.stdout)["parameters"]
+    for name, value in PRESETS["paper"].items():
+        field = {"cell_size": "cell"}.get(name, name)
+        if name not in ("smooth", "eps"):
+            assert got[field] == value, name
+    assert got["eps"] == pytest.approx(paper_eps())
+
+
+def test_eps_alone_replaces_the_default_interface(cli, sample_pair, tmp_path):
+    import json
+
+    pair = sample_pair("oblique")
+    result = cli("run", *pair, "--eps", "0.02", "-o", tmp_path / "a.stl", "--json", "-", "-q")
+    assert result.exit_code == 0, result.output
+    got = json.loads(result.stdout)["parameters"]
+    assert got["eps"] == 0.02 and got["interface"] is None
+    both = cli("run", *pair, "--eps", "0.02", "--interface", "2", "-o", tmp_path / "b.stl")
+    assert both.exit_code == 2 and "give one" in both.output

@@ -24,7 +24,7 @@ def test_run_is_byte_identical_and_compare_gates_a_shifted_input(cli, sample_pai
     pair = sample_pair("cylinder")
     first, second, moved = tmp_path / "a.stl", tmp_path / "b.stl", tmp_path / "c.stl"
     for out in (first, second):
-        result = cli("run", *pair, "--nh", "4", "-o", out, "-q")
+        result = cli("run", *pair, "--nh", "4", "--smooth", "0", "-o", out, "-q")
         assert result.exit_code == 0, result.output
     assert first.read_bytes() == second.read_bytes()
 
@@ -32,7 +32,9 @@ def test_run_is_byte_identical_and_compare_gates_a_shifted_input(cli, sample_pai
     assert result.exit_code == 0, result.output
     assert "within every limit" in result.output
 
-    result = cli("run", *_shifted_pair(tmp_path, pair, 2), "--nh", "4", "-o", moved, "-q")
+    result = cli(
+        "run", *_shifted_pair(tmp_path, pair, 2), "--nh", "4", "--smooth", "0", "-o", moved, "-q"
+    )
     assert result.exit_code == 0, result.output
     result = cli("compare", moved, first, "--max-hausdorff", "0.5", "--max-volume-change", "1")
     assert result.exit_code == 1
@@ -42,7 +44,8 @@ def test_run_is_byte_identical_and_compare_gates_a_shifted_input(cli, sample_pai
     assert result.exit_code == 0  # no limit: a report, not a check
     report = json.loads(result.stdout)
     assert report["hausdorff"] == pytest.approx(2.0) and report["within"]
-    assert report["dice"] < 1 and abs(report["volume_change"]) < 1e-6
+    # the same shape moved: the volume to rounding (the distance maps end at the image edge)
+    assert report["dice"] < 1 and abs(report["volume_change"]) < 1e-4
 
 
 def test_compare_cli_errors(cli, tmp_path):

@@ -273,7 +273,17 @@ def test_missing_dicom_file_warns_about_the_gap_and_solves_it_at_its_spacing(
     folder = tmp_path / "series"
     disk_series(folder, ks=(0, 1, 2, 3, 5), radius=7)  # s4.dcm is missing
     result = cli(
-        "run", folder, "--threshold", "200", "-o", out / "x.stl", "--json", out / "r.json", *FAST
+        "run",
+        folder,
+        "--threshold",
+        "200",
+        "-o",
+        out / "x.stl",
+        "--json",
+        out / "r.json",
+        *FAST,
+        "--smooth",
+        "0",
     )
     assert result.exit_code == 0, result.output
     warning = [line for line in result.stderr.splitlines() if "uneven" in line]

@@ -115,3 +115,36 @@ def test_the_interface_decides_eps_for_every_s():
         SolverParameters(s=0.1, interface=3.0)
     with pytest.raises(ParameterError, match="interface"):
         SolverParameters(interface=-1.0)
+
+
+def test_ends_start_keeps_the_start_where_the_shape_ends_and_flows_elsewhere():
+    from fracrecon.errors import ParameterError
+    from fracrecon.solver import initial_phase, solve_gap
+
+    disk = np.where(_disk(24, (12, 12), 6), 1.0, -1.0)
+    empty = -np.ones((24, 24))
+    params = SolverParameters(nh=4, init="aligned", interface=1.0, ends="start", max_iter=200)
+    end = solve_gap(disk, empty, params)
+    assert end.report.iterations == 0 and end.report.stopped_by == "start"
+    np.testing.assert_array_equal(end.phase, initial_phase(disk, empty, 4, params))
+    # between two non-empty slices the flow runs as before
+    shifted = np.where(_disk(24, (12, 14), 6), 1.0, -1.0)
+    assert solve_gap(disk, shifted, params).report.iterations > 0
+    flow = solve_gap(disk, empty, SolverParameters(nh=4, ends="flow", max_iter=5))
+    assert flow.report.iterations == 5
+    with pytest.raises(ParameterError, match="ends"):
+        SolverParameters(ends="cap")
+
+
+def test_the_aligned_start_closes_an_ending_shape_two_thirds_of_the_way():
+    from fracrecon.solver import START_END_DEPTH, initial_phase
+
+    disk = _disk(40, (20, 20), 10)
+    nh = 5  # no plane exactly where it closes
+    phase = initial_phase(np.where(disk, 1.0, -1.0), -np.ones((40, 40)), nh,
+                          SolverParameters(nh=nh, init="aligned", interface=1.0))  # fmt: skip
+    inside = (phase > 0).reshape(nh + 1, -1).sum(axis=1)
+    # d = (1 - t) d_disk - t depth max(d_disk) > 0 while t < 1 / (1 + depth)
+    closes = 1.0 / (1.0 + START_END_DEPTH)
+    for k in range(nh + 1):
+        assert (inside[k] > 0) == (k / nh < closes), (k, inside)

@@ -1,0 +1,56 @@
+"""Named sets of option values: the defaults a run gets, and the seed paper's scheme.
+
+Both are keyed by the command-line options' parameter names (``cell_size`` is
+:class:`~fracrecon.solver.SolverParameters`' ``cell``), so the CLI declares its defaults
+from :data:`DEFAULTS` and ``--preset`` applies :data:`PRESETS`, and a script builds the
+same settings with :func:`solver_values`.
+
+- :data:`DEFAULTS`: chosen by docs/surface-study.md (the mesh against the true surface of
+  eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a one-cell interface at
+  s = 0.5, the aligned signed-distance start and slice planes, the start kept where the
+  shape ends, 150 Taubin passes. docs/method.md says why each.
+- ``paper``: Section 4 of the seed paper: cell 1/64, nh 10, its eps, the linear start,
+  hard +1/-1 slice planes, the flow in every gap, no smoothing, the plain iteration.
+"""
+
+from __future__ import annotations
+
+from .solver import PAPER_CELL
+
+__all__ = ["DEFAULTS", "PRESETS", "solver_values"]
+
+#: What ``fracrecon run`` does with no solver flags (``nh``: ``"auto"``, cubic cells).
+DEFAULTS = {
+    "s": 0.5,
+    "nh": "auto",
+    "interface": 1.0,
+    "init": "aligned",
+    "slice_profile": "sdf",
+    "ends": "start",
+    "smooth": 150,
+    "iteration": "plain",
+}
+
+#: ``--preset NAME``: values for the options not given on the command line.
+PRESETS = {
+    "paper": {
+        "nh": 10,
+        "eps": None,
+        "cell_size": PAPER_CELL,
+        "init": "linear",
+        "slice_profile": "hard",
+        "ends": "flow",
+        "smooth": 0,
+        "interface": None,
+        "iteration": "plain",
+    },
+}
+
+
+def solver_values(options: dict, nh: int) -> dict:
+    """The :class:`~fracrecon.solver.SolverParameters` keywords of a set of options, with
+    ``nh`` (for ``"auto"``: the caller's cubic steps) and without the mesh's ``smooth``."""
+    names = {"cell_size": "cell"}
+    values = {names.get(k, k): v for k, v in options.items() if k != "smooth"}
+    values["nh"] = nh if values.get("nh", "auto") == "auto" else values["nh"]
+    return values
