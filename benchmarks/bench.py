@@ -302,6 +302,8 @@ def bench_series(quick: bool) -> dict:
                 "fch, cropped, with --volume",
                 ["--jobs", "1", "--volume", str(Path(tmp) / "v.nii.gz")],
             ),
+            ("fch, the paper's scheme", ["--jobs", "1", "--preset", "paper"]),
+            ("fch, Anderson", ["--jobs", "1", "--iteration", "anderson"]),
             ("sdf baseline", ["--method", "sdf", "--jobs", "1"]),
         ]
         try:
@@ -330,10 +332,12 @@ def bench_series(quick: bool) -> dict:
                     "bodies": res["mesh"]["bodies"],
                     "watertight": res["mesh"]["watertight"],
                     "volume_mm3": res["mesh"]["volume"],
+                    "nh": result["report"]["parameters"]["nh"],
                 }
             )
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
-        mci_warm = _mci_warm_seconds(folder) if any(r[0] == "ITK mci" for r in runs) else None
+        has_mci = any(r[0] == "ITK mci" for r in runs)
+        mci_warm = _mci_warm_seconds(folder, records[0]["nh"]) if has_mci else None
         float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float64 vs float32
         print(f"  float32 vs float64: {float32}", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
@@ -433,9 +437,10 @@ def bench_series(quick: bool) -> dict:
     }
 
 
-def _mci_warm_seconds(folder: Path) -> float:
+def _mci_warm_seconds(folder: Path, nh: int) -> float:
     """Seconds of ITK's contour interpolation of the series, warm: the second of two
-    calls in this process (the first loads ITK), on the grid fch uses (nh 10)."""
+    calls in this process (the first loads ITK), on the grid the default fch run used
+    (``nh``)."""
     from fracrecon.io import read_stack
     from fracrecon.pipeline import reconstruct
     from fracrecon.segment import Segmentation, segment_to_mask_stack
@@ -444,7 +449,7 @@ def _mci_warm_seconds(folder: Path) -> float:
     seconds = []
     for _ in range(2):
         started = time.perf_counter()
-        reconstruct(masks, SolverParameters(), method="mci", jobs=1)
+        reconstruct(masks, SolverParameters(nh=nh), method="mci", jobs=1)
         seconds.append(time.perf_counter() - started)
     return seconds[-1]
 

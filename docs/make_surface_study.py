@@ -174,6 +174,7 @@ def _scores(mesh, phantom, *, dice: float, seconds: float, iterations: int) -> d
         "area": error.area_error,
         "dice": dice,
         "bodies": int(mesh.body_count),
+        "volume": float(mesh.volume),
         "seconds": seconds,
         "iterations": iterations,
     }
@@ -300,14 +301,19 @@ def main() -> None:
         out += [""]
     out += ["## The acceptance checks of issue 12", ""]
     checks = []
+    cylinder = make_phantom("straight_cylinder", spacing=SPACING, slice_spacing=1.0)
+    cylinder_volume = cylinder.volume  # pi r^2 h
     for k in ks:
         disk = results.get(("fch default", "moving_disk", k))
+        whole = results.get(("fch default", "straight_cylinder", k))
         checks.append([
             k, "-" if disk is None else disk["bodies"], f"{cylinder_interior(k):+.2f}",
+            "-" if whole is None else f"{100 * (whole['volume'] / cylinder_volume - 1):+.1f}",
         ])  # fmt: skip
     out += table(
         ["K", "moving disk: bodies of the default", "straight cylinder between two disks: "
-         "default's cross-section area error %"], checks,
+         "default's cross-section area error %", "whole straight cylinder (ends in the gaps "
+         "beyond its end slices): default's volume error %"], checks,
     )  # fmt: skip
     out += [""]
     out += ["## Every case", ""]

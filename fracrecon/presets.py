@@ -6,7 +6,7 @@ from :data:`DEFAULTS` and ``--preset`` applies :data:`PRESETS`, and a script bui
 same settings with :func:`solver_values`.
 
 - :data:`DEFAULTS`: chosen by docs/surface-study.md (the mesh against the true surface of
-  eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a one-cell interface at
+  eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a three-quarter-cell interface at
   s = 0.5, the aligned signed-distance start and slice planes, the start kept where the
   shape ends, 150 Taubin passes. docs/method.md says why each.
 - ``paper``: Section 4 of the seed paper: cell 1/64, nh 10, its eps, the linear start,
@@ -23,7 +23,7 @@ __all__ = ["DEFAULTS", "PRESETS", "solver_values"]
 DEFAULTS = {
     "s": 0.5,
     "nh": "auto",
-    "interface": 1.0,
+    "interface": 0.75,
     "init": "aligned",
     "slice_profile": "sdf",
     "ends": "start",
