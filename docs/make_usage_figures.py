@@ -37,13 +37,13 @@ EXAMPLES = {
     ],
     "ct": [
         "python docs/make_example_data.py ct ct_series/",
-        "fracrecon run ct_series/ --threshold 200 --nh 5 -o bone.stl --volume bone.nii.gz "
+        "fracrecon run ct_series/ --threshold 200 -o bone.stl --volume bone.nii.gz "
         "--json bone.json --preview bone.png",
         "fracrecon preview bone.stl -o bone_front.png --elev 0 --azim -90",
     ],
     "labels": [
         "python docs/make_example_data.py labels organs.nii.gz",
-        "fracrecon run organs.nii.gz --label each --nh 4 -o organ.stl --preview organ.png",
+        "fracrecon run organs.nii.gz --label each -o organ.stl --preview organ.png",
     ],
     "batch": ["bash docs/batch_example.sh batch_out"],
 }
