@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from fracrecon.io import read_stack  # noqa: E402
 from fracrecon.mesh import summarize  # noqa: E402
 from fracrecon.pipeline import reconstruct  # noqa: E402
+from fracrecon.presets import PRESETS, solver_values  # noqa: E402
 from fracrecon.preview import render_mesh, slice_contours  # noqa: E402
 from fracrecon.segment import segment_to_mask_stack  # noqa: E402
 from fracrecon.solver import PAPER_CELL, SolverParameters, box_planes, paper_eps  # noqa: E402
@@ -108,10 +109,11 @@ def solve(run: Run) -> Result:
         return _CACHE[run]
     pair = [SAMPLES / f"{run.name}_bottom.png", SAMPLES / f"{run.name}_top.png"]
     stack, _ = segment_to_mask_stack(read_stack(pair, default_slice_spacing=float(run.nh)))
-    params = SolverParameters(
-        s=run.s, nh=run.nh, nz=run.nz, eps=run.eps, cell=run.cell, tol=run.tol,
-        max_iter=run.max_iter,
-    )  # fmt: skip
+    params = SolverParameters(**{  # --preset paper, with the run's own values
+        **solver_values(PRESETS["paper"], nh=run.nh),
+        "s": run.s, "nh": run.nh, "nz": run.nz, "eps": run.eps, "cell": run.cell,
+        "tol": run.tol, "max_iter": run.max_iter,
+    })  # fmt: skip
     started = time.perf_counter()
     rec = reconstruct(stack, params, crop_margin=None, jobs=1, workers=1)
     seconds = time.perf_counter() - started
@@ -333,6 +335,12 @@ def verdicts(results: dict[str, Result], default: dict[str, Result]) -> dict[str
 
 def checks(box_differs: list[str]) -> list[str]:
     """Extra runs behind the differences: stopping test, units of eps, grid units."""
+
+    def _at_most(change: float) -> str:
+        # the stitched volume is float32: a change below its resolution near 1 reads 0
+        resolution = float(np.finfo(np.float32).eps)
+        return f"at most {change:.1e}" if change else f"less than {resolution:.0e} (float32)"
+
     lines = []
     base = solve(Run("oblique", 0.5))
     longer = solve(Run("oblique", 0.5, tol=0.0, max_iter=2000))
@@ -342,7 +350,7 @@ def checks(box_differs: list[str]) -> list[str]:
         f"- **Stopping test.** The s = 0.5 oblique cylinder stops after {base.iterations} "
         f"steps with a last update of {base.final_update:.1e}. Running it on for "
         f"{longer.iterations} steps with the test switched off (`tol = 0`) changes phi by "
-        f"at most {change:.1e} and flips {flipped} cells: the staircase is a steady state, "
+        f"{_at_most(change)} and flips {flipped} cells: the staircase is a steady state, "
         "not an early stop."
     )
     lit5 = solve(Run("oblique", 0.5, eps=LITERAL_EPS))
@@ -465,7 +473,8 @@ def main() -> None:
         f"{time.perf_counter() - started:.0f} s in all.",
         "",
         "Each case is one gap between two of the paper's slices (`sample_slices/`, the "
-        "printed formulas on 64x64 pixels), reconstructed with the paper's parameters "
+        "printed formulas on 64x64 pixels), reconstructed under `--preset paper`, the "
+        "paper's parameters "
         "(dt 0.1, alpha 0.5, eps = 4h / (2 sqrt 2 atanh 0.9) with h = 1/64, tol 1e-12) on the "
         "whole slice, in the paper's z box of 64 planes, float64. Figure 2 does not state "
         "its s; it is run at s = 1 (the classic equation). Pictures: "
