@@ -14,6 +14,7 @@ paragraphs are generated from the measured numbers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import platform
@@ -31,6 +32,8 @@ import fracrecon
 from fracrecon.baselines import BASELINES, mci_gap
 from fracrecon.evaluate import evaluate, gap_steps
 from fracrecon.phantoms import PHANTOMS, make_phantom
+from fracrecon.pipeline import cubic_steps
+from fracrecon.presets import DEFAULTS, solver_values
 from fracrecon.segment import Segmentation
 from fracrecon.solver import SolverParameters, box_planes, solve_gap
 
@@ -43,6 +46,10 @@ NZ_VARIANTS = ("min", None, 64)  # nh + 3, the default box, the paper's box
 NH_KS = (2, 4, 8)
 
 _OPTIONS: dict = {}
+
+#: the row of ``fracrecon run``'s defaults (the aligned start, sdf slice planes, cubic
+#: cells, a 0.75-cell interface, the start kept where a shape ends, 150 Taubin passes)
+DEFAULT_ROW = "fch default"
 
 
 def _methods() -> tuple[str, ...]:
@@ -69,6 +76,7 @@ def _task(task: tuple) -> list[dict]:
         params = SolverParameters(nh=variant)
     else:  # nz
         methods, s_values, params, nz = ("fch",), S_VALUES, SolverParameters(), variant
+    truth = {"truth_surface": phantom.truth_distance, "true_area": phantom.true_area}
     result = evaluate(
         phantom.stack,
         keep_every=keep_every,
@@ -77,11 +85,23 @@ def _task(task: tuple) -> list[dict]:
         params=params,
         nz=nz,
         segmentation=seg,
+        **(truth if study == "main" else {}),
     )
+    records = [(record, None) for record in result.records]
+    if study == "main":  # and fracrecon run's defaults, smoothed as run smooths them
+        kept = dataclasses.replace(phantom.stack, positions=phantom.stack.positions[::keep_every])
+        defaults = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(kept)))
+        default = evaluate(
+            phantom.stack, keep_every=keep_every, methods=["fch-aligned"], s=DEFAULTS["s"],
+            params=defaults, segmentation=seg, smooth=DEFAULTS["smooth"], **truth,
+        )  # fmt: skip
+        records += [(record, DEFAULT_ROW) for record in default.records]
     rows = []
-    for record in result.records:
+    for record, name in records:
         row = record.to_dict()
         row.update(study=study, shape=shape, variant=variant, slices=len(phantom.stack))
+        if name is not None:
+            row["method"] = name
         rows.append(row)
     return rows
 
@@ -109,14 +129,20 @@ def _f(value, fmt: str) -> str:
     return fmt.format(value)
 
 
+def _or_dash(value, fmt: str) -> str:
+    """A number that may not be known (no true surface or area): '-' then."""
+    return "-" if value is None else fmt.format(value)
+
+
 def _label(row: dict) -> str:
     return row["method"] if row["s"] is None else f"{row['method']} s={row['s']:g}"
 
 
 def _table(rows: list[dict]) -> list[str]:
     lines = [
-        "| method | s | Dice | Jaccard | HD95 mm | ASSD mm | volume error | time s | iterations |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| method | s | Dice | Jaccard | HD95 mm | ASSD mm | volume error | surface RMS mm "
+        "| surface p95 mm | area error | time s | iterations |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     best = max(r["dice"] for r in rows)
     for r in rows:
@@ -126,7 +152,11 @@ def _table(rows: list[dict]) -> list[str]:
         lines.append(
             f"| {r['method']} | {_f(r['s'], '{:g}') if r['s'] is not None else '-'} | {dice} "
             f"| {r['jaccard']:.3f} | {_f(r['hd95'], '{:.2f}')} | {_f(r['assd'], '{:.2f}')} "
-            f"| {_f(r['rel_volume_error'], '{:+.1%}')} | {r['wall_time']:.2f} "
+            f"| {_f(r['rel_volume_error'], '{:+.1%}')} "
+            f"| {_or_dash(r.get('surface_rms'), '{:.3f}')} "
+            f"| {_or_dash(r.get('surface_p95'), '{:.3f}')} "
+            f"| {_or_dash(r.get('area_error'), '{:+.1f}%')} "
+            f"| {r['wall_time']:.2f} "
             f"| {r['iterations']} |"
         )
     return lines
@@ -287,7 +317,7 @@ def _summary(main: dict, nh_rows: list[dict], nz_rows: list[dict]) -> list[str]:
             pool += [r for r in nh_rows if (r["shape"], r["keep_every"]) == case]
             best_fch = max(pool, key=lambda r: r["dice"])
             best_base = max(
-                (r for r in main[case] if r["method"] not in ("fch", "fch-sdf")),
+                (r for r in main[case] if r["method"] not in ("fch", "fch-sdf", DEFAULT_ROW)),
                 key=lambda r: r["dice"],
             )
             fch_wins += best_fch["dice"] > best_base["dice"]
@@ -409,7 +439,16 @@ def _write(path: Path, rows: list[dict], elapsed: float, options: dict) -> None:
         "`fracrecon/metrics.py`). `inf` means the method predicted nothing at all on the",
         "removed slices. The best Dice of each table is in bold.",
         "",
-        "Solver: the defaults of `fracrecon run` (dt 0.1, alpha 0.5, the paper's eps, tol",
+        "Surface RMS / p95 mm and area error: the mesh of the whole reconstruction against the",
+        "shape's true surface (`fracrecon.metrics.surface_error`; area where it is known),",
+        "unsmoothed except the `fch default` row. docs/surface-study.md compares every method",
+        "smoothed and unsmoothed on 1 mm grids.",
+        "",
+        "`fch default` is `fracrecon run` with no solver flags (`fracrecon.presets.DEFAULTS`:",
+        "the aligned start, sdf slice planes, cubic cells, a 0.75-cell interface at s = 0.5, the",
+        "start kept where a shape ends, 150 Taubin passes; nh rounded up to a multiple of K).",
+        "",
+        "Solver of the other fch rows: the paper's scheme (dt 0.1, alpha 0.5, the paper's eps, tol",
         f"1e-12, max_iter 20000), nh = {DEFAULT_NH} rounded up to a multiple of K "
         f"(K = 2: {gap_steps(DEFAULT_NH, 2)}, 4: {gap_steps(DEFAULT_NH, 4)}, "
         f"8: {gap_steps(DEFAULT_NH, 8)}) so the removed slices fall on solved planes, the",

@@ -264,7 +264,8 @@ Examples:
     default="fch,fch-sdf,nearest,sdf",
     show_default=True,
     help="Comma-separated methods: fch, fch-sdf (fch from the signed-distance start), "
-    "nearest, sdf, mci (needs itk-morphologicalcontourinterpolation).",
+    "fch-aligned (from the aligned start, run's default), nearest, sdf, mci (needs "
+    "itk-morphologicalcontourinterpolation).",
 )
 @click.option(
     "--s", "s_values", default="0.5", show_default=True, help="Comma-separated fractional orders."

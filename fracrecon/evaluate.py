@@ -21,7 +21,9 @@ phase is then the linear interpolation of the two neighbouring planes along the 
 Methods
 -------
 ``fch`` (the seed's Cahn–Hilliard solve from the linear start), ``fch-sdf`` (the same
-solve from the signed-distance start, ``init='sdf'``), and the baselines ``nearest``,
+solve from the signed-distance start, ``init='sdf'``), ``fch-aligned`` (from the aligned
+signed-distance start, ``init='aligned'``, the start of ``fracrecon run``'s defaults),
+and the baselines ``nearest``,
 ``sdf`` and, when ITK's module is installed, ``mci``. The baselines do not depend on
 ``s``: they are run once and their records carry ``s = None``.
 """
@@ -73,7 +75,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: The Cahn–Hilliard methods and the start each one uses.
-FCH_METHODS = {"fch": "linear", "fch-sdf": "sdf"}
+FCH_METHODS = {"fch": "linear", "fch-sdf": "sdf", "fch-aligned": "aligned"}
 
 #: Every method :func:`evaluate` knows (``mci`` needs its optional package).
 EVALUATION_METHODS = (*FCH_METHODS, "nearest", "sdf", "mci")
@@ -112,6 +114,11 @@ class EvaluationRecord:
         Removed slices scored.
     on_planes : bool
         Every scored slice fell on a solved plane (no interpolation along the stack).
+    surface_rms, surface_p95, area_error : float or None
+        Where the true surface is known (``truth_surface`` of :func:`evaluate`, e.g. a
+        phantom's): the mesh of the whole reconstruction (smoothed by ``smooth``
+        passes) against it, :func:`fracrecon.metrics.surface_error`: RMS and 95th
+        percentile distance in mm, area error in % (None without a true area).
     """
 
     method: str
@@ -131,6 +138,9 @@ class EvaluationRecord:
     converged: bool
     scored_slices: int
     on_planes: bool
+    surface_rms: float | None = None
+    surface_p95: float | None = None
+    area_error: float | None = None
 
     def to_dict(self) -> dict:
         """Plain dict; non-finite numbers become None (JSON has no inf)."""
@@ -273,6 +283,9 @@ def evaluate(
     progress: Progress | None = None,
     jobs: int = 1,
     crop_margin: float | None = DEFAULT_CROP_MARGIN,
+    truth_surface: Callable[[np.ndarray], np.ndarray] | None = None,
+    true_area: float | None = None,
+    smooth: int = 0,
 ) -> Evaluation:
     """Keep every ``keep_every``-th slice of ``stack``, reconstruct, score the removed ones.
 
@@ -303,6 +316,14 @@ def evaluate(
     crop_margin : float or None
         Solve each gap on its foreground box grown by this many interface widths; None
         solves on the whole slice (see :func:`fracrecon.pipeline.reconstruct`).
+    truth_surface : callable, optional
+        ``truth_surface(points)``: the distance (mm) of ``(N, 3)`` world points to the
+        true surface (a phantom's :meth:`~fracrecon.phantoms.Phantom.truth_distance`).
+        When given, every record also scores its mesh against it.
+    true_area : float, optional
+        The true surface's area (mm^2), for the records' ``area_error``.
+    smooth : int
+        Taubin passes of each mesh before it is scored against ``truth_surface``.
 
     Returns
     -------
@@ -336,18 +357,13 @@ def evaluate(
         for method, s_value, init in _runs(method_names, s_values):
             if progress is not None:
                 progress(method, s_value)
-            started = time.perf_counter()
-            rec = reconstruct(
-                kept_stack,
-                checked[(method, s_value)],
-                method="fch" if method in FCH_METHODS else method,
-                jobs=jobs,
-                crop_margin=crop_margin,
-                executor=pool,
-            )
-            wall_time = time.perf_counter() - started
             run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
-            records.append(_record(rec, *scored_truth, run=run, wall_time=wall_time))
+            solve = {"jobs": jobs, "crop_margin": crop_margin, "executor": pool}
+            record, rec = _run_and_score(kept_stack, checked[(method, s_value)], run, solve,
+                                         scored_truth)  # fmt: skip
+            if truth_surface is not None:
+                record = _with_surface(record, rec, truth_surface, true_area, smooth)
+            records.append(record)
     return Evaluation(
         records=tuple(records),
         keep_every=int(keep_every),
@@ -421,6 +437,28 @@ def _record(
     )
 
 
+def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
+    """Reconstruct the kept slices with one method and score the removed ones: the record
+    and the reconstruction (``solve``: reconstruct's jobs, crop_margin and executor)."""
+    method = "fch" if run["method"] in FCH_METHODS else run["method"]
+    started = time.perf_counter()
+    rec = reconstruct(kept_stack, params, method=method, **solve)
+    wall_time = time.perf_counter() - started
+    return _record(rec, *scored_truth, run=run, wall_time=wall_time), rec
+
+
+def _with_surface(record, rec, truth_surface, true_area, smooth: int) -> EvaluationRecord:
+    """``record`` with its reconstruction's mesh scored against the true surface."""
+    from .mesh import smooth_mesh
+    from .metrics import surface_error
+
+    mesh = smooth_mesh(rec.to_mesh(), smooth)
+    error = surface_error(mesh, truth_surface, true_area=true_area)
+    return dataclasses.replace(
+        record, surface_rms=error.rms, surface_p95=error.p95, area_error=error.area_error
+    )
+
+
 def _natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
@@ -477,6 +515,7 @@ _COLUMNS = (
     ("hd95", "{:.3f}", "HD95 mm"),
     ("assd", "{:.3f}", "ASSD mm"),
     ("rel_volume_error", "{:+.2%}", "vol err"),
+    ("surface_rms", "{:.3f}", "surf RMS mm"),
     ("wall_time", "{:.2f}", "time s"),
     ("iterations", "{}", "iter"),
     ("converged", "{}", "conv"),
@@ -495,10 +534,15 @@ def _cell(value, fmt: str) -> str:
 
 def format_table(records: Sequence[EvaluationRecord]) -> list[str]:
     """Plain-text table, one row per record (a header first), columns aligned."""
-    rows = [[title for _, _, title in _COLUMNS]]
+    columns = [
+        c
+        for c in _COLUMNS
+        if c[0] != "surface_rms" or any(r.surface_rms is not None for r in records)
+    ]  # the surface column only where a true surface was given
+    rows = [[title for _, _, title in columns]]
     for record in records:
-        rows.append([_cell(getattr(record, key), fmt) for key, fmt, _ in _COLUMNS])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(_COLUMNS))]
+        rows.append([_cell(getattr(record, key), fmt) for key, fmt, _ in columns])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(columns))]
     lines = []
     for n, row in enumerate(rows):
         pairs = enumerate(zip(row, widths, strict=True))

@@ -3,6 +3,7 @@
 ``fracrecon evaluate`` on the command line is tested in tests/test_cli_evaluate.py.
 """
 
+import dataclasses
 import json
 import math
 
@@ -24,6 +25,7 @@ from fracrecon.evaluate import (
 )
 from fracrecon.metrics import score
 from fracrecon.phantoms import make_phantom
+from fracrecon.pipeline import reconstruct
 from fracrecon.segment import Segmentation
 from fracrecon.solver import SolverParameters
 from fracrecon.stack import SliceStack
@@ -200,3 +202,36 @@ def test_scores_do_not_depend_on_jobs_and_the_crop_can_be_turned_off(tube):
         getattr(one.records[1], f) for f in fields
     ]
     assert abs(whole.records[0].dice - one.records[0].dice) < 0.05
+
+
+def test_records_score_the_mesh_against_a_known_surface():
+    from fracrecon.mesh import smooth_mesh
+    from fracrecon.metrics import surface_error
+    from fracrecon.phantoms import make_phantom
+
+    sphere = make_phantom("sphere", spacing=(1.0, 1.0), slice_spacing=1.0)
+    params = SolverParameters(nh=2, interface=0.75, slice_profile="sdf", ends="start")
+    result = evaluate(sphere.stack, keep_every=2, methods=["fch-aligned", "sdf"], s=0.5,
+                      params=params, truth_surface=sphere.truth_distance,
+                      true_area=sphere.true_area, smooth=20)  # fmt: skip
+    fch, sdf = result.records
+    assert fch.init == "aligned" and fch.iterations > 0
+    # the same numbers by hand: the kept slices' reconstruction, meshed and smoothed
+    kept = dataclasses.replace(
+        sphere.stack,
+        images=(sphere.stack.images[::2] > 0).astype(np.uint8),
+        positions=sphere.stack.positions[::2],
+        sources=sphere.stack.sources[::2],
+    )
+    rec = reconstruct(kept, dataclasses.replace(result.params, s=0.5, init="aligned"))
+    expected = surface_error(smooth_mesh(rec.to_mesh(), 20), sphere.truth_distance,
+                             true_area=sphere.true_area)  # fmt: skip
+    assert fch.surface_rms == pytest.approx(expected.rms, rel=1e-9)
+    assert fch.area_error == pytest.approx(expected.area_error, rel=1e-9)
+    # a sphere 28.8 mm across from 2 mm gaps: within a pixel everywhere
+    assert 0 < fch.surface_rms < 0.3 and fch.surface_p95 < 1.0
+    assert sdf.surface_rms is not None and sdf.surface_p95 >= sdf.surface_rms
+    assert "surf RMS mm" in format_table(result.records)[0]
+    plain = evaluate(sphere.stack, keep_every=2, methods=["sdf"], params=params)
+    assert plain.records[0].surface_rms is None
+    assert "surf RMS" not in format_table(plain.records)[0]
