@@ -28,14 +28,17 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-import fracrecon
-from fracrecon.baselines import BASELINES, mci_gap
-from fracrecon.evaluate import evaluate, gap_steps
-from fracrecon.phantoms import PHANTOMS, make_phantom
-from fracrecon.pipeline import cubic_steps
-from fracrecon.presets import DEFAULTS, solver_values
-from fracrecon.segment import Segmentation
-from fracrecon.solver import SolverParameters, box_planes, solve_gap
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # the working tree's fracrecon, not an installed copy
+
+import fracrecon  # noqa: E402
+from fracrecon.baselines import BASELINES, mci_gap  # noqa: E402
+from fracrecon.evaluate import evaluate, gap_steps  # noqa: E402
+from fracrecon.phantoms import PHANTOMS, make_phantom  # noqa: E402
+from fracrecon.pipeline import cubic_steps  # noqa: E402
+from fracrecon.presets import DEFAULTS, solver_values  # noqa: E402
+from fracrecon.segment import Segmentation  # noqa: E402
+from fracrecon.solver import SolverParameters, box_planes, solve_gap  # noqa: E402
 
 KS = (2, 4, 8)
 S_VALUES = (0.25, 0.5, 1.0)

@@ -171,26 +171,28 @@ def aligned_blend(
     :func:`overlap_shift` of the two masks, so a section that slides sideways between
     the slices (an oblique vessel, a tilted organ) is carried along its path instead of
     fading out at one place and in at another: a disk that moves by more than its
-    diameter stays one slanted tube, where the plain blend cuts it in two. The end
-    planes are the slices' own distances; with no shift (and where the shape ends in
-    the gap) it is :func:`sdf_blend` with its ``end_depth``.
+    diameter stays one slanted tube, where the plain blend cuts it in two. Each plane is
+    the union (the larger distance) of that moved blend and the plain one, so a part the
+    shift does not fit (one branch of a fork that moves another way) keeps the plain
+    blend's join instead of being carried away from its continuation; for one section
+    that only slides, the plain blend lies inside the moved one and changes nothing.
+    The end planes are the slices' own distances; with no shift (and where the shape
+    ends in the gap) it is :func:`sdf_blend` with its ``end_depth``.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
     dy, dx = overlap_shift(bottom, top)
     if dy == 0.0 and dx == 0.0:
         return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
-    d_bottom = signed_distance(bottom, spacing)
-    d_top = signed_distance(top, spacing)
-    out = np.empty((nh + 1, *bottom.shape))
-    out[0], out[nh] = d_bottom, d_top
+    out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
+    d_bottom, d_top = out[0], out[nh]
     for k in range(1, nh):
         theta = k / nh
         moved_bottom = ndimage.shift(d_bottom, (theta * dy, theta * dx), order=1, mode="nearest")
         moved_top = ndimage.shift(
             d_top, (-(1 - theta) * dy, -(1 - theta) * dx), order=1, mode="nearest"
         )
-        out[k] = (1.0 - theta) * moved_bottom + theta * moved_top
+        np.maximum(out[k], (1.0 - theta) * moved_bottom + theta * moved_top, out=out[k])
     return out
 
 

@@ -158,3 +158,15 @@ def test_aligned_blend_carries_a_disk_that_moves_more_than_its_diameter():
         assert xs.mean() == pytest.approx(20.0 + 16.0 * k / nh, abs=0.5)
     plain = sdf_blend(bottom, top, nh)
     assert not (plain[nh // 2] > 0).any()  # the plain blend has nothing at mid-gap
+
+
+def test_aligned_blend_keeps_the_join_of_a_part_the_shift_does_not_fit():
+    # a big disk slides 10 pixels, a small one stays put: the shift fits the big one; the
+    # small one keeps the plain blend's join instead of being carried off
+    bottom = _disk(80, (20.0, 40.0), 9.0) | _disk(80, (56.0, 40.0), 5.0)
+    top = _disk(80, (30.0, 40.0), 9.0) | _disk(80, (56.0, 40.0), 5.0)
+    assert overlap_shift(bottom, top) == pytest.approx((0.0, 10.0), abs=0.5)
+    mid = aligned_blend(bottom, top, 4)[2]
+    assert mid[40, 56] > 0  # the small disk's centre, inside at every plane
+    assert mid[40, 25] > 0  # the big disk half-way along its path
+    assert np.all(mid >= sdf_blend(bottom, top, 4)[2])  # the union of the two blends

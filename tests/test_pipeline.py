@@ -6,7 +6,13 @@ from scipy.spatial import cKDTree
 
 from fracrecon.errors import InputError, ParameterError
 from fracrecon.mesh import phase_to_mesh, write_mesh
-from fracrecon.pipeline import crop_window, interface_width, reconstruct, stitch_positions
+from fracrecon.pipeline import (
+    crop_cells,
+    crop_window,
+    interface_width,
+    reconstruct,
+    stitch_positions,
+)
 from fracrecon.segment import Segmentation
 from fracrecon.solver import SolverParameters
 from fracrecon.stack import SliceStack
@@ -38,6 +44,11 @@ def test_crop_window_is_bounding_box_plus_margin_at_fast_sizes():
 
 def test_interface_width_of_the_paper_eps_is_four_cells():
     assert interface_width(SolverParameters()) == pytest.approx(4.0)
+    assert interface_width(SolverParameters(s=0.5, interface=0.75)) == 0.75
+    # the paper's eps: 16 cells at 4 widths; a narrow calibrated interface: 8-cell widths
+    assert crop_cells(SolverParameters(), 4.0) == 16
+    assert crop_cells(SolverParameters(s=0.5, interface=0.75), 4.0) == 32
+    assert crop_cells(SolverParameters(s=1.0, interface=12.0), 4.0) == 48
 
 
 def test_stitch_positions_divide_each_gap_evenly():
@@ -62,10 +73,13 @@ def _max_vertex_distance(a, b):
     return max(da, db)
 
 
-@pytest.mark.parametrize("s", [1.0, 0.5])
-def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
+@pytest.mark.parametrize(
+    "options",
+    [{"s": 1.0}, {"s": 0.5}, {"interface": 0.75, "init": "aligned", "slice_profile": "sdf"}],
+)
+def test_cropped_and_uncropped_meshes_agree_within_a_voxel(options):
     stack = _scattered_stack()
-    params = SolverParameters(s=s, nh=6)
+    params = SolverParameters(nh=6, **options)
     cropped = reconstruct(stack, params)
     whole = reconstruct(stack, params, crop_margin=None)
     assert cropped.window != whole.window == (0, 128, 0, 128)
@@ -73,11 +87,12 @@ def test_cropped_and_uncropped_meshes_agree_within_a_voxel(s):
     a = cropped.to_mesh()
     b = phase_to_mesh(whole.window_phase, whole.plane_positions, stack)
     assert whole.offset == (0, 0)
-    # in-plane pixels are 1 mm here, planes 10/6 mm apart: within one pixel. The volume
-    # moves a little with the box at s = 1 (the far field is a mass reservoir; measured
-    # 1.5% in the default 9-plane box, 0.07% in a 15-plane one)
-    assert _max_vertex_distance(a, b) < 1.0
-    assert a.volume == pytest.approx(b.volume, rel=0.02)
+    # in-plane pixels are 1 mm here, planes 10/6 mm apart: within about one pixel. The
+    # volume moves a little with the box (the far field is a mass reservoir; measured
+    # 1.5% in the default 9-plane box at s = 1, 0.5% with the default 0.75-cell interface)
+    narrow = "interface" in options
+    assert _max_vertex_distance(a, b) < (1.1 if narrow else 1.0)
+    assert a.volume == pytest.approx(b.volume, rel=0.01 if narrow else 0.02)
     assert a.body_count == b.body_count == 1
 
 
