@@ -11,7 +11,9 @@ summaries ``batch.json`` and ``batch.csv``.
 
 A job whose outputs exist and whose recorded parameters equal the new ones is skipped
 (unless ``force``); a job that fails is recorded with its error message and the next
-job runs. Each job's files are renamed into place only when the whole job succeeded.
+job runs. Each job's files are renamed into place only when the whole job succeeded;
+its ``NAME.json``, written last, records each file's size and SHA-256, and a resumed
+batch redoes a job whose files no longer match (cut short, or changed since).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import contextlib
 import csv
 import dataclasses
 import glob
+import hashlib
 import io
 import json
 import logging
@@ -40,6 +43,7 @@ from .job import (
     Outputs,
     Solved,
     check_job_outputs,
+    check_outputs,
     finish_job,
     run_report,
     solve_job,
@@ -78,11 +82,14 @@ class BatchJob:
     overrides : dict
         Manifest values (strings) replacing the batch defaults for this job: any of
         ``threshold``, ``label``, ``s``, ``nh``, ``method``.
+    manifest : Path, optional
+        The manifest the job was read from: an input too, never written over.
     """
 
     name: str
     inputs: tuple[Path, ...]
     overrides: dict = field(default_factory=dict)
+    manifest: Path | None = None
 
 
 def default_name(path: str | os.PathLike) -> str:
@@ -130,16 +137,65 @@ def jobs_from_manifest(path: str | os.PathLike) -> list[BatchJob]:
     Raises
     ------
     InputError
-        The file is missing or unreadable, lacks the ``input`` column, has an unknown
-        column, or two rows write the same name.
+        The file is missing, unreadable or not UTF-8, lacks the ``input`` column, has an
+        unknown or repeated column, a row has more cells than the header, or two rows
+        write the same name.
     """
     manifest = Path(path)
     try:
-        text = manifest.read_text(encoding="utf-8-sig")
+        return _check_names(_manifest_jobs(manifest))
+    except csv.Error as exc:
+        raise InputError(f"manifest {str(manifest)!r} is not a CSV file: {exc}") from None
+
+
+def _manifest_jobs(manifest: Path) -> list[BatchJob]:
+    reader = csv.reader(io.StringIO(_manifest_text(manifest)))
+    columns = _manifest_columns(manifest, next(reader, []))
+    jobs = []
+    for cells in reader:
+        if len(cells) > len(columns) and any(c.strip() for c in cells[len(columns) :]):
+            raise InputError(
+                f"manifest {str(manifest)!r} line {reader.line_num}: {len(cells)} cells for "
+                f"{len(columns)} columns ({', '.join(columns)}); remove the extra cells, or "
+                "quote a cell that holds a comma"
+            )
+        row = {k: (v or "").strip() for k, v in zip(columns, cells, strict=False)}
+        if not any(row.values()):
+            continue
+        if not row.get("input"):
+            raise InputError(f"manifest {str(manifest)!r} line {reader.line_num}: empty input")
+        source = Path(row["input"])
+        if not source.is_absolute():
+            source = manifest.parent / source
+        overrides = {k: row[k] for k in MANIFEST_COLUMNS[2:] if row.get(k)}
+        name = row.get("output") or default_name(source)
+        jobs.append(BatchJob(name, (source,), overrides, manifest))
+    return jobs
+
+
+def _manifest_text(manifest: Path) -> str:
+    """The manifest's text: UTF-8 (with or without a byte-order mark), else an error.
+
+    Other encodings are refused, not guessed: a Latin-1 or cp1252 file decodes to
+    something under any 8-bit codec, so a guess could read another file name.
+    """
+    try:
+        data = manifest.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read manifest {str(manifest)!r}: {exc.strerror}") from exc
-    reader = csv.DictReader(io.StringIO(text))
-    columns = [c.strip() for c in (reader.fieldnames or [])]
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InputError(
+            f"manifest {str(manifest)!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} on "
+            f"line {line}); save it as UTF-8 (in a spreadsheet: CSV UTF-8) and run again"
+        ) from None
+
+
+def _manifest_columns(manifest: Path, header: list[str]) -> list[str]:
+    """The header's column names, checked: ``input`` present, none unknown or repeated."""
+    columns = [c.strip() for c in header]
     if "input" not in columns:
         raise InputError(
             f"manifest {str(manifest)!r} has no 'input' column; the header row needs "
@@ -151,20 +207,13 @@ def jobs_from_manifest(path: str | os.PathLike) -> list[BatchJob]:
             f"manifest {str(manifest)!r}: unknown column {unknown[0]!r}; the columns are "
             f"{', '.join(MANIFEST_COLUMNS)}"
         )
-    jobs = []
-    for row_number, raw in enumerate(reader, start=2):
-        row = {(k or "").strip(): (v or "").strip() for k, v in raw.items() if k is not None}
-        if not any(row.values()):
-            continue
-        if not row.get("input"):
-            raise InputError(f"manifest {str(manifest)!r} line {row_number}: empty input")
-        source = Path(row["input"])
-        if not source.is_absolute():
-            source = manifest.parent / source
-        overrides = {k: row[k] for k in MANIFEST_COLUMNS[2:] if row.get(k)}
-        name = row.get("output") or default_name(source)
-        jobs.append(BatchJob(name, (source,), overrides))
-    return _check_names(jobs)
+    for k, column in enumerate(columns):
+        if column in columns[:k]:
+            raise InputError(
+                f"manifest {str(manifest)!r}: column {column!r} is in the header twice "
+                f"(columns {columns.index(column) + 1} and {k + 1}); keep one"
+            )
+    return columns
 
 
 def jobs_from_inputs(inputs: Sequence[str | os.PathLike]) -> list[BatchJob]:
@@ -337,14 +386,36 @@ def job_paths(name: str, outdir: Path, settings: BatchOptions) -> dict[str, Path
     return paths
 
 
+def _file_record(path: Path, size: int | None = None) -> dict:
+    """``{'size', 'sha256'}`` of a written file (the hash only when its size is ``size``)."""
+    found = path.stat().st_size
+    if size is not None and found != size:
+        return {"size": found, "sha256": None}
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return {"size": found, "sha256": digest.hexdigest()}
+
+
 def _is_done(paths: dict[str, Path], recorded: dict) -> bool:
-    if not all(p.is_file() for p in paths.values()):
-        return False
+    """The job's report records these parameters, and its files are whole: each has the
+    size and SHA-256 recorded when it was written (a truncated or replaced file is not)."""
     try:
+        if not all(p.is_file() for p in paths.values()):
+            return False
         report = json.loads(paths["json"].read_text())
+        if not isinstance(report, dict) or report.get("batch") != recorded:
+            return False
+        files = report.get("files")
+        if not isinstance(files, dict) or set(files) != set(paths) - {"json"}:
+            return False  # written before files were recorded, or another set of files
+        return all(
+            isinstance(files[k], dict) and _file_record(paths[k], files[k].get("size")) == files[k]
+            for k in files
+        )
     except (OSError, ValueError):
         return False
-    return isinstance(report, dict) and report.get("batch") == recorded
 
 
 def _iterations(report: dict) -> int:
@@ -376,14 +447,16 @@ def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_lim
 
 
 def _finish_job(job: BatchJob, paths: dict, recorded: dict, solved: Solved) -> dict:
-    """Mesh one solved job and write its files and report, all or none."""
+    """Mesh one solved job and write its files (all or none), then its report.
+
+    The report, written last, records each file's size and SHA-256, so that a resumed
+    batch redoes a job whose files were cut short or changed since."""
     with output_transaction():
         result = finish_job(solved)
-        report = run_report(
-            job.inputs, solved.reconstruction.stack, solved.job.params, [result.record]
-        )
-        report["batch"] = recorded
-        write_json(report, paths["json"])
+    report = run_report(job.inputs, solved.reconstruction.stack, solved.job.params, [result.record])
+    report["batch"] = recorded
+    report["files"] = {k: _file_record(p) for k, p in paths.items() if k != "json"}
+    write_json(report, paths["json"])
     return report
 
 
@@ -414,12 +487,33 @@ def _error_message(exc: BaseException) -> str:
 
 
 def make_output_folder(outdir: str | os.PathLike) -> Path:
-    """The batch's output folder, made (one level) when missing and its parent takes it."""
+    """The batch's output folder, made (one level) when missing and its parent takes it.
+
+    Raises
+    ------
+    OutputError
+        ``outdir`` is a file, or its parent is missing or takes no new folder.
+    """
     folder = Path(outdir)
-    if not folder.is_dir():
-        check_writable_folder(folder)
-        folder.mkdir()
+    if folder.is_dir():
+        return folder
+    _check_not_a_file(folder)
+    check_writable_folder(folder)
+    try:
+        folder.mkdir(exist_ok=True)
+    except FileExistsError:  # made meanwhile, as a file
+        _check_not_a_file(folder)
+    except OSError as exc:
+        raise OutputError(f"cannot make output folder {str(folder)!r}: {exc.strerror}") from exc
     return folder
+
+
+def _check_not_a_file(folder: Path) -> None:
+    if os.path.lexists(folder) and not folder.is_dir():
+        raise OutputError(
+            f"output folder {str(folder)!r} is a file, not a folder; give -o a folder "
+            "(made if missing) for the jobs' outputs"
+        )
 
 
 def counts_line(result: BatchResult, outdir: str | os.PathLike) -> str:
@@ -456,6 +550,9 @@ def run_batch(
 ) -> BatchResult:
     """Run every job, skipping finished ones, and write the summaries.
 
+    Each job places its own files (then records their sizes and hashes), so do not call
+    this inside :func:`fracrecon.io.atomic.output_transaction`.
+
     Parameters
     ----------
     jobs : sequence of BatchJob
@@ -483,13 +580,11 @@ def run_batch(
     Raises
     ------
     OutputError
-        ``outdir`` is not a writable folder, or the summaries cannot be written.
+        ``outdir`` is not a writable folder, a summary would replace an input (a
+        manifest named ``batch.csv`` there), or the summaries cannot be written.
     """
     options = options or BatchOptions()
-    folder = Path(outdir)
-    if not folder.is_dir():
-        raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
-    check_writable_folder(folder / "batch.json")
+    folder = _check_batch_folder(Path(outdir), jobs)
     ledger = _Ledger(len(jobs), progress)
     with contextlib.ExitStack() as keep:
         if executor is None and n_jobs > 1:
@@ -538,6 +633,18 @@ def run_batch(
     batch = BatchResult(ledger.results)
     write_summary(batch, folder)
     return batch
+
+
+def _check_batch_folder(folder: Path, jobs: Sequence[BatchJob]) -> Path:
+    """``folder`` exists, and its summaries may be written: replaced on every run, but
+    never a manifest, an input, a link or a special file."""
+    _check_not_a_file(folder)
+    if not folder.is_dir():
+        raise OutputError(f"output folder {str(folder)!r} does not exist; create it first")
+    sources = {p for job in jobs for p in (*job.inputs, job.manifest) if p is not None}
+    files = sorted(p for p in sources if not os.path.isdir(p))
+    check_outputs([folder / name for name in SUMMARY_NAMES], inputs=files, force=True)
+    return folder
 
 
 def _source(job: BatchJob) -> str:

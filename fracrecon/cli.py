@@ -27,6 +27,7 @@ from .cli_options import (
     READING,
     RECONSTRUCTION,
     SOLVER,
+    FiniteFloat,
     label_option,
     nh_option,
     options,
@@ -115,6 +116,7 @@ def _read(inputs, opts: dict):
         # image files: slices nh pixels apart, the paper's cubic cells (10 for auto)
         default_slice_spacing=10.0 if opts["nh"] == "auto" else float(opts["nh"]),
         volume_index=opts["volume_index"],
+        memory_limit=opts.get("max_memory"),
     )
 
 
@@ -135,6 +137,7 @@ def _guard(
         transaction=transaction,
         newline="\n" if sys.stderr.isatty() else "",  # end a progress line first
         passthrough=(click.exceptions.Exit, click.ClickException, click.Abort),
+        debug=bool(ctx.obj and ctx.obj.get("debug")),
     )
     if failed is not None:
         if ctx.obj and ctx.obj.get("debug"):
@@ -321,8 +324,9 @@ def evaluate(
     quiet = opts["quiet"]
 
     def body() -> None:
-        files = [p for p in (json_path, csv_path) if p not in (None, "-")]
-        check_outputs(files, inputs=inputs, force=opts["force"])
+        files = {"--json": json_path, "--csv": csv_path}
+        files = {o: p for o, p in files.items() if p not in (None, "-")}
+        check_outputs(list(files.values()), roles=list(files), inputs=inputs, force=opts["force"])
         stack = evaluation.read_truth(inputs, axis=opts["axis"], spacing=opts["spacing"])
         show = not quiet and sys.stderr.isatty()
 
@@ -388,14 +392,14 @@ Examples:
 @click.option("--min-dice", type=float, default=None, help="Smallest Dice of the solids.")
 @click.option(
     "--sample-spacing",
-    type=float,
+    type=FiniteFloat(0, open_low=True),
     default=None,
     metavar="MM",
     help="Surface sampling step, the distances' error bound [default: REF's mean edge / 4].",
 )
 @click.option(
     "--voxels",
-    type=click.IntRange(min=8),
+    type=click.IntRange(8, 4096),
     default=128,
     show_default=True,
     help="Voxels along the longest side of the Dice grid.",
@@ -405,9 +409,11 @@ Examples:
 )
 @click.option("--json", "json_path", default=None, metavar="PATH|-", help="Figures as JSON.")
 @click.option("--force", is_flag=True, help="Replace an existing --json file.")
+@click.option("--allow-open", is_flag=True, help="Compare meshes with holes (Dice unreliable).")
 @click.option("-q", "--quiet", is_flag=True, help="Only the verdict line (or errors).")
+@click.option("-v", "--verbose", is_flag=True, help="Log the spacing and library warnings.")
 @click.pass_context
-def compare(ctx: click.Context, new, ref, json_path, force, quiet, **opts) -> None:
+def compare(ctx: click.Context, new, ref, json_path, force, quiet, verbose, **opts) -> None:
     """Compare mesh (or NIfTI volume) NEW with REF: volume, area, Dice, surface distance.
 
     With any --max-*/--min-dice limit it is a regression check: exit 0 when NEW is within
@@ -425,7 +431,8 @@ def compare(ctx: click.Context, new, ref, json_path, force, quiet, **opts) -> No
     outside: list[str] = []
 
     def body() -> None:
-        check_outputs([json_path] if json_path not in (None, "-") else [], force=force)
+        files = [json_path] if json_path not in (None, "-") else []
+        check_outputs(files, roles=["--json"] * len(files), inputs=(new, ref), force=force)
         result = compare_files(new, ref, **opts)
         report = comparison_report(new, ref, result, limits)
         outside.extend(report["reasons"])
@@ -437,7 +444,7 @@ def compare(ctx: click.Context, new, ref, json_path, force, quiet, **opts) -> No
             click.echo(verdict, err=to_stderr or bool(outside))
         _emit_json(report, json_path)
 
-    _guard(ctx, body, quiet=quiet, verbose=False)
+    _guard(ctx, body, quiet=quiet, verbose=verbose)
     if outside:
         ctx.exit(1)
 
@@ -459,14 +466,14 @@ Examples:
 )
 @click.option(
     "--elev",
-    type=float,
+    type=FiniteFloat(),
     default=DEFAULT_ELEV,
     show_default=True,
     help="Camera elevation in degrees above the world x-y plane.",
 )
 @click.option(
     "--azim",
-    type=float,
+    type=FiniteFloat(),
     default=DEFAULT_AZIM,
     show_default=True,
     help="Camera azimuth in degrees about the world z axis.",

@@ -13,6 +13,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
+from decimal import Decimal
 
 import click
 from click.core import ParameterSource
@@ -51,6 +52,16 @@ OPTION_OF = {
     **{field: "--" + name.replace("_", "-") for field, name in SOLVER_OPTIONS.items()},
     **{field: f"--{field}" for field in ("threshold", "label", "invert", "spacing")},
 }
+
+#: Upper bounds of the integer options: past them a value is a typing slip, not a run
+#: (a 20-digit --nh overflowed in scipy, a 20-digit --jobs asked for that many processes)
+MAX_JOBS = 1024
+MAX_NH = 10_000
+MAX_NZ = 100_000
+MAX_ITER = 10**9
+MAX_SMOOTH = 1_000
+#: --max-memory at most 1024T (1 PiB)
+MAX_BYTES = 2**50
 
 
 def parse_threshold(value: str) -> float | str:
@@ -99,20 +110,72 @@ class ByteSize(click.ParamType):
     _UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
 
     def convert(self, value, param, ctx) -> int:
-        if isinstance(value, int):
-            return value
-        match = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kmgt]?)(i?b)?\s*", str(value), re.I)
-        if match is None:
-            self.fail(
-                f"{value!r} is not a size such as 2G, 500M or 1.5GiB (K, M, G, T are powers "
-                "of 1024)",
-                param,
-                ctx,
-            )
-        size = int(float(match[1]) * self._UNITS[match[2].lower()])
+        if isinstance(value, int) and not isinstance(value, bool):
+            size = value
+        else:
+            match = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kmgt]?)(i?b)?\s*", str(value), re.I)
+            if match is None:
+                self.fail(
+                    f"{value!r} is not a size such as 2G, 500M or 1.5GiB (K, M, G, T are powers "
+                    "of 1024)",
+                    param,
+                    ctx,
+                )
+            # Decimal, not float: a 400-digit number is not infinity
+            size = int(Decimal(match[1]) * self._UNITS[match[2].lower()])
         if size < 1:
             self.fail(f"{value!r} must be a positive size, e.g. 2G", param, ctx)
+        if size > MAX_BYTES:
+            self.fail(f"{_short(value)} is more than 1024T (1 PiB), the largest size", param, ctx)
         return size
+
+
+def _short(value: object) -> str:
+    """``value`` for a message, a 400-digit number shortened."""
+    text = str(value)
+    return repr(text) if len(text) <= 30 else repr(text[:12] + "..." + text[-6:])
+
+
+class FiniteFloat(click.ParamType):
+    """A finite number (not nan or inf), optionally ``> low`` or ``>= low``."""
+
+    name = "float"
+
+    def __init__(self, low: float | None = None, *, open_low: bool = False) -> None:
+        self.low = low
+        self.open_low = open_low
+
+    def convert(self, value, param, ctx) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{_short(value)} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{_short(value)} is not a finite number", param, ctx)
+        if self.low is not None and (number <= self.low if self.open_low else number < self.low):
+            rule = f"x{'>' if self.open_low else '>='}{self.low:g}"
+            self.fail(f"{_short(value)} is not in the range {rule}", param, ctx)
+        return number
+
+
+class BoundedInt(click.ParamType):
+    """An integer ``<= high`` (and ``>= low`` when given; else the library checks it)."""
+
+    name = "integer"
+
+    def __init__(self, low: int | None, high: int) -> None:
+        self.low = low
+        self.high = high
+
+    def convert(self, value, param, ctx) -> int:
+        try:
+            number = int(value)
+        except (TypeError, ValueError):
+            self.fail(f"{_short(value)} is not a valid integer", param, ctx)
+        rule = f"x<={self.high}" if self.low is None else f"x>={self.low}, x<={self.high}"
+        if number > self.high or (self.low is not None and number < self.low):
+            self.fail(f"{_short(value)} is not in the range {rule}", param, ctx)
+        return number
 
 
 def usage_error(exc: ParameterError) -> click.BadParameter:
@@ -227,17 +290,20 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
 
 
 class GridSteps(click.ParamType):
-    """``--nh``: an integer >= 2, or ``auto`` (cells cubic in mm, from the spacing)."""
+    """``--nh``: an integer in 2..MAX_NH, or ``auto`` (cells cubic in mm, from the spacing)."""
 
     name = "N|auto"
 
     def convert(self, value, param, ctx):
-        if isinstance(value, int) or value == "auto":
+        if value == "auto":
             return value
         try:
-            return int(value)
+            steps = int(value)
         except ValueError:
-            self.fail(f"{value!r} is not an integer or 'auto'", param, ctx)
+            self.fail(f"{_short(value)} is not an integer or 'auto'", param, ctx)
+        if steps > MAX_NH:  # the solver parameters check >= 2
+            self.fail(f"{_short(value)} is not in the range x<={MAX_NH} (or 'auto')", param, ctx)
+        return steps
 
 
 def options(*decorators):
@@ -265,7 +331,9 @@ def spacing_option(help_text: str):
 
 
 def nh_option(help_text: str):
-    return click.option("--nh", type=int, default=10, show_default=True, help=help_text)
+    return click.option(
+        "--nh", type=BoundedInt(None, MAX_NH), default=10, show_default=True, help=help_text
+    )
 
 
 AXIS = click.option(
@@ -279,8 +347,8 @@ AXIS = click.option(
 JOBS = click.option(
     "--jobs",
     "n_jobs",
-    type=click.IntRange(min=1),
-    default=os.cpu_count() or 1,
+    type=BoundedInt(1, MAX_JOBS),
+    default=min(os.cpu_count() or 1, MAX_JOBS),
     show_default="the number of cores",
     help="Gaps solved at once, in worker processes (results do not depend on it).",
 )
@@ -320,7 +388,11 @@ SOLVER = (
         help="Tolerance of the paper's stopping test.",
     ),
     click.option(
-        "--max-iter", type=int, default=20000, show_default=True, help="Iteration cap per gap."
+        "--max-iter",
+        type=BoundedInt(None, MAX_ITER),
+        default=20000,
+        show_default=True,
+        help="Iteration cap per gap.",
     ),
 )
 
@@ -335,7 +407,7 @@ DTYPE = click.option(
 CROP = (
     click.option(
         "--crop-margin",
-        type=click.FloatRange(min=0),
+        type=FiniteFloat(0),
         default=DEFAULT_CROP_MARGIN,
         show_default=True,
         help="Solve each gap on its foreground's bounding box grown by this many interface widths.",
@@ -391,7 +463,7 @@ RECONSTRUCTION = (
     ),
     click.option(
         "--nz",
-        type=int,
+        type=BoundedInt(None, MAX_NZ),
         default=None,
         help="Planes in the periodic z box, slab and dummy space "
         "[default: nh + 3 rounded up to a fast FFT size; 64 is the paper's box].",
@@ -432,7 +504,7 @@ RECONSTRUCTION = (
     ),
     click.option(
         "--smooth",
-        type=click.IntRange(min=0),
+        type=BoundedInt(0, MAX_SMOOTH),
         default=DEFAULTS["smooth"],
         show_default=True,
         metavar="N",
@@ -516,8 +588,13 @@ def parse_nz(value: str | None) -> int | str | None:
     if value is None or value == "min":
         return value
     try:
-        return int(value)
+        planes = int(value)
     except ValueError:
         raise click.BadParameter(
-            f"{value!r} is not an integer or 'min'", param_hint="'--nz'"
+            f"{_short(value)} is not an integer or 'min'", param_hint="'--nz'"
         ) from None
+    if planes > MAX_NZ:  # the solver parameters check >= nh + 3
+        raise click.BadParameter(
+            f"{_short(value)} is not in the range x<={MAX_NZ} (or 'min')", param_hint="'--nz'"
+        )
+    return planes

@@ -8,9 +8,10 @@ overlap the next job's solves. ``fracrecon run``, ``preview`` and ``batch`` all 
 through here, so they segment, check memory, mesh, write and report alike.
 
 Outputs are checked once, before any work, by :func:`check_job_outputs` (suffix, folder
-exists and takes new files, not a folder, distinct from each other and from the inputs,
-not in the way unless ``force``), and written inside one output transaction: all of
-them or none.
+exists and takes new files of that name, distinct from each other and from the inputs by
+resolved path and by inode, a regular file where one exists, never a link or a special
+file, and not in the way unless ``force``), and written inside one output transaction:
+all of them or none.
 
 The report builders (:func:`result_report`, :func:`run_report`) give the JSON of
 ``fracrecon run --json`` (and of each batch job); :func:`gap_line` and
@@ -19,8 +20,11 @@ The report builders (:func:`result_report`, :func:`run_report`) give the JSON of
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import stat
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -30,7 +34,14 @@ from typing import TYPE_CHECKING
 from . import __version__
 from .errors import OutputError
 from .io import check_volume_path, write_volume
-from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
+from .io.atomic import (
+    atomic_output,
+    check_writable_folder,
+    create_only,
+    full_suffix,
+    output_transaction,
+    write_text,
+)
 from .mesh import MeshSummary, check_mesh_path, smooth_mesh, summarize, write_mesh
 from .pipeline import DEFAULT_CROP_MARGIN, Progress, Reconstruction, reconstruct
 from .preview import (
@@ -104,7 +115,12 @@ class Outputs:
     view: View = field(default_factory=View)
 
     def paths(self) -> list[Path]:
-        return [p for p in (self.mesh, self.preview, self.volume) if p is not None]
+        return [p for _, p in self.named_paths()]
+
+    def named_paths(self) -> list[tuple[str, Path]]:
+        """``(option, path)`` of each wanted file: ``-o``, ``--preview``, ``--volume``."""
+        named = (("-o", self.mesh), ("--preview", self.preview), ("--volume", self.volume))
+        return [(option, p) for option, p in named if p is not None]
 
     def check_formats(self) -> None:
         """Each path's suffix names a format this job can write (before any work)."""
@@ -138,41 +154,156 @@ def _same_file_key(path: str | os.PathLike) -> str:
     return os.path.normcase(os.path.realpath(path))
 
 
+def _identity(path: str | os.PathLike) -> tuple[int, int] | None:
+    """``(st_dev, st_ino)`` of the file ``path`` reaches, None when there is none."""
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return info.st_dev, info.st_ino
+
+
+def _input_files(inputs: Sequence[str | os.PathLike]) -> list[Path]:
+    """The inputs, and for a folder input (a DICOM series) the files directly in it."""
+    files = []
+    for item in map(Path, inputs):
+        files.append(item)
+        with contextlib.suppress(OSError):  # unreadable: the reader says why
+            if item.is_dir():
+                files.extend(p for p in item.iterdir() if p.is_file())
+    return files
+
+
+#: what :func:`stat.S_IFMT` of a non-regular file is, in words
+_KINDS = {
+    stat.S_IFDIR: "a folder",
+    stat.S_IFIFO: "a FIFO (named pipe)",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+}
+
+
+def _check_kind(path: Path, name: str, force: bool) -> None:
+    """An existing ``path`` is a regular file, and may be replaced only with ``force``."""
+    try:
+        info = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            return  # cannot exist: _check_name_length says so
+        raise OutputError(f"cannot check output {name}: {exc.strerror}") from exc
+    if stat.S_ISLNK(info.st_mode):
+        raise OutputError(
+            f"output {name} is a symbolic link (to {os.readlink(path)!r}); fracrecon does not "
+            "replace links, even with --force: give the path of the file itself, or remove "
+            "the link"
+        )
+    if stat.S_ISDIR(info.st_mode):
+        raise OutputError(f"output {name} is a folder; give a file name")
+    if not stat.S_ISREG(info.st_mode):
+        kind = _KINDS.get(stat.S_IFMT(info.st_mode), "not a regular file")
+        raise OutputError(
+            f"output {name} is {kind}, not a regular file; fracrecon replaces only regular "
+            "files, even with --force: choose another file name"
+        )
+    if not force:
+        raise OutputError(f"{name} exists; pass --force to replace it")
+
+
+class _Probe(Exception):
+    """Raised inside :func:`atomic_output` to try its temporary file and write nothing."""
+
+
+def _check_name_length(path: Path, name: str) -> None:
+    """The folder takes a file of this name and its temporary file (made and removed)."""
+    try:
+        with atomic_output(path):
+            raise _Probe
+    except _Probe:
+        return
+    except OutputError as exc:
+        cause = exc.__cause__
+        if isinstance(cause, OSError) and cause.errno == errno.ENAMETOOLONG:
+            raise OutputError(
+                f"output {name}: the file name ({len(os.fsencode(path.name))} bytes) is too "
+                f"long for its folder (names of at most {_name_max(path)} bytes, and the "
+                "temporary file written first has a longer one); choose a shorter name"
+            ) from None
+        raise
+
+
+def _name_max(path: Path) -> int | str:
+    """The longest file name the folder of ``path`` takes (``'?'`` when it cannot say)."""
+    try:
+        return os.pathconf(path.parent if str(path.parent) else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return "?"
+
+
 def check_outputs(
     paths: Sequence[str | os.PathLike],
     *,
     inputs: Sequence[str | os.PathLike] = (),
     force: bool = False,
+    roles: Sequence[str | None] | None = None,
 ) -> None:
     """Every output can be written and is not in the way, before any work.
 
-    Each path's folder exists and takes new files; the path is not a folder, not given
-    twice, not one of the ``inputs``, and does not exist yet unless ``force``.
+    Each path's folder exists and takes new files (and a file of that name); the path is
+    not given twice, not one of the ``inputs`` (nor a file directly in an input folder),
+    and does not exist yet unless ``force``. Two paths are one file when they resolve to
+    the same path or, for existing files, have the same inode (a hard link). An existing
+    path must be a regular file: a symbolic link, a folder, a device node, a FIFO or a
+    socket is never replaced, even with ``force``. Without ``force`` the paths are marked
+    :func:`~fracrecon.io.atomic.create_only`: a file that appears there while the job
+    works (another run) is kept, and the job's placement fails instead.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+    inputs : sequence of path-like
+        The inputs; an output is never one of them, ``force`` or not.
+    force : bool
+        Existing regular files may be replaced.
+    roles : sequence of str, optional
+        The option of each path (``'-o'``, ``'--json'``), for the messages.
 
     Raises
     ------
     OutputError
-        Naming the path and the fix.
+        Naming the path (and its option) and the fix.
     """
-    inputs_seen = {_same_file_key(p) for p in inputs}
-    seen: dict[str, Path] = {}
+    paths = [Path(p) for p in paths]
+    roles = list(roles) if roles is not None else [None] * len(paths)
+    input_files = _input_files(inputs)
+    inputs_by_key = {_same_file_key(p) for p in input_files}
+    inputs_by_id = {i for i in map(_identity, input_files) if i is not None}
+    seen: dict[str | tuple[int, int], str] = {}
     folders: set[Path] = set()
-    for path in map(Path, paths):
+    for path, role in zip(paths, roles, strict=True):
+        name = f"{role} {str(path)!r}" if role else repr(str(path))
         if path.parent not in folders:  # exists, is a folder, takes a new file
             folders.add(check_writable_folder(path))
-        if path.is_dir():
-            raise OutputError(f"output {str(path)!r} is a folder; give a file name")
-        key = _same_file_key(path)
-        if key in seen:
+        key, identity = _same_file_key(path), _identity(path)
+        if key in inputs_by_key or identity in inputs_by_id:
             raise OutputError(
-                f"{str(path)!r} is given as two outputs ({str(seen[key])!r}); give each its "
-                "own file name"
+                f"output {name} is also an input; write it elsewhere (--force never replaces "
+                "an input)"
             )
-        if key in inputs_seen:
-            raise OutputError(f"output {str(path)!r} is also an input; write it elsewhere")
-        seen[key] = path
-        if path.exists() and not force:
-            raise OutputError(f"{str(path)!r} exists; pass --force to replace it")
+        other = seen.get(key) or (identity and seen.get(identity))
+        if other:
+            raise OutputError(
+                f"{name} is given as two outputs: it is the same file as {other}; give each "
+                "output its own file name"
+            )
+        seen[key] = name
+        if identity is not None:
+            seen[identity] = name
+        _check_kind(path, name, force)
+        _check_name_length(path, name)
+    create_only(paths, only=not force)  # and still new when placed (a concurrent run)
 
 
 def check_job_outputs(
@@ -184,13 +315,15 @@ def check_job_outputs(
 ) -> None:
     """:meth:`Outputs.check_formats` of each, then :func:`check_outputs` of them all and
     of the JSON report (``'-'``, stdout, is not a file)."""
-    paths: list[Path] = []
+    named: list[tuple[str, Path]] = []
     for out in outputs:
         out.check_formats()
-        paths.extend(out.paths())
+        named.extend(out.named_paths())
     if json_path is not None and str(json_path) != "-":
-        paths.append(Path(json_path))
-    check_outputs(paths, inputs=inputs, force=force)
+        named.append(("--json", Path(json_path)))
+    check_outputs(
+        [p for _, p in named], roles=[role for role, _ in named], inputs=inputs, force=force
+    )
 
 
 @dataclass

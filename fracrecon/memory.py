@@ -2,7 +2,11 @@
 
 :func:`check_memory` runs before any gap is solved (``reconstruct(memory_limit=...)``,
 ``--max-memory``): a run estimated to need more than the limit, or than the memory
-available now, stops with the figures and the options that lower the need.
+available now, stops with the figures and, for each stage that is too big (the solve,
+the meshing), the options that lower that stage. The readers check what the pixels
+decode to against the same limit before decoding them
+(:func:`fracrecon.io._common.check_decoded_size`). The memory available now is
+MemAvailable, capped by a cgroup limit and by the process's RLIMIT_AS.
 
 Calibrated with tracemalloc (which sees numpy's buffers) on real runs of reconstruct()
 with crop_margin=None and jobs=1, then phase_to_mesh() and write_mesh(), for stacks of
@@ -39,7 +43,14 @@ from pathlib import Path
 from .errors import ResourceError
 from .solver import SolverParameters, solve_memory
 
-__all__ = ["available_memory", "check_memory", "estimate_memory", "format_bytes"]
+__all__ = [
+    "available_memory",
+    "check_memory",
+    "estimate_memory",
+    "format_bytes",
+    "mesh_faces",
+    "resident_memory",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -47,6 +58,41 @@ _MASK_BYTES = 2  # bytes per stack pixel while segmenting (the mask and a finite
 _MESH_VOLUMES = 1.0  # the float32 volume (its border is the padding)
 _MESH_BYTES_PER_FACE = 185
 _WORKER_BYTES = 45 * 2**20
+
+
+def _stages(
+    stack_shape: tuple[int, int, int],
+    params: SolverParameters,
+    jobs: int,
+    window: tuple[int, int] | None,
+) -> tuple[int, int]:
+    """Peak bytes of the solve stage and of the meshing stage (see estimate_memory)."""
+    z, y, x = (int(n) for n in stack_shape)
+    wy, wx = (y, x) if window is None else (int(window[0]), int(window[1]))
+    gap = solve_memory((wy, wx), params)
+    planes = max(z - 1, 1) * params.nh + 1
+    volume = planes * wy * wx * 4
+    slices = _MASK_BYTES * z * y * x + 2 * wy * wx * 8
+    parallel = max(1, min(int(jobs), z - 1))
+    workers = parallel * _WORKER_BYTES if parallel > 1 else 0
+    solve = volume + slices + parallel * gap + workers
+    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * mesh_faces(
+        stack_shape, params, window
+    )
+    return int(solve), int(mesh + z * y * x)
+
+
+def mesh_faces(
+    stack_shape: tuple[int, int, int],
+    params: SolverParameters,
+    window: tuple[int, int] | None = None,
+) -> int:
+    """The face count guessed for the mesh: one smooth body spanning the slices,
+    ``4 P (wy + wx) + 2 wy wx`` for ``P = (Z - 1) nh + 1`` planes."""
+    z, y, x = (int(n) for n in stack_shape)
+    wy, wx = (y, x) if window is None else (int(window[0]), int(window[1]))
+    planes = max(z - 1, 1) * params.nh + 1
+    return 4 * planes * (wy + wx) + 2 * wy * wx
 
 
 def estimate_memory(
@@ -77,18 +123,26 @@ def estimate_memory(
         solves) and the meshing stage, in bytes; the input images already in memory are
         not counted. See the calibration notes above the function.
     """
-    z, y, x = (int(n) for n in stack_shape)
-    wy, wx = (y, x) if window is None else (int(window[0]), int(window[1]))
-    gap = solve_memory((wy, wx), params)
-    planes = max(z - 1, 1) * params.nh + 1
-    volume = planes * wy * wx * 4
-    slices = _MASK_BYTES * z * y * x + 2 * wy * wx * 8
-    parallel = max(1, min(int(jobs), z - 1))
-    workers = parallel * _WORKER_BYTES if parallel > 1 else 0
-    solve = volume + slices + parallel * gap + workers
-    faces = 4 * planes * (wy + wx) + 2 * wy * wx
-    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * faces + z * y * x
-    return int(max(solve, mesh))
+    return max(_stages(stack_shape, params, jobs, window))
+
+
+def _address_space_room() -> int | None:
+    """Bytes of address space this process may still map under its RLIMIT_AS, or None
+    (no limit, or no way to ask)."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, AttributeError, OSError, ValueError):
+        return None
+    if soft == resource.RLIM_INFINITY or soft < 0:
+        return None
+    try:
+        with open("/proc/self/statm") as fh:
+            mapped = int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return int(soft)
+    return max(int(soft) - mapped, 0)
 
 
 def available_memory(root: str | os.PathLike = "/") -> int | None:
@@ -97,7 +151,9 @@ def available_memory(root: str | os.PathLike = "/") -> int | None:
     ``root`` is where ``proc/meminfo`` and ``sys/fs/cgroup`` are looked up (another root
     for a test). ``None`` when the system does not say (no meminfo and no sysconf
     figure). A cgroup v2 ``memory.max`` (or v1 ``memory.limit_in_bytes``) caps the figure
-    at the limit less the group's usage; ``max`` or a huge number is no limit.
+    at the limit less the group's usage; ``max`` or a huge number is no limit. For the
+    real root, this process's address-space limit (``ulimit -v``, RLIMIT_AS) less what
+    it has mapped caps it too.
     """
     base = Path(root)
     available = None
@@ -130,7 +186,29 @@ def available_memory(root: str | os.PathLike = "/") -> int | None:
             room = max(int(limit_text) - usage, 0)
             available = room if available is None else min(available, room)
         break
+    if Path(root) == Path("/"):
+        room = _address_space_room()
+        if room is not None:
+            available = room if available is None else min(available, room)
     return available
+
+
+def resident_memory() -> int | None:
+    """Bytes of this process resident in memory now (Linux ``/proc/self/statm``), else its
+    peak so far (``ru_maxrss``), else None."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError, AttributeError):
+        pass
+    try:
+        import resource
+        import sys
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    except (ImportError, OSError, AttributeError):
+        return None
+    return int(peak) if sys.platform == "darwin" else int(peak) * 1024  # bytes / KiB
 
 
 def format_bytes(n: float) -> str:
@@ -149,6 +227,7 @@ def check_memory(
     limit: int | None = None,
     jobs: int = 1,
     window: tuple[int, int] | None = None,
+    held: int = 0,
 ) -> int:
     """Refuse a run whose :func:`estimate_memory` exceeds ``limit`` or the free memory.
 
@@ -163,6 +242,10 @@ def check_memory(
         (no check when that is unknown).
     jobs : int
         Gaps solved at once.
+    held : int
+        Bytes the process holds already (:func:`resident_memory`: the interpreter, its
+        libraries, the input slices), counted against an explicit ``limit`` so that the
+        limit bounds the whole process; the memory available now excludes them anyway.
 
     Returns
     -------
@@ -175,25 +258,60 @@ def check_memory(
         The estimate exceeds the limit; the message gives both figures and the options
         that reduce the need.
     """
-    need = estimate_memory(stack_shape, params, jobs=jobs, window=window)
-    source = "the --max-memory limit"
+    solve, mesh = _stages(stack_shape, params, jobs, window)
+    need = max(solve, mesh)
     if limit is None:
         limit = available_memory()
-        source = "the memory available now"
+        room = None if limit is None else f"the memory available now ({format_bytes(limit)})"
+    elif held > 0:
+        given, limit = int(limit), max(int(limit) - int(held), 0)
+        room = (
+            f"the {format_bytes(limit)} that the --max-memory limit ({format_bytes(given)}) "
+            f"leaves beside the {format_bytes(held)} this process holds"
+        )
+    else:
+        room = f"the --max-memory limit ({format_bytes(limit)})"
     if limit is None or need <= limit:
         shown = "unknown" if limit is None else format_bytes(limit)
         logger.info("memory estimate %s (limit %s)", format_bytes(need), shown)
         return need
     z, y, x = stack_shape
-    cures = []
-    if params.dtype == "float64":
-        cures.append("--dtype float32 (halves the solver arrays)")
-    cures.append(f"a smaller --nz (now {params.nz}, at least nh + 3 = {params.nh + 3})")
-    cures.append(f"fewer --nh (now {params.nh}; the volume has (Z - 1) nh + 1 planes)")
-    if min(jobs, z - 1) > 1:  # only then are gaps solved at once
-        cures.append(f"fewer --jobs (now {jobs})")
-    cures_text = ", ".join(cures)
     raise ResourceError(
         f"the run needs about {format_bytes(need)} for {z} slices of {y}x{x} pixels, more "
-        f"than {source} ({format_bytes(limit)}); reduce it with {cures_text}"
+        f"than {room}; "
+        + _advice((solve, mesh), limit, stack_shape, params, jobs=jobs, window=window)
     )
+
+
+def _advice(
+    stages: tuple[int, int],
+    limit: int,
+    stack_shape: tuple[int, int, int],
+    params: SolverParameters,
+    *,
+    jobs: int,
+    window: tuple[int, int] | None,
+) -> str:
+    """What lowers each stage (solve, meshing) that needs more than ``limit``: the
+    options that act on that stage, and only those."""
+    solve, mesh = stages
+    z = int(stack_shape[0])
+    nh = f"fewer --nh (now {params.nh}; the volume has (Z - 1) nh + 1 planes)"
+    advice = []
+    if solve > limit:
+        cures = []
+        if params.dtype == "float64":
+            cures.append("--dtype float32 (halves the solver arrays)")
+        cures.append(f"a smaller --nz (now {params.nz}, at least nh + 3 = {params.nh + 3})")
+        cures.append(nh)
+        if min(jobs, z - 1) > 1:  # only then are gaps solved at once
+            cures.append(f"fewer --jobs (now {jobs})")
+        advice.append(f"reduce the solve ({format_bytes(solve)}) with " + ", ".join(cures))
+    if mesh > limit:  # --dtype, --nz and --jobs do not change the meshing
+        faces = mesh_faces(stack_shape, params, window)
+        advice.append(
+            f"{'the meshing' if advice else 'reduce the meshing'} ({format_bytes(mesh)}, "
+            f"about {faces:,} faces) with {'fewer --nh' if advice else nh}, or slices "
+            "cropped to the object"
+        )
+    return "; ".join(advice)

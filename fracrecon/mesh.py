@@ -365,6 +365,32 @@ def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
     logger.info("wrote %s (%d faces)", path, len(mesh.faces))
 
 
+_STL_HEADER = 84  # 80 bytes of text, then the triangle count (uint32)
+_STL_FACET_BYTES = 50
+#: bytes ASCII text may hold (and anything >= 128, for UTF-8 names)
+_TEXT = bytes(range(32, 127)) + b"\t\n\r\f\v" + bytes(range(128, 256))
+
+
+def _stl_problem(path: Path) -> str | None:
+    """Why ``path`` is neither a binary STL whose size matches its triangle count nor ASCII
+    STL text (None when it may be either), read from its first bytes and its size."""
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        head = fh.read(4096)
+    count = int.from_bytes(head[80:_STL_HEADER], "little") if size >= _STL_HEADER else 0
+    expected = _STL_HEADER + _STL_FACET_BYTES * count
+    if size >= _STL_HEADER and size == expected:
+        return None  # binary STL
+    if head.lstrip()[:5].lower() == b"solid" and not head.translate(None, _TEXT):
+        return None  # ASCII STL
+    if size < _STL_HEADER:
+        return f"it is {size} bytes, shorter than a binary STL header ({_STL_HEADER} bytes)"
+    return (
+        f"its header declares {count} triangles ({expected} bytes) but the file has "
+        f"{size} bytes: it is truncated or corrupt"
+    )
+
+
 def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.Trimesh:
     """Read a triangle mesh file of one of :data:`MESH_FORMATS`.
 
@@ -383,8 +409,9 @@ def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.T
     Raises
     ------
     InputError
-        The suffix is not a mesh format's, the file is missing or unreadable, or it
-        holds no triangles.
+        The suffix is not a mesh format's, the file is missing, unreadable or corrupt
+        (a binary STL whose size does not match its triangle count), it holds no
+        triangles, or a vertex coordinate is NaN or infinite.
     """
     path = Path(path)
     fmt = MESH_FORMATS.get(full_suffix(path))
@@ -392,12 +419,26 @@ def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.T
         raise InputError(f"{str(path)!r} is not a mesh file; use one of {', '.join(MESH_FORMATS)}")
     if not path.is_file():
         raise InputError(f"mesh {str(path)!r} does not exist")
+    kind = fmt.file_type.upper()
+    problem = _stl_problem(path) if fmt.file_type == "stl" else None
+    if problem is not None:
+        raise InputError(f"cannot read the mesh {str(path)!r} as {kind}: {problem}")
     try:
         import trimesh
 
-        mesh = trimesh.load(str(path), file_type=fmt.file_type, force="mesh")
+        # unprocessed first: processing drops NaN vertices with their triangles
+        with np.errstate(all="ignore"):  # a NaN vertex is refused below, not warned of
+            mesh = trimesh.load(str(path), file_type=fmt.file_type, force="mesh", process=False)
     except Exception as exc:  # trimesh raises many kinds on a corrupt file
-        raise InputError(f"cannot read the mesh {str(path)!r}: {exc}") from exc
+        # an ImportError is trimesh falling back on a text decoder it lacks: not text
+        detail = "it is corrupt or not text" if isinstance(exc, ImportError) else exc
+        raise InputError(f"cannot read the mesh {str(path)!r} as {kind}: {detail}") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"mesh {str(path)!r} has no triangles {purpose}")
-    return mesh
+    bad = int(np.count_nonzero(~np.isfinite(mesh.vertices).all(axis=1)))
+    if bad:
+        raise InputError(
+            f"mesh {str(path)!r} has a NaN or infinite coordinate at {bad} of its "
+            f"{len(mesh.vertices)} vertices: the file is corrupt"
+        )
+    return mesh.process()  # what trimesh.load does by default: merge duplicate vertices

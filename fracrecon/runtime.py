@@ -10,6 +10,10 @@ the caller passes the function that writes a line to the user.
 - :func:`sigterm_raises` turns SIGTERM into :class:`Terminated` (a KeyboardInterrupt),
   so the cleanup of an interrupted run (temporary files, worker processes) runs alike.
 - :func:`log_to` routes the library's log records to the user as ``level: message``.
+- :func:`library_messages` turns other libraries' warnings (Python warnings such as
+  numpy's RuntimeWarning or Pillow's DecompressionBombWarning, and their log records)
+  into info lines of fracrecon's, shown only when verbose, so that a normal run prints
+  only fracrecon's own lines.
 """
 
 from __future__ import annotations
@@ -17,14 +21,24 @@ from __future__ import annotations
 import contextlib
 import logging
 import signal
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from .errors import FracreconError
 
-__all__ = ["Failure", "Terminated", "failure", "guarded", "log_to", "sigterm_raises"]
+__all__ = [
+    "Failure",
+    "Terminated",
+    "failure",
+    "guarded",
+    "library_messages",
+    "log_to",
+    "sigterm_raises",
+]
 
 logger = logging.getLogger("fracrecon")
+_library = logging.getLogger("fracrecon.library")  # other libraries' messages, relayed
 
 
 class Terminated(KeyboardInterrupt):
@@ -81,6 +95,43 @@ def log_to(write: Callable[[str], None], *, quiet: bool, verbose: bool) -> Itera
         logger.setLevel(old_level)
 
 
+class _Relay(logging.Handler):
+    """Another library's log record that no handler took, as an info record of ours."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            _library.info("%s %s: %s", record.name, record.levelname.lower(), record.getMessage())
+        except Exception:  # pragma: no cover - logging must never raise
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def library_messages(*, debug: bool = False) -> Iterator[None]:
+    """For one block, other libraries' warnings become info records of fracrecon's.
+
+    Python warnings (numpy, trimesh, Pillow, matplotlib) and the log records of other
+    libraries that no handler takes (Python would print them raw on stderr) are logged
+    by the ``fracrecon.library`` logger at INFO: under :func:`log_to` they are shown
+    only when verbose. With ``debug`` both are left as Python shows them. The warning
+    filters, ``warnings.showwarning`` and ``logging.lastResort`` are restored after.
+    """
+    if debug:
+        yield
+        return
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        _library.info("%s: %s (%s:%s)", category.__name__, message, filename, lineno)
+
+    previous = logging.lastResort
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        logging.lastResort = _Relay(logging.WARNING)
+        try:
+            yield
+        finally:
+            logging.lastResort = previous
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
@@ -135,10 +186,13 @@ def guarded(
     transaction: bool = False,
     newline: str = "",
     passthrough: tuple[type[BaseException], ...] = (),
+    debug: bool = False,
 ) -> Failure | None:
     """Run ``body``; give None when it succeeds, else its :class:`Failure`.
 
-    The library's log lines go to ``write`` meanwhile and SIGTERM raises. With
+    The library's log lines go to ``write`` meanwhile, other libraries' warnings too
+    when ``verbose`` (:func:`library_messages`; as Python shows them with ``debug``),
+    and SIGTERM raises. With
     ``transaction`` the outputs ``body`` writes are renamed into place only when it
     succeeds (:func:`fracrecon.io.atomic.output_transaction`), so a failed or stopped
     run leaves every output file as it was. Exceptions of the ``passthrough`` types
@@ -152,7 +206,11 @@ def guarded(
         else "no output was written for the unfinished step"
     )
     try:
-        with log_to(write, quiet=quiet, verbose=verbose), sigterm_raises():
+        with (
+            log_to(write, quiet=quiet, verbose=verbose),
+            library_messages(debug=debug),
+            sigterm_raises(),
+        ):
             with output_transaction() if transaction else contextlib.nullcontext():
                 body()
     except passthrough:

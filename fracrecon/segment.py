@@ -206,7 +206,38 @@ def _is_integer_valued(images: np.ndarray) -> bool:
     return bool(np.all(images == np.round(images)))
 
 
+#: Otsu's histogram: one bin per integer value up to this many values (exactly what
+#: skimage does for 8- and 16-bit data); a wider integer range, like float data, gets
+#: fixed bins: skimage's bin per value of a huge int32 range asked for gigabytes
+_OTSU_EXACT_BINS = 2**16 + 1
+_OTSU_INT_BINS = 4096
+_OTSU_FLOAT_BINS = 256  # skimage's default for float images
+_OTSU_CHUNK = 2**22  # pixels histogrammed at a time (a bounded temporary)
+
+
+def _otsu_histogram(values: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """(counts, bin centres) of ``values`` over ``[lo, hi]``, in bounded memory."""
+    flat = values.reshape(-1)
+    chunks = (flat[k : k + _OTSU_CHUNK] for k in range(0, flat.size, _OTSU_CHUNK))
+    if np.issubdtype(values.dtype, np.integer) and int(hi) - int(lo) < _OTSU_EXACT_BINS:
+        counts = np.zeros(int(hi) - int(lo) + 1, dtype=np.int64)
+        for chunk in chunks:
+            counts += np.bincount(chunk.astype(np.int64) - int(lo), minlength=counts.size)
+        return counts, np.arange(int(lo), int(hi) + 1)
+    if np.issubdtype(values.dtype, np.integer):
+        bins, lo, hi = _OTSU_INT_BINS, float(lo), float(hi)
+    else:
+        bins = _OTSU_FLOAT_BINS
+    counts = np.zeros(bins, dtype=np.int64)
+    edges = None
+    for chunk in chunks:
+        part, edges = np.histogram(chunk, bins=bins, range=(lo, hi))
+        counts += part
+    return counts, (edges[:-1] + edges[1:]) / 2
+
+
 def _otsu_level(images: np.ndarray) -> float:
+    """Otsu's level over every pixel of the stack, from a histogram of bounded size."""
     from skimage.filters import threshold_otsu
 
     lo, hi = images.min(), images.max()
@@ -215,8 +246,7 @@ def _otsu_level(images: np.ndarray) -> float:
             f"nothing to reconstruct: the image is constant (every pixel is {lo.item()!r}), "
             "so Otsu's method cannot pick a level; give a fixed level with --threshold"
         )
-    # one level over every pixel of the stack (a flat view also avoids the RGB check)
-    return float(threshold_otsu(images.ravel()))
+    return float(threshold_otsu(hist=_otsu_histogram(images, lo, hi)))
 
 
 def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResult:

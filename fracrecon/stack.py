@@ -13,20 +13,85 @@ axis); they need not be orthogonal (a sheared NIfTI affine is kept exactly).
 ``frame`` names the world convention: ``'LPS'`` for DICOM patient coordinates,
 ``'RAS'`` for NIfTI world coordinates (and for plain images, which have no world
 information and get the identity).
+
+Plausible geometry
+------------------
+Pixel and slice spacings lie in :data:`SPACING_RANGE` (0.1 um to 10 m) and the origin
+within :data:`MAX_COORDINATE` mm of the world origin: outside them a mesh degenerates
+(its float32 vertices collapse, or its volume overflows) and the header is wrong.
+:func:`geometry_problem` says what is wrong, for the readers to name their file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["SliceStack"]
+__all__ = ["MAX_COORDINATE", "SPACING_RANGE", "SliceStack", "geometry_problem"]
 
 FRAMES = ("LPS", "RAS")
+
+#: (smallest, largest) pixel or slice spacing in mm
+SPACING_RANGE = (1e-4, 1e4)
+#: largest absolute world coordinate of a stack's origin, in mm (1 km)
+MAX_COORDINATE = 1e6
+
+
+def spacing_problem(values: Sequence[float], what: str) -> str | None:
+    """What is wrong with spacings ``values`` (mm) named ``what``; None when all are fine."""
+    low, high = SPACING_RANGE
+    for value in values:
+        if not (math.isfinite(value) and low <= value <= high):
+            shown = ", ".join(f"{v:.6g}" for v in values)
+            return f"{what} ({shown}) mm is outside {low:g}..{high:g} mm"
+    return None
+
+
+def geometry_problem(
+    spacing: Sequence[float],
+    positions: np.ndarray | Sequence[float] = (),
+    origin: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+    axes: np.ndarray | None = None,
+) -> str | None:
+    """What makes a stack's geometry implausible, as a phrase; None when it is fine.
+
+    Parameters
+    ----------
+    spacing : (dy, dx) sequence of float
+        Pixel spacing in mm.
+    positions : (Z,) array of float
+        Slice positions in mm (increasing); their gaps must be spacings too.
+    origin : (3,) array of float
+    axes : (3, 3) array of float, optional
+        The slice axes as columns; finite and not degenerate.
+    """
+    problem = spacing_problem([float(v) for v in spacing], "the pixel spacing")
+    if problem:
+        return problem
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(positions)):
+        return "a slice position is not a finite number"
+    gaps = np.diff(positions)
+    if gaps.size:
+        low, high = SPACING_RANGE
+        bad = gaps[~((gaps >= low) & (gaps <= high))]
+        if bad.size:
+            return f"a slice gap of {bad[0]:.6g} mm is outside {low:g}..{high:g} mm"
+    origin = np.asarray(origin, dtype=np.float64).reshape(-1)
+    if not (np.all(np.isfinite(origin)) and np.all(np.abs(origin) <= MAX_COORDINATE)):
+        shown = ", ".join(f"{v:.6g}" for v in origin)
+        return f"the origin ({shown}) mm is not within {MAX_COORDINATE:g} mm of the world origin"
+    if axes is not None:
+        axes = np.asarray(axes, dtype=np.float64)
+        if not np.all(np.isfinite(axes)) or abs(np.linalg.det(axes)) < 1e-6:
+            return "the slice axes are degenerate (the image orientation is invalid)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -76,8 +141,9 @@ class SliceStack:
             raise InputError(f"pixel spacing must be two positive numbers (dy, dx), got {spacing}")
         origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
         axes = np.asarray(self.axes, dtype=np.float64).reshape(3, 3)
-        if abs(np.linalg.det(axes)) < 1e-6:
-            raise InputError("slice axes are degenerate (the image orientation is invalid)")
+        problem = geometry_problem(spacing, positions, origin, axes)
+        if problem:
+            raise InputError(f"implausible slice geometry: {problem}")
         if self.frame not in FRAMES:
             raise InputError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         sources = tuple(self.sources) or tuple(f"slice {k}" for k in range(images.shape[0]))

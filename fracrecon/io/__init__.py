@@ -74,6 +74,7 @@ def read_stack(
     spacing: Sequence[float] | None = None,
     default_slice_spacing: float = 1.0,
     volume_index: int | None = None,
+    memory_limit: int | None = None,
 ) -> SliceStack:
     """Read slices from a DICOM folder, DICOM files, a NIfTI volume or image files.
 
@@ -93,6 +94,9 @@ def read_stack(
         Slice spacing in mm for image files when ``spacing`` is not given.
     volume_index : int, optional
         NIfTI only: the volume of a 4D file.
+    memory_limit : int, optional
+        Bytes the decoded pixels may take, checked from the file headers before any
+        pixel is decompressed; default the memory available now.
 
     Returns
     -------
@@ -103,6 +107,8 @@ def read_stack(
     InputError
         A path does not exist, the format is not supported, the files mix families,
         or the chosen reader fails.
+    ResourceError
+        The headers say the pixels decode to more than ``memory_limit``.
     ParameterError
         ``spacing``, ``default_slice_spacing`` or ``axis`` is invalid.
     """
@@ -113,6 +119,7 @@ def read_stack(
         spacing=spacing,
         default_slice_spacing=default_slice_spacing,
         volume_index=volume_index,
+        memory_limit=memory_limit,
     )
     paths = _existing(inputs)
     reader = _reader_of(paths)

@@ -1,4 +1,4 @@
-"""Helpers shared by the readers: argument checks and the spacing override."""
+"""Helpers shared by the readers: argument checks, the size guard, the spacing override."""
 
 from __future__ import annotations
 
@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, ParameterError
-from ..stack import SliceStack
+from ..errors import InputError, ParameterError, ResourceError
+from ..stack import SPACING_RANGE, SliceStack
 
 __all__ = [
     "ReadOptions",
+    "check_decoded_size",
     "check_spacing",
     "check_slice_spacing",
     "one_file",
@@ -28,8 +29,14 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
+def _plausible(value: float) -> bool:
+    low, high = SPACING_RANGE
+    return math.isfinite(value) and low <= value <= high
+
+
 def check_spacing(spacing: Sequence[float] | None) -> tuple[float, float, float] | None:
-    """Validate a user ``(dx, dy, dz)`` spacing in mm; ``None`` passes through."""
+    """Validate a user ``(dx, dy, dz)`` spacing in mm (each in
+    :data:`~fracrecon.stack.SPACING_RANGE`); ``None`` passes through."""
     if spacing is None:
         return None
     try:
@@ -38,9 +45,12 @@ def check_spacing(spacing: Sequence[float] | None) -> tuple[float, float, float]
         raise ParameterError(
             f"spacing must be three numbers (dx, dy, dz) in mm, got {spacing!r}"
         ) from exc
-    if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
+    if len(values) != 3 or not all(_plausible(v) for v in values):
+        low, high = SPACING_RANGE
+        shown = " ".join(f"{v:g}" for v in values)
         raise ParameterError(
-            f"spacing must be three positive numbers (dx, dy, dz) in mm, got {spacing!r}"
+            f"spacing must be three positive numbers (dx, dy, dz) from {low:g} to {high:g} mm, "
+            f"got {shown}"
         )
     return values  # type: ignore[return-value]
 
@@ -53,11 +63,50 @@ def check_slice_spacing(value: float) -> float:
         raise ParameterError(
             f"default_slice_spacing must be a positive number of mm, got {value!r}"
         ) from exc
-    if not (math.isfinite(dz) and dz > 0):
+    if not _plausible(dz):
+        low, high = SPACING_RANGE
         raise ParameterError(
-            f"default_slice_spacing must be a positive number of mm, got {value!r}"
+            f"default_slice_spacing must be a positive number of mm from {low:g} to {high:g}, "
+            f"got {value!r}"
         )
     return dz
+
+
+def check_decoded_size(where: str, nbytes: int, what: str, limit: int | None) -> None:
+    """Refuse an input whose header says it decodes to more than ``limit`` bytes.
+
+    Called with the sizes from the headers, before any pixel is decompressed: a small
+    compressed file can inflate to gigabytes (a decompression bomb).
+
+    Parameters
+    ----------
+    where : str
+        The file or folder, for the message.
+    nbytes : int
+        Bytes the decoded pixels take.
+    what : str
+        How that size comes about (``'3 slices of 30000x30000 uint8'``), for the message.
+    limit : int, optional
+        The memory limit (``--max-memory``); default the memory available now (no check
+        when that is unknown).
+
+    Raises
+    ------
+    ResourceError
+        ``nbytes`` exceeds the limit; the message names the file and both sizes.
+    """
+    from ..memory import available_memory, format_bytes
+
+    source = "the --max-memory limit"
+    if limit is None:
+        limit, source = available_memory(), "the memory available now"
+        if limit is None:
+            return
+    if nbytes > limit:
+        raise ResourceError(
+            f"{where!r} decodes to {format_bytes(nbytes)} ({what}), more than {source} "
+            f"({format_bytes(limit)}); crop or downsample the input"
+        )
 
 
 def override_spacing(
@@ -114,6 +163,9 @@ class ReadOptions:
         Slice spacing in mm for plain images when ``spacing`` is not given.
     volume_index : int or None
         Volume readers: the volume of a 4D file.
+    memory_limit : int or None
+        Bytes the decoded pixels may take (checked from the headers, before decoding);
+        None: the memory available now.
 
     Raises
     ------
@@ -126,6 +178,7 @@ class ReadOptions:
     spacing: tuple[float, float, float] | None = None
     default_slice_spacing: float = 1.0
     volume_index: int | None = None
+    memory_limit: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "spacing", check_spacing(self.spacing))

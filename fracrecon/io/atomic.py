@@ -4,12 +4,19 @@
 is done. Inside :func:`output_transaction` the renames wait until the whole block has
 succeeded, so a run that writes several files (mesh, volume, report) and fails or is
 interrupted half-way leaves every target as it was.
+
+A target marked by :func:`create_only` (an output checked without ``--force``) is placed
+with no-replace semantics: a hard link of the finished file, which fails when the target
+appeared meanwhile (another run writing the same file), then the temporary name removed.
+So of two runs onto the same new files one wins and the other stops with an error; the
+winner's files are never replaced.
 """
 
 from __future__ import annotations
 
 import contextlib
 import contextvars
+import errno
 import os
 import re
 import socket
@@ -21,6 +28,7 @@ from ..errors import OutputError
 
 __all__ = [
     "atomic_output",
+    "create_only",
     "output_transaction",
     "check_writable_folder",
     "full_suffix",
@@ -31,6 +39,69 @@ __all__ = [
 _PENDING: contextvars.ContextVar[list[tuple[Path, Path]] | None] = contextvars.ContextVar(
     "fracrecon_pending_outputs", default=None
 )
+
+
+#: resolved targets that must be created, never replaced (see :func:`create_only`)
+_CREATE_ONLY: set[str] = set()
+
+
+def _key(path: str | os.PathLike) -> str:
+    return os.path.normcase(os.path.realpath(path))
+
+
+def create_only(paths, *, only: bool = True) -> None:
+    """Mark ``paths`` as new files: their finished files never replace an existing one.
+
+    With ``only=False`` the mark is taken off (the outputs of a ``--force`` run). The
+    latest call for a path decides; a placed file loses its mark.
+    """
+    for path in paths:
+        (_CREATE_ONLY.add if only else _CREATE_ONLY.discard)(_key(path))
+
+
+def _place(tmp: Path, target: Path) -> tuple[int, int] | None:
+    """Put the finished ``tmp`` at ``target``; ``(st_dev, st_ino)`` when it was created new.
+
+    Raises
+    ------
+    OutputError
+        A target marked by :func:`create_only` exists now.
+    """
+    key = _key(target)
+    if key not in _CREATE_ONLY:
+        os.replace(tmp, target)
+        return None
+    try:
+        try:
+            os.link(tmp, target)
+        except FileExistsError:
+            raise
+        except OSError as exc:  # no hard links here (FAT, some network file systems)
+            if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK):
+                raise
+            os.close(os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+            os.replace(tmp, target)  # onto the empty file just made ours
+        else:
+            os.unlink(tmp)
+    except FileExistsError:
+        raise OutputError(
+            f"{str(target)!r} appeared while this run was working (another run writing the "
+            "same file?); it was kept as it is and this run's copy discarded; pass --force "
+            "to replace it"
+        ) from None
+    _CREATE_ONLY.discard(key)
+    info = os.stat(target)
+    return info.st_dev, info.st_ino
+
+
+def _undo(created: list[tuple[Path, tuple[int, int]]]) -> None:
+    """Remove the files a failed transaction created new (if they are still its own)."""
+    for target, identity in created:
+        with contextlib.suppress(OSError):
+            info = os.stat(target)
+            if (info.st_dev, info.st_ino) == identity:
+                os.unlink(target)
+                _CREATE_ONLY.add(_key(target))
 
 
 def full_suffix(path: str | os.PathLike) -> str:
@@ -75,7 +146,7 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         pending = _PENDING.get()
         if pending is None:
-            os.replace(tmp, target)
+            _place(tmp, target)
         else:
             pending.append((tmp, target))
     except BaseException:
@@ -160,16 +231,23 @@ def output_transaction() -> Iterator[None]:
         raise
     finally:
         _PENDING.reset(token)
+    created: list[tuple[Path, tuple[int, int]]] = []
     for k, (tmp, target) in enumerate(pending):
         try:
-            os.replace(tmp, target)
-        except OSError as exc:
+            identity = _place(tmp, target)
+        except (OSError, OutputError) as exc:
             _remove([t for t, _ in pending[k:]])
-            done = ", ".join(repr(str(t)) for _, t in pending[:k]) or "none"
+            _undo(created)  # the new files go again; replaced ones cannot come back
+            undone = {t for t, _ in created}
+            done = ", ".join(repr(str(t)) for _, t in pending[:k] if t not in undone) or "none"
+            if isinstance(exc, OutputError):
+                raise OutputError(f"{exc}; outputs already written: {done}") from None
             raise OutputError(
                 f"cannot rename the finished {str(target)!r} into place: {exc.strerror}; "
                 f"outputs already written: {done}"
             ) from exc
+        if identity is not None:
+            created.append((target, identity))
 
 
 def check_writable_folder(path: str | os.PathLike) -> Path:

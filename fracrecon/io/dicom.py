@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..stack import SliceStack
-from ._common import ReadOptions, spacing_overridden, warnings_logged
+from ..stack import SliceStack, geometry_problem
+from ._common import ReadOptions, check_decoded_size, spacing_overridden, warnings_logged
 from .atomic import full_suffix
 
 __all__ = ["SUFFIXES", "is_dicom_file", "read", "read_series"]
@@ -366,7 +366,9 @@ def _report_gaps(positions: np.ndarray, names: list[str]) -> None:
         logger.warning("uneven slice spacing: %d more uneven gaps", uneven.size - 3)
 
 
-def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> SliceStack:
+def read_series(
+    inputs: str | os.PathLike | Sequence[str | os.PathLike], *, memory_limit: int | None = None
+) -> SliceStack:
     """Read a DICOM series into a SliceStack sorted by slice position.
 
     Parameters
@@ -375,6 +377,9 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
         A folder (its own files are read; sub-folders are not searched; files that are
         not DICOM or hold no pixel data, such as DICOMDIR or README.txt, are skipped)
         or a list of DICOM files (each must be a DICOM image).
+    memory_limit : int, optional
+        Bytes the decoded slices may take, checked from Rows x Columns x NumberOfFrames
+        before any pixel data is decoded; default the memory available now.
 
     Returns
     -------
@@ -388,7 +393,9 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
     InputError
         No readable slice; two slices at the same position; files of different series,
         orientation, size or pixel spacing; multi-frame or colour files; undecodable
-        pixel data.
+        pixel data; an implausible geometry (spacing, positions, origin).
+    ResourceError
+        The slices decode to more than ``memory_limit``.
     """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
@@ -436,6 +443,14 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
     origin = np.zeros(3) if ipp0 is None else ipp0 - positions[0] * normal
     if rule == "ImagePositionPatient":
         _check_in_plane_offsets(slices, origin, positions, normal, float(spacing.min()))
+    where = str(paths[0]) if len(paths) == 1 else str(slices[0].path)
+    problem = geometry_problem(spacing, positions, origin, axes)
+    if problem:
+        raise InputError(
+            f"{where!r} has an implausible geometry: {problem} (from PixelSpacing and {rule}); "
+            "fix the DICOM headers"
+        )
+    _check_size(where, slices, memory_limit)
 
     images = _read_pixels(slices)
     return SliceStack(
@@ -446,6 +461,18 @@ def read_series(inputs: str | os.PathLike | Sequence[str | os.PathLike]) -> Slic
         axes=axes,
         frame="LPS",
         sources=tuple(names),
+    )
+
+
+def _check_size(where: str, slices: list[_Slice], memory_limit: int | None) -> None:
+    """Rows x Columns x NumberOfFrames of the series, as float32, against the limit."""
+    rows, columns = _int(slices[0], "Rows", 0), _int(slices[0], "Columns", 0)
+    frames = sum(max(_int(s, "NumberOfFrames", 1), 1) for s in slices)
+    check_decoded_size(
+        where,
+        frames * rows * columns * 4,  # float32 after the modality LUT
+        f"{frames} slices of {rows}x{columns} pixels as float32",
+        memory_limit,
     )
 
 
@@ -464,7 +491,8 @@ def read(paths: list[Path], options: ReadOptions) -> SliceStack:
     -------
     SliceStack
     """
-    return spacing_overridden(read_series(paths), options, paths[0].name)
+    stack = read_series(paths, memory_limit=options.memory_limit)
+    return spacing_overridden(stack, options, paths[0].name)
 
 
 def _check_in_plane_offsets(

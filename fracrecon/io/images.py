@@ -7,15 +7,18 @@ order given.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Sequence
+import threading
+import warnings
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..stack import SliceStack
-from ._common import ReadOptions, check_slice_spacing, check_spacing
+from ._common import ReadOptions, check_decoded_size, check_slice_spacing, check_spacing
 from .atomic import full_suffix
 
 __all__ = ["SUFFIXES", "read", "read_image", "read_images", "image_format", "is_image_file"]
@@ -69,13 +72,69 @@ def is_image_file(path: str | os.PathLike) -> bool:
     return _magic_format(path) is not None
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+_PILLOW_LIMIT = threading.RLock()
+
+
+def decoded_size(path: str | os.PathLike) -> tuple[int, str] | None:
+    """Bytes the pixels of an image file decode to, from its header alone.
+
+    Returns ``(bytes, description)``, or ``None`` when the header cannot be read (the
+    decoder then reports what is wrong). TIFF through tifffile (its first series), the
+    others through Pillow, which reads the size lazily.
+    """
+    fmt = image_format(path)
+    try:
+        if fmt == "TIFF":
+            import tifffile
+
+            with tifffile.TiffFile(path) as tif:
+                series = tif.series[0]
+                shape, dtype = tuple(series.shape), np.dtype(series.dtype)
+            return int(np.prod(shape, dtype=object)) * dtype.itemsize, _shape_text(shape, dtype)
+        from PIL import Image
+
+        # Image.open reads the header only; its decompression-bomb check is this one's
+        with _pillow_bomb_check_replaced(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(path) as image:
+                (width, height), mode, bands = image.size, image.mode, len(image.getbands())
+    except Exception:  # a damaged header: the decoder says what is wrong
+        return None
+    depth = 2 if "16" in mode else 4 if mode in ("I", "F") else 1
+    bands = 4 if mode.startswith("P") else bands  # a palette decodes to RGB(A)
+    return width * height * bands * depth, f"{height}x{width} pixels, {mode}"
+
+
+def _shape_text(shape: tuple, dtype: np.dtype) -> str:
+    return f"{'x'.join(map(str, shape))} {dtype}"
+
+
+@contextlib.contextmanager
+def _pillow_bomb_check_replaced() -> Iterator[None]:
+    """Pillow's decompression-bomb limit off for one decode: :func:`decoded_size`
+    checked the size against the memory limit instead (no warning, no refusal of a
+    large image the limit allows)."""
+    from PIL import Image
+
+    with _PILLOW_LIMIT:
+        previous = Image.MAX_IMAGE_PIXELS
+        Image.MAX_IMAGE_PIXELS = None
+        try:
+            yield
+        finally:
+            Image.MAX_IMAGE_PIXELS = previous
+
+
+def read_image(path: str | os.PathLike, *, memory_limit: int | None = None) -> np.ndarray:
     """Read one image file as a 2D array of gray values.
 
     Parameters
     ----------
     path : str or path-like
         A PNG, TIFF, JPEG or BMP file.
+    memory_limit : int, optional
+        Bytes the decoded pixels may take, checked from the header before decoding;
+        default the memory available now.
 
     Returns
     -------
@@ -90,6 +149,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     ------
     InputError
         The file is missing, unreadable, truncated, or holds more than one 2D image.
+    ResourceError
+        Its header says it decodes to more than ``memory_limit``.
 
     Notes
     -----
@@ -105,8 +166,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     fmt = image_format(path) or "image"
     # name the plugin: imageio's fallback search would try legacy readers (even DICOM)
     plugin = "tifffile" if fmt == "TIFF" else "pillow"
+    size = decoded_size(path)
+    if size is not None:
+        check_decoded_size(str(path), size[0], size[1], memory_limit)
     try:
-        image = np.asarray(iio.imread(path, plugin=plugin))
+        # the size was checked: Pillow's own (smaller, fixed) bomb limit does not apply
+        with _pillow_bomb_check_replaced() if size else contextlib.nullcontext():
+            image = np.asarray(iio.imread(path, plugin=plugin))
     except Exception as exc:  # decoders raise OSError, ValueError, SyntaxError, ...
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if "can not handle the given uri" in reason:  # imageio's word for "not decodable"
@@ -137,6 +203,7 @@ def read_images(
     *,
     spacing: Sequence[float] | None = None,
     default_slice_spacing: float = 1.0,
+    memory_limit: int | None = None,
 ) -> SliceStack:
     """Stack image files, in the order given, into a SliceStack.
 
@@ -148,6 +215,9 @@ def read_images(
         Column spacing, row spacing and slice spacing in mm.
     default_slice_spacing : float
         Slice spacing in mm when ``spacing`` is not given (pixels are then 1 mm).
+    memory_limit : int, optional
+        Bytes the decoded slices may take, checked from the first file's header (for
+        all of them) before any is decoded; default the memory available now.
 
     Returns
     -------
@@ -159,6 +229,8 @@ def read_images(
     ------
     InputError
         A file cannot be read, or the images do not all have the same shape.
+    ResourceError
+        The headers say the slices decode to more than ``memory_limit``.
     """
     user_spacing = check_spacing(spacing)
     if user_spacing is None:
@@ -168,9 +240,17 @@ def read_images(
     paths = [Path(p) for p in paths]
     if not paths:
         raise InputError("no image files given")
+    first = decoded_size(paths[0])
+    if first is not None and len(paths) > 1:
+        check_decoded_size(
+            str(paths[0]),
+            len(paths) * first[0],
+            f"{len(paths)} slices of {first[1]}",
+            memory_limit,
+        )
     images = []
     for path in paths:
-        image = read_image(path)
+        image = read_image(path, memory_limit=memory_limit)
         if images and image.shape != images[0].shape:
             raise InputError(
                 f"{path.name!r} has shape {image.shape} but {paths[0].name!r} has shape "
@@ -201,5 +281,8 @@ def read(paths: list[Path], options: ReadOptions) -> SliceStack:
     SliceStack
     """
     return read_images(
-        paths, spacing=options.spacing, default_slice_spacing=options.default_slice_spacing
+        paths,
+        spacing=options.spacing,
+        default_slice_spacing=options.default_slice_spacing,
+        memory_limit=options.memory_limit,
     )

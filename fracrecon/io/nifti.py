@@ -25,9 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, OutputError, ParameterError
-from ..stack import SliceStack
-from ._common import ReadOptions, one_file, spacing_overridden, warnings_logged
+from ..errors import InputError, OutputError, ParameterError, ResourceError
+from ..stack import SliceStack, geometry_problem
+from ._common import (
+    ReadOptions,
+    check_decoded_size,
+    one_file,
+    spacing_overridden,
+    warnings_logged,
+)
 from .atomic import atomic_output, full_suffix
 
 __all__ = ["SUFFIXES", "read", "read_nifti", "write_volume"]
@@ -110,14 +116,17 @@ def _check_size(path: Path, img, shape: tuple[int, ...]) -> None:
         )
 
 
-def _load(path: Path, volume_index: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """Data (3D at most) and affine of a NIfTI file; every failure is an InputError."""
+def _load(
+    path: Path, volume_index: int | None, memory_limit: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Data (3D at most) and affine of a NIfTI file; every failure is an InputError (a
+    ResourceError when the header declares more data than ``memory_limit``)."""
     import nibabel as nib
 
     try:
         with _nibabel_reports_logged(path):
-            return _load_checked(nib, path, volume_index)
-    except InputError:
+            return _load_checked(nib, path, volume_index, memory_limit)
+    except (InputError, ResourceError):
         raise
     except Exception as exc:  # nibabel, gzip, zlib, mmap and numpy all raise their own types
         reason = _gzip_damage(path) or _reason(exc)
@@ -149,7 +158,9 @@ def _gzip_damage(path: Path) -> str | None:
     return None
 
 
-def _load_checked(nib, path: Path, volume_index: int | None) -> tuple[np.ndarray, np.ndarray]:
+def _load_checked(
+    nib, path: Path, volume_index: int | None, memory_limit: int | None
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_load` without the translation of foreign exceptions."""
     img = nib.load(path)
     shape = tuple(int(n) for n in img.shape)
@@ -181,6 +192,13 @@ def _load_checked(nib, path: Path, volume_index: int | None) -> tuple[np.ndarray
     slope = float(getattr(proxy, "slope", 1.0))
     inter = float(getattr(proxy, "inter", 0.0))
     scaled = not (slope == 1.0 and inter == 0.0)
+    dtype = np.dtype(np.float32) if scaled else np.dtype(img.header.get_data_dtype())
+    check_decoded_size(
+        str(path),
+        math.prod(shape[:3]) * dtype.itemsize,
+        f"{'x'.join(map(str, shape[:3]))} voxels of {dtype}",
+        memory_limit,
+    )
     # scaled data in float32, like DICOM after its modality LUT (half of float64's memory)
     if len(shape) == 4:
         data = np.asanyarray(proxy[(slice(None),) * 3 + (volume_index,)])
@@ -193,7 +211,11 @@ def _load_checked(nib, path: Path, volume_index: int | None) -> tuple[np.ndarray
 
 
 def read_nifti(
-    path: str | os.PathLike, *, axis: int = 2, volume_index: int | None = None
+    path: str | os.PathLike,
+    *,
+    axis: int = 2,
+    volume_index: int | None = None,
+    memory_limit: int | None = None,
 ) -> SliceStack:
     """Read a NIfTI volume as slices along one voxel axis.
 
@@ -207,6 +229,9 @@ def read_nifti(
         ``axis=2``, ``images[k] = data[:, :, k].T``. A 2D file is one slice (axis 2).
     volume_index : int, optional
         Which volume of a 4D file to read; required for 4D files.
+    memory_limit : int, optional
+        Bytes the voxels may take, checked from the header before any is decompressed;
+        default the memory available now.
 
     Returns
     -------
@@ -219,7 +244,9 @@ def read_nifti(
     ------
     InputError
         The file is missing, corrupt or truncated; it is 4D without ``volume_index``;
-        its affine is degenerate.
+        its affine is degenerate or implausible.
+    ResourceError
+        The header declares more voxel data than ``memory_limit``.
     ParameterError
         ``axis`` is not 0, 1 or 2.
     """
@@ -230,7 +257,7 @@ def read_nifti(
     path = Path(path)
     if not path.is_file():
         raise InputError(f"NIfTI file {str(path)!r} does not exist")
-    data, affine = _load(path, volume_index)
+    data, affine = _load(path, volume_index, memory_limit)
     if data.ndim < 2:
         raise InputError(f"{str(path)!r} has shape {data.shape}; a slice needs two dimensions")
     if data.ndim == 2:
@@ -243,9 +270,17 @@ def read_nifti(
     ax_x, ax_y = (a for a in range(3) if a != axis)
     columns = affine[:3, [ax_x, ax_y, axis]]
     lengths = np.linalg.norm(columns, axis=0)
+    shown = np.array2string(affine[:3], precision=4, separator=", ").replace("\n", "")
     if not np.all(np.isfinite(affine)) or np.any(lengths < 1e-12):
-        shown = np.array2string(affine[:3], precision=4, separator=", ").replace("\n", "")
         raise InputError(f"{str(path)!r} has a degenerate affine {shown}; fix its sform/qform")
+    # the voxel sizes (the one along the slices as a slice gap), origin and directions
+    problem = geometry_problem(
+        (lengths[1], lengths[0]), (0.0, lengths[2]), affine[:3, 3], columns / lengths
+    )
+    if problem:
+        raise InputError(
+            f"{str(path)!r} has an implausible affine {shown}: {problem}; fix its sform/qform"
+        )
     images = np.ascontiguousarray(np.moveaxis(data, axis, 0).transpose(0, 2, 1))
     n = images.shape[0]
     return SliceStack(
@@ -275,7 +310,12 @@ def read(paths: list[Path], options: ReadOptions) -> SliceStack:
     SliceStack
     """
     path = one_file(paths, "one NIfTI volume")
-    stack = read_nifti(path, axis=options.axis, volume_index=options.volume_index)
+    stack = read_nifti(
+        path,
+        axis=options.axis,
+        volume_index=options.volume_index,
+        memory_limit=options.memory_limit,
+    )
     return spacing_overridden(stack, options, path.name)
 
 
