@@ -42,6 +42,7 @@ from .io.atomic import (
     output_transaction,
     write_text,
 )
+from .memory import resident_memory
 from .mesh import MeshSummary, check_mesh_path, smooth_mesh, summarize, write_mesh
 from .pipeline import DEFAULT_CROP_MARGIN, Progress, Reconstruction, reconstruct
 from .preview import (
@@ -401,6 +402,7 @@ def solve_job(
         jobs=jobs,
         progress=progress,
         memory_limit=job.memory_limit,
+        memory_held=(resident_memory() or 0) if isinstance(job.memory_limit, int) else 0,
         executor=executor,
     )
     return Solved(job, rec, segmented, time.perf_counter() - started)

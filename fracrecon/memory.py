@@ -265,6 +265,13 @@ def check_memory(
         room = None if limit is None else f"the memory available now ({format_bytes(limit)})"
     elif held > 0:
         given, limit = int(limit), max(int(limit) - int(held), 0)
+        if limit == 0:
+            raise ResourceError(
+                f"this process already holds {format_bytes(held)} (the interpreter, its "
+                f"libraries and the input), more than the --max-memory limit "
+                f"({format_bytes(given)}); the run needs about {format_bytes(need)} more: "
+                f"give --max-memory {format_bytes(held + need)} or more"
+            )
         room = (
             f"the {format_bytes(limit)} that the --max-memory limit ({format_bytes(given)}) "
             f"leaves beside the {format_bytes(held)} this process holds"

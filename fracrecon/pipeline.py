@@ -403,6 +403,7 @@ def reconstruct(
     workers: int | None = None,
     progress: Progress | None = None,
     memory_limit: int | str | None = None,
+    memory_held: int = 0,
     executor=None,
 ) -> Reconstruction:
     """Reconstruct every gap between the slice masks of ``masks``.
@@ -432,6 +433,9 @@ def reconstruct(
         Before solving, refuse (ResourceError) a run whose
         :func:`fracrecon.memory.estimate_memory` for the crop window exceeds this many
         bytes, or the memory available now; None does not check.
+    memory_held : int
+        Bytes the process holds already, counted against an explicit ``memory_limit``
+        (``fracrecon run --max-memory`` bounds the whole process).
     executor : concurrent.futures.Executor, optional
         Run the gaps there instead of on a local pool, ``2 jobs`` in flight: for example
         :func:`fracrecon.pool.gap_pool` kept over several calls, or
@@ -454,7 +458,10 @@ def reconstruct(
     gy0, gy1, gx0, gx1 = window
     if memory_limit is not None:
         limit = None if memory_limit == "available" else int(memory_limit)
-        check_memory(masks.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0))
+        check_memory(
+            masks.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0),
+            held=memory_held,
+        )  # fmt: skip
     # inside a border of -1 planes, rows and columns: meshing uses it as its padding
     padded = np.full((count * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32)
     volume = padded[1:-1, 1:-1, 1:-1]

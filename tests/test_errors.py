@@ -725,6 +725,11 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(
 ):
     # the check runs inside reconstruct, once the crop window is known, before any solve
     monkeypatch.setattr(fracrecon.pipeline, "solve_one_gap", _must_not_run("solve_one_gap"))
+    held = _one_error_line(
+        cli("run", *png_pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST)
+    )  # the limit bounds the whole process, which holds more than 100K already
+    assert "this process already holds" in held and "give --max-memory" in held, held
+    monkeypatch.setattr(fracrecon.job, "resident_memory", lambda: 0)  # the solve alone
     line = _one_error_line(
         cli("run", *png_pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST)
     )

@@ -24,6 +24,7 @@ from pydicom.uid import generate_uid
 from fracrecon.errors import InputError, ResourceError
 from fracrecon.io import read_series, read_stack
 from fracrecon.segment import segment
+from fracrecon.solver import SolverParameters
 from fracrecon.stack import SliceStack
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -363,3 +364,19 @@ def test_an_explicit_memory_limit_counts_what_the_process_holds_already():
         check_memory((3, 64, 64), params, limit=need, held=2**20)
     if sys.platform == "linux":
         assert 10 * 2**20 < resident_memory() < 2**40
+
+
+def test_max_memory_bounds_the_whole_process_not_only_the_solve(cli, png_pair, tmp_path):
+    from fracrecon.memory import estimate_memory, resident_memory
+
+    held = resident_memory()
+    if held is None:
+        pytest.skip("no resident-memory figure on this platform")
+    # a limit above the solve's own estimate but below it plus what the process holds
+    need = estimate_memory((2, 24, 24), SolverParameters(nh=3))
+    limit = need + held // 2
+    result = cli("run", *png_pair, "--nh", "3", "--jobs", "1", "--no-crop",
+                 "--max-memory", str(limit), "-o", tmp_path / "x.stl")  # fmt: skip
+    assert result.exit_code == 1, result.output
+    assert "holds" in result.output and "--max-memory" in result.output  # what it holds counts
+    assert not (tmp_path / "x.stl").exists()
