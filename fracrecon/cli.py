@@ -642,5 +642,16 @@ def batch(ctx: click.Context, inputs, outdir, mesh_format, volume, scheduler, **
         ctx.exit(1)
 
 
+def _debug_here(ctx: click.Context, _param, value: bool) -> None:
+    if value:  # the group's obj is shared by every subcommand's context
+        ctx.find_root().obj["debug"] = True
+
+
+for _command in main.commands.values():  # `fracrecon run ... --debug` as well as before
+    _command.params.append(
+        click.Option(["--debug"], is_flag=True, expose_value=False, callback=_debug_here,
+                     help="Show the Python traceback of an error (as fracrecon --debug).")
+    )  # fmt: skip
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -393,6 +393,13 @@ def _warn_unconverged(reports: list, stack: SliceStack, max_iter: int) -> None:
             )
 
 
+def _check_memory_limit(masks, params, memory_limit, held: int, jobs: int, window) -> None:
+    """:func:`~fracrecon.memory.check_memory` of ``memory_limit`` (None: no check)."""
+    if memory_limit is not None:
+        limit = None if memory_limit == "available" else int(memory_limit)
+        check_memory(masks.shape, params, limit=limit, jobs=jobs, window=window, held=held)
+
+
 def reconstruct(
     masks: SliceStack,
     params: SolverParameters | None = None,
@@ -434,8 +441,7 @@ def reconstruct(
         :func:`fracrecon.memory.estimate_memory` for the crop window exceeds this many
         bytes, or the memory available now; None does not check.
     memory_held : int
-        Bytes the process holds already, counted against an explicit ``memory_limit``
-        (``fracrecon run --max-memory`` bounds the whole process).
+        Bytes the process holds already, counted against an explicit ``memory_limit``.
     executor : concurrent.futures.Executor, optional
         Run the gaps there instead of on a local pool, ``2 jobs`` in flight: for example
         :func:`fracrecon.pool.gap_pool` kept over several calls, or
@@ -456,12 +462,7 @@ def reconstruct(
     if window is None:
         raise InputError("the slice masks hold no foreground: nothing to reconstruct")
     gy0, gy1, gx0, gx1 = window
-    if memory_limit is not None:
-        limit = None if memory_limit == "available" else int(memory_limit)
-        check_memory(
-            masks.shape, params, limit=limit, jobs=jobs, window=(gy1 - gy0, gx1 - gx0),
-            held=memory_held,
-        )  # fmt: skip
+    _check_memory_limit(masks, params, memory_limit, memory_held, jobs, (gy1 - gy0, gx1 - gx0))
     # inside a border of -1 planes, rows and columns: meshing uses it as its padding
     padded = np.full((count * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32)
     volume = padded[1:-1, 1:-1, 1:-1]

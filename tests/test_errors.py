@@ -842,3 +842,22 @@ def test_temporary_files_of_killed_runs_are_removed_by_the_next_write(tmp_path):
     assert (tmp_path / "out.stl").read_bytes() == b"solid"
     assert not stale.exists()
     assert live.exists() and elsewhere.exists() and other_target.exists()
+
+
+@pytest.mark.parametrize("command", ["run", "preview", "evaluate", "compare", "batch"])
+def test_debug_works_after_every_subcommand_too(cli, tmp_path, command):
+    missing = tmp_path / "nope.png"
+    args = {
+        "run": [missing, "-o", tmp_path / "x.stl"],
+        "preview": [missing, "-o", tmp_path / "x.png"],
+        "evaluate": [missing, "--keep-every", "2"],
+        "compare": [missing, missing],
+        "batch": [missing, "-o", tmp_path / "out"],
+    }[command]
+    plain = cli(command, *args)
+    assert plain.exit_code in (1, 2) and "Traceback" not in plain.output
+    result = cli(command, *args, "--debug")
+    assert result.exit_code == plain.exit_code, result.output
+    assert "No such option" not in result.output
+    if plain.exit_code == 1 and command != "batch":  # batch records a failed job instead
+        assert "Traceback" in result.stderr
