@@ -34,7 +34,6 @@ from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import __version__
 from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io import read_stack
 from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
@@ -52,6 +51,7 @@ from .job import (
 from .mesh import MESH_FORMAT_NAMES
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .pool import gap_pool
+from .reports import report_header
 from .segment import Segmentation
 from .solver import SolverParameters
 
@@ -528,7 +528,7 @@ def counts_line(result: BatchResult, outdir: str | os.PathLike) -> str:
 def write_summary(result: BatchResult, outdir: Path) -> None:
     """Write ``batch.json`` and ``batch.csv`` in ``outdir`` (atomically)."""
     rows = [j.to_dict() for j in result.jobs]
-    summary = {"fracrecon": __version__, "counts": result.counts(), "jobs": rows}
+    summary = {**report_header("batch"), "counts": result.counts(), "jobs": rows}
     write_json(summary, outdir / "batch.json")
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")

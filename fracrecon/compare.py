@@ -60,6 +60,7 @@ from .errors import InputError, ParameterError
 from .io.atomic import full_suffix
 from .io.registry import VOLUME_FORMATS
 from .mesh import MESH_FORMATS, load_mesh, phase_to_mesh
+from .reports import report_header
 
 if TYPE_CHECKING:
     import trimesh
@@ -615,6 +616,7 @@ def comparison_report(
     """The JSON report of ``fracrecon compare``: the figures, the limits and the verdict."""
     outside = limits.violations(result)
     return {
+        **report_header("compare"),
         "new": str(new),
         "ref": str(ref),
         **result.to_dict(),

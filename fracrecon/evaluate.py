@@ -52,6 +52,7 @@ from .io.registry import folder_reader, reader_for
 from .metrics import score
 from .pipeline import DEFAULT_CROP_MARGIN, reconstruct
 from .pool import gap_pool
+from .reports import report_header
 from .segment import Segmentation, segment
 from .solver import SolverParameters, box_planes
 from .stack import SliceStack
@@ -492,10 +493,9 @@ def read_truth(
 
 def evaluation_report(result: Evaluation, inputs: Sequence[str | os.PathLike]) -> dict:
     """The JSON report of ``fracrecon evaluate``: what was kept and scored, every record."""
-    from . import __version__
 
     return {
-        "fracrecon": __version__,
+        **report_header("evaluate"),
         "inputs": [str(p) for p in inputs],
         "keep_every": result.keep_every,
         "kept": list(result.kept),

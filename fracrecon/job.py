@@ -31,7 +31,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from . import __version__
 from .errors import OutputError
 from .io import check_volume_path, write_volume
 from .io.atomic import (
@@ -52,6 +51,7 @@ from .preview import (
     check_preview_path,
     render_reconstruction,
 )
+from .reports import report_header
 from .segment import Segmentation, SegmentResult, segment_to_mask_stack
 from .solver import SolverParameters
 from .stack import SliceStack
@@ -469,7 +469,7 @@ def run_report(
 ) -> dict:
     """The whole report of ``fracrecon run --json``: inputs, slices, parameters, results."""
     return {
-        "fracrecon": __version__,
+        **report_header("run"),
         "inputs": [str(p) for p in inputs],
         "slices": len(stack),
         "slice_positions": stack.positions.tolist(),
