@@ -92,7 +92,13 @@ def _task(task: tuple) -> list[dict]:
     )
     records = [(record, None) for record in result.records]
     if study == "main":  # and fracrecon run's defaults, smoothed as run smooths them
-        kept = dataclasses.replace(phantom.stack, positions=phantom.stack.positions[::keep_every])
+        stack = phantom.stack
+        kept = dataclasses.replace(
+            stack,
+            images=stack.images[::keep_every],
+            positions=stack.positions[::keep_every],
+            sources=tuple(stack.sources[::keep_every]),
+        )
         defaults = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(kept)))
         default = evaluate(
             phantom.stack, keep_every=keep_every, methods=["fch-aligned"], s=DEFAULTS["s"],
@@ -187,7 +193,8 @@ def _summary(main: dict, nh_rows: list[dict], nz_rows: list[dict]) -> list[str]:
     order = sorted(wins_dice, key=lambda m: -len(wins_dice[m]))
     parts = [f"{m} in {len(wins_dice[m])}" for m in order]
     lines.append(
-        f"**Who wins.** Over the {len(cases)} cases (5 shapes x K = {', '.join(map(str, KS))}), "
+        f"**Who wins.** Over the {len(cases)} cases ({len(PHANTOMS)} shapes x K = "
+        f"{', '.join(map(str, KS))}), "
         f"the highest Dice is reached by {', '.join(parts)} (ties count for the first "
         "method listed in the table). By ASSD: "
         + ", ".join(
