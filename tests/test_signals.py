@@ -45,6 +45,11 @@ def _listing(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
+def _default_signals() -> None:
+    for signum in (signal.SIGINT, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 def _start(command: list) -> subprocess.Popen:
     """The command in its own session (so the cleanup can reach its worker processes)."""
     return subprocess.Popen(
@@ -52,8 +57,9 @@ def _start(command: list) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
-        # a shell may start background jobs with SIGINT ignored; Python then keeps ignoring it
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        # a shell may start background jobs with SIGINT ignored, and nohup ignores SIGHUP;
+        # Python then keeps ignoring them
+        preexec_fn=_default_signals,
     )
 
 
