@@ -428,7 +428,12 @@ def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_lim
     # the job's files are replaced when it is (re)done; none may be one of its inputs
     check_job_outputs([outputs], json_path=paths["json"], inputs=job.inputs, force=True)
     params = settings.params
-    stack = read_stack(job.inputs, axis=settings.axis, default_slice_spacing=float(params.nh))
+    stack = read_stack(
+        job.inputs,
+        axis=settings.axis,
+        default_slice_spacing=float(params.nh),
+        memory_limit=memory_limit if isinstance(memory_limit, int) else None,  # --max-memory
+    )
     params = resolve_steps(params, stack, auto=settings.auto_nh and "nh" not in job.overrides)
     description = Job(
         stack,

@@ -257,7 +257,7 @@ Examples:
     "--keep-every",
     "keep_every",
     required=True,
-    type=click.IntRange(min=2),
+    type=click.IntRange(min=2, max=100_000),
     metavar="K",
     help="Keep slices 0, K, 2K, ...; reconstruct and score the others.",
 )

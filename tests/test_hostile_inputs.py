@@ -380,3 +380,20 @@ def test_max_memory_bounds_the_whole_process_not_only_the_solve(cli, png_pair, t
     assert result.exit_code == 1, result.output
     assert "holds" in result.output and "--max-memory" in result.output  # what it holds counts
     assert not (tmp_path / "x.stl").exists()
+
+
+def test_batch_reads_within_its_max_memory(cli, tmp_path):
+    bomb = _nifti_bomb(tmp_path / "bomb.nii.gz")
+    out = tmp_path / "out"
+    result = cli("batch", str(bomb), "-o", out, "--max-memory", "100M", "--nh", "3",
+                 "--jobs", "1")  # fmt: skip
+    assert result.exit_code == 1, result.output
+    # the job fails on the header's size, against the limit given, before decoding
+    assert "decodes to" in result.stderr and "--max-memory limit (100 MiB)" in result.stderr
+
+
+def test_a_huge_keep_every_is_a_usage_error(cli, png_pair):
+    result = cli("evaluate", *png_pair, "--keep-every", "1" + "0" * 25)
+    assert result.exit_code == 2, result.output
+    assert "--keep-every" in result.output and "100000" in result.output
+    assert "Traceback" not in result.output
