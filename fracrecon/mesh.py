@@ -142,7 +142,20 @@ def phase_to_mesh(
     mesh = trimesh.Trimesh(vertices=geometry.to_world(xyp), faces=faces, process=True)
     if signed_volume(mesh.vertices, mesh.faces) < 0:
         mesh.invert()
+    mesh.metadata[END_CAPS] = _beyond_the_slices(mesh.vertices, geometry, positions)
     return mesh
+
+
+#: ``mesh.metadata`` key of the bool mask of the vertices on the closing caps beyond the
+#: end slices (the caps a non-empty end slice gets): :func:`smooth_mesh` keeps them still
+END_CAPS = "fracrecon_end_caps"
+
+
+def _beyond_the_slices(vertices: np.ndarray, geometry, positions: np.ndarray) -> np.ndarray:
+    """Which ``vertices`` (world mm) lie beyond the first or last slice along the stack."""
+    m = geometry.world_matrix()
+    position = np.linalg.solve(m[:3, :3], (vertices - m[:3, 3]).T)[2]
+    return (position < positions[0]) | (position > positions[-1])
 
 
 def _padding_around(phase: np.ndarray, fill: float) -> np.ndarray | None:
@@ -194,18 +207,33 @@ def _triangles(vertices: np.ndarray, faces: np.ndarray, chunk: int) -> Iterator[
 def smooth_mesh(mesh: trimesh.Trimesh, iterations: int) -> trimesh.Trimesh:
     """Taubin smoothing of ``mesh`` in place (``iterations`` passes), and the mesh.
 
-    Each pass is a Laplacian step of weight 0.5 followed by an inflating step of weight
+    The passes alternate a Laplacian step of weight 0.5 and an inflating step of weight
     -0.52 (``1/0.5 - 1/0.52 = 0.077``, inside the band Taubin's filter needs), which keeps
     the enclosed volume to within a few percent where plain Laplacian smoothing shrinks
-    it (:func:`trimesh.smoothing.filter_taubin`, equal-weight Laplacian). Vertex positions
-    move; the faces do not change, so a closed mesh stays closed.
+    it (the passes of :func:`trimesh.smoothing.filter_taubin`, equal-weight Laplacian).
+    Vertex positions move; the faces do not change, so a closed mesh stays closed. The
+    vertices of the caps that close a non-empty end slice (``mesh.metadata[END_CAPS]``,
+    set by :func:`phase_to_mesh`) stay where they are: the mesh keeps ending on the end
+    slices (150 free passes moved a cap about 0.25 mm beyond them).
     """
     if not isinstance(iterations, int) or iterations < 0:
         raise SolverError(f"smoothing iterations must be an integer >= 0, got {iterations!r}")
-    if iterations:
-        from trimesh.smoothing import filter_taubin
+    if not iterations:
+        return mesh
+    from trimesh.smoothing import laplacian_calculation
 
-        filter_taubin(mesh, lamb=0.5, nu=0.52, iterations=iterations)
+    pinned = mesh.metadata.get(END_CAPS)
+    operator = laplacian_calculation(mesh)
+    vertices = mesh.vertices.copy().view(np.ndarray)
+    for index in range(iterations):  # trimesh's filter_taubin, with the caps held still
+        step = operator.dot(vertices) - vertices
+        if pinned is not None and len(pinned) == len(vertices):
+            step[pinned] = 0.0
+        if index % 2 == 0:
+            vertices += 0.5 * step
+        else:
+            vertices -= 0.52 * step
+    mesh.vertices = vertices
     return mesh
 
 

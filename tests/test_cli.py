@@ -34,8 +34,6 @@ def test_png_pair_to_watertight_stl_with_json_on_stdout(cli, sample_pair, tmp_pa
         *sample_pair("cylinder"),
         "--nh",
         "4",
-        "--smooth",
-        "0",  # the caps on the slices: no smoothing
         "-o",
         out,
         "--json",
@@ -51,7 +49,8 @@ def test_png_pair_to_watertight_stl_with_json_on_stdout(cli, sample_pair, tmp_pa
     mesh = trimesh.load(out, force="mesh")
     assert mesh.is_watertight
     assert mesh.volume == pytest.approx(res["mesh"]["volume"], rel=1e-6)
-    # image files: unit pixels, slices nh apart (cubic cells); 524 inside pixels of 64x64
+    # image files: unit pixels, slices nh apart (cubic cells); 524 inside pixels of 64x64;
+    # the smoothing keeps the caps on the end slices
     assert mesh.bounds[1][2] - mesh.bounds[0][2] == pytest.approx(4.0, abs=1e-2)
     assert 0.75 * 524 * 4 < mesh.volume < 1.02 * 524 * 4
     phi = nib.load(tmp_path / "phi.nii.gz")

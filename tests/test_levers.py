@@ -148,3 +148,25 @@ def test_the_aligned_start_closes_an_ending_shape_two_thirds_of_the_way():
     closes = 1.0 / (1.0 + START_END_DEPTH)
     for k in range(nh + 1):
         assert (inside[k] > 0) == (k / nh < closes), (k, inside)
+
+
+def test_smoothing_is_trimesh_taubin_and_keeps_the_end_caps_on_the_slices():
+    from trimesh.smoothing import filter_taubin
+
+    from fracrecon.mesh import END_CAPS, phase_to_mesh
+
+    disk = np.where(_disk(32, (16, 16), 9), 1.0, -1.0)
+    stack = SliceStack(images=np.stack([disk > 0] * 3).astype(np.uint8), positions=[0, 4, 8])
+    mesh = phase_to_mesh(np.stack([disk] * 9), np.arange(9.0), stack)
+    caps = mesh.metadata[END_CAPS]
+    assert caps.any() and not caps.all()
+    z = mesh.vertices[:, 2]
+    assert np.all((z[caps] < 0) | (z[caps] > 8)) and np.all((z[~caps] >= 0) & (z[~caps] <= 8))
+    free = mesh.copy()
+    free.metadata.pop(END_CAPS)
+    expected = filter_taubin(mesh.copy(), lamb=0.5, nu=0.52, iterations=40)
+    np.testing.assert_array_equal(smooth_mesh(free, 40).vertices, expected.vertices)
+    held = smooth_mesh(mesh.copy(), 40)
+    np.testing.assert_array_equal(held.vertices[caps], mesh.vertices[caps])
+    assert np.ptp(held.vertices[:, 2]) == pytest.approx(np.ptp(mesh.vertices[:, 2]), abs=1e-9)
+    assert np.ptp(expected.vertices[:, 2]) > np.ptp(mesh.vertices[:, 2]) + 0.05  # free: moved
