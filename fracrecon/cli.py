@@ -117,6 +117,7 @@ def _read(inputs, opts: dict):
         default_slice_spacing=10.0 if opts["nh"] == "auto" else float(opts["nh"]),
         volume_index=opts["volume_index"],
         memory_limit=opts.get("max_memory"),
+        series=opts.get("series"),
     )
 
 

@@ -536,6 +536,13 @@ EXECUTION = (JOBS, *CROP, MAX_MEMORY)
 READING = (
     AXIS,
     click.option(
+        "--series",
+        default=None,
+        metavar="UID|NUMBER|DESCRIPTION",
+        help="DICOM series to read from a folder holding several: its SeriesInstanceUID, "
+        "else SeriesNumber, else SeriesDescription (any case).",
+    ),
+    click.option(
         "--volume-index",
         type=click.IntRange(min=0),
         default=None,

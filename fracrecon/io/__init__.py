@@ -75,6 +75,7 @@ def read_stack(
     default_slice_spacing: float = 1.0,
     volume_index: int | None = None,
     memory_limit: int | None = None,
+    series: str | None = None,
 ) -> SliceStack:
     """Read slices from a DICOM folder, DICOM files, a NIfTI volume or image files.
 
@@ -97,6 +98,9 @@ def read_stack(
     memory_limit : int, optional
         Bytes the decoded pixels may take, checked from the file headers before any
         pixel is decompressed; default the memory available now.
+    series : str, optional
+        DICOM only: the series to read from files (or a folder) holding several, by
+        SeriesInstanceUID, else SeriesNumber, else SeriesDescription (any case).
 
     Returns
     -------
@@ -110,7 +114,7 @@ def read_stack(
     ResourceError
         The headers say the pixels decode to more than ``memory_limit``.
     ParameterError
-        ``spacing``, ``default_slice_spacing`` or ``axis`` is invalid.
+        ``spacing``, ``default_slice_spacing``, ``axis`` or ``series`` is invalid.
     """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
@@ -120,6 +124,7 @@ def read_stack(
         default_slice_spacing=default_slice_spacing,
         volume_index=volume_index,
         memory_limit=memory_limit,
+        series=series,
     )
     paths = _existing(inputs)
     reader = _reader_of(paths)

@@ -166,12 +166,15 @@ class ReadOptions:
     memory_limit : int or None
         Bytes the decoded pixels may take (checked from the headers, before decoding);
         None: the memory available now.
+    series : str or None
+        DICOM: the series to read from files of several, by SeriesInstanceUID, else
+        SeriesNumber, else SeriesDescription (any case). Stored stripped.
 
     Raises
     ------
     ParameterError
-        ``spacing``, ``default_slice_spacing`` or ``axis`` is invalid (checked in that
-        order).
+        ``spacing``, ``default_slice_spacing``, ``axis`` or ``series`` (empty) is invalid
+        (checked in that order).
     """
 
     axis: int = 2
@@ -179,6 +182,7 @@ class ReadOptions:
     default_slice_spacing: float = 1.0
     volume_index: int | None = None
     memory_limit: int | None = None
+    series: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "spacing", check_spacing(self.spacing))
@@ -187,6 +191,14 @@ class ReadOptions:
             raise ParameterError(
                 f"axis must be 0, 1 or 2 (the voxel axis to slice along), got {self.axis!r}"
             )
+        if self.series is not None:
+            series = str(self.series).strip()
+            if not series:
+                raise ParameterError(
+                    "series must name a DICOM series (SeriesInstanceUID, SeriesNumber or "
+                    f"SeriesDescription), got {self.series!r}"
+                )
+            object.__setattr__(self, "series", series)
 
 
 def spacing_overridden(stack: SliceStack, options: ReadOptions, source: str) -> SliceStack:

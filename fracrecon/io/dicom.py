@@ -8,7 +8,16 @@ the column index grows, our ``axes[:, 0]``) and the column direction cosine ``c`
 A slice's stacking position is ``p = ImagePositionPatient . n`` and the slices are
 sorted by ``p``, never by file name. PixelSpacing is ``[dy, dx]`` (row spacing,
 column spacing). The origin is ``IPP_0 - p_0 n`` for the first sorted slice, so that
-``origin + n p_k`` is ImagePositionPatient of every slice ``k``.
+``origin + n p_k`` is ImagePositionPatient of every slice ``k``. Gaps within 1e-4 of
+their median (the rounding of ImagePositionPatient as scanners write it) are taken as
+even: the positions are spread evenly from the first to the last.
+
+Series
+------
+A folder is read with its own files; when it holds no DICOM image itself (a study
+folder), the files of its sub-folders, one level down. Files of several
+SeriesInstanceUIDs are refused with a list of the series (UID, SeriesNumber,
+SeriesDescription, slice count), unless ``series`` names one of them.
 
 Without ImagePositionPatient/ImageOrientationPatient the position falls back to
 SliceLocation, then to InstanceNumber times SpacingBetweenSlices (or SliceThickness,
@@ -47,6 +56,7 @@ _PIXEL_KEYWORDS = ("PixelData", "FloatPixelData", "DoubleFloatPixelData")
 _POSITION_TOL = 1e-3  # mm; slices closer than this are at the same position
 _ORIENTATION_TOL = 1e-4
 _UNEVEN_REL = 0.01  # relative deviation from the median gap that is reported
+_EVEN_REL = 1e-4  # gaps this close to their median (relative) are rounding: the slices are even
 
 #: the header elements the reader looks at; they are converted right after reading, so a
 #: corrupt value is reported with its file instead of surfacing later as a crash
@@ -128,23 +138,164 @@ def _read_header(path: Path, *, strict: bool) -> _Slice | None:
     return _Slice(path, ds)
 
 
-def _folder_candidates(folder: Path) -> list[Path]:
-    """The folder's own files that may be DICOM: .dcm/.dicom, no suffix, or DICM marker."""
+def _folder_candidates(folder: Path) -> tuple[list[Path], list[Path]]:
+    """The folder's own files that may be DICOM (.dcm/.dicom, no suffix, or DICM marker)
+    and its sub-folders (not hidden)."""
     try:
         entries = sorted(folder.iterdir())
     except OSError as exc:
         raise InputError(f"cannot list the folder {str(folder)!r}: {exc.strerror}") from exc
-    candidates = []
+    candidates, subfolders = [], []
     for path in entries:
         if path.name.startswith("."):
             logger.info("skipping hidden file %s", path.name)
+        elif path.is_dir():
+            subfolders.append(path)
         elif not path.is_file():
-            logger.info("skipping %s: not a file (sub-folders are not searched)", path.name)
+            logger.info("skipping %s: not a file", path.name)
         elif full_suffix(path) in SUFFIXES or not path.suffix or is_dicom_file(path):
             candidates.append(path)
         else:
             logger.info("skipping %s: not a DICOM file", path.name)
-    return candidates
+    return candidates, subfolders
+
+
+def _headers(paths: list[Path]) -> list[_Slice]:
+    """The headers of the files of ``paths`` that are DICOM images (others skipped)."""
+    return [s for p in paths if (s := _read_header(p, strict=False))]
+
+
+def _folder_slices(folder: Path) -> list[_Slice]:
+    """The DICOM images of ``folder``, else of its sub-folders (one level, a study folder)."""
+    candidates, subfolders = _folder_candidates(folder)
+    slices = _headers(candidates)
+    if slices:
+        for sub in subfolders:
+            logger.info("skipping the sub-folder %s: the folder holds DICOM slices", sub.name)
+        return slices
+    for sub in subfolders:
+        try:
+            files, _ = _folder_candidates(sub)
+        except InputError as exc:
+            logger.info("skipping the sub-folder %s: %s", sub.name, exc)
+            continue
+        slices += _headers(files)
+    if not slices:
+        searched = (
+            f", nor do its sub-folders {', '.join(repr(p.name) for p in subfolders)}"
+            if subfolders
+            else ""
+        )
+        raise InputError(
+            f"folder {str(folder)!r} holds no readable DICOM slice{searched}; give a folder of "
+            "DICOM files, or pass image files (PNG, TIFF, ...) one by one in order"
+        )
+    return slices
+
+
+@dataclass
+class _Series:
+    """The slices of one SeriesInstanceUID, with the labels a user may pick them by."""
+
+    uid: str | None
+    number: int | None
+    description: str
+    slices: list[_Slice]
+
+    def describe(self, base: Path | None) -> str:
+        first = self.slices[0].path
+        example = first.relative_to(base).as_posix() if base is not None else first.name
+        number = "no SeriesNumber" if self.number is None else f"SeriesNumber {self.number}"
+        return (
+            f"SeriesInstanceUID {self.uid or '(none)'} ({number}, "
+            f"SeriesDescription {self.description!r}, {len(self.slices)} "
+            f"slice{'s' if len(self.slices) != 1 else ''}, e.g. {example!r})"
+        )
+
+
+def _label(s: _Slice, keyword: str) -> str | None:
+    """A series label as text, ``None`` when absent or unreadable (a label is never fatal)."""
+    try:
+        with warnings_logged(s.path, logger):
+            value = s.ds.get(keyword)
+    except Exception:  # pydicom's value conversion raises many types
+        return None
+    text = "" if value is None else str(value).strip()
+    return text or None
+
+
+def _series_of(slices: list[_Slice]) -> list[_Series]:
+    """The slices grouped by SeriesInstanceUID, in the order of their first file."""
+    groups: dict[str | None, list[_Slice]] = {}
+    for s in slices:
+        groups.setdefault(_label(s, "SeriesInstanceUID"), []).append(s)
+    found = []
+    for uid, members in groups.items():
+        number = _label(members[0], "SeriesNumber")
+        try:
+            number = None if number is None else int(float(number))
+        except (ValueError, OverflowError):
+            number = None
+        description = _label(members[0], "SeriesDescription") or ""
+        found.append(_Series(uid, number, description, members))
+    return found
+
+
+def _given_slices(paths: list[Path]) -> tuple[list[_Slice], str, Path | None]:
+    """The DICOM images of one folder or a list of files, what they are (for messages)
+    and the folder their names in messages are relative to."""
+    if len(paths) == 1 and paths[0].is_dir():
+        return _folder_slices(paths[0]), str(paths[0]), paths[0]
+    if not paths:
+        raise InputError("no DICOM files given")
+    for p in paths:
+        if not p.is_file():
+            raise InputError(f"DICOM file {str(p)!r} does not exist")
+    slices = [_read_header(p, strict=True) for p in paths]
+    return slices, f"the {len(paths)} DICOM files given", None
+
+
+def _pick_series(
+    slices: list[_Slice], where: str, base: Path | None, series: str | None
+) -> list[_Slice]:
+    """The slices of the one series of ``slices``, or of the one that ``series`` names.
+
+    ``series`` is a SeriesInstanceUID, else a SeriesNumber, else a SeriesDescription
+    (exact, any case).
+    """
+    found = _series_of(slices)
+    listing = "; ".join(f.describe(base) for f in found)
+    if series is None:
+        if len(found) == 1:
+            return slices
+        raise InputError(
+            f"{where!r} holds {len(found)} DICOM series; pick one with "
+            f"--series UID|NUMBER|DESCRIPTION: {listing}"
+        )
+    value = series.strip()
+    matches = [f for f in found if f.uid == value]
+    how = "SeriesInstanceUID"
+    if not matches:
+        try:
+            number = int(value)
+        except ValueError:
+            number = None
+        matches = [f for f in found if number is not None and f.number == number]
+        how = "SeriesNumber"
+    if not matches:
+        matches = [f for f in found if f.description.casefold() == value.casefold()]
+        how = "SeriesDescription"
+    if len(matches) == 1:
+        return matches[0].slices
+    if matches:
+        raise InputError(
+            f"--series {series!r} is ambiguous: {len(matches)} DICOM series of {where!r} have "
+            f"that {how}; give the SeriesInstanceUID: {listing}"
+        )
+    raise InputError(
+        f"--series {series!r} matches no SeriesInstanceUID, SeriesNumber or "
+        f"SeriesDescription of the {len(found)} DICOM series of {where!r}: {listing}"
+    )
 
 
 def _floats(s: _Slice, keyword: str, count: int) -> np.ndarray | None:
@@ -366,17 +517,44 @@ def _report_gaps(positions: np.ndarray, names: list[str]) -> None:
         logger.warning("uneven slice spacing: %d more uneven gaps", uneven.size - 3)
 
 
+def _evened(positions: np.ndarray) -> np.ndarray:
+    """``positions`` evenly spaced from the first to the last when every gap is within
+    :data:`_EVEN_REL` of the median gap (the rounding of ImagePositionPatient), else as
+    they are; the move is at most that fraction of a gap."""
+    gaps = np.diff(positions)
+    if gaps.size < 2:
+        return positions
+    median = float(np.median(gaps))
+    deviation = float(np.abs(gaps - median).max())
+    if deviation == 0.0 or deviation > _EVEN_REL * median:
+        return positions
+    logger.info(
+        "slice gaps within %.2g mm of their median %.6g mm: taken as evenly spaced",
+        deviation,
+        median,
+    )
+    return np.linspace(positions[0], positions[-1], positions.size)
+
+
 def read_series(
-    inputs: str | os.PathLike | Sequence[str | os.PathLike], *, memory_limit: int | None = None
+    inputs: str | os.PathLike | Sequence[str | os.PathLike],
+    *,
+    series: str | None = None,
+    memory_limit: int | None = None,
 ) -> SliceStack:
     """Read a DICOM series into a SliceStack sorted by slice position.
 
     Parameters
     ----------
     inputs : path-like or sequence of path-like
-        A folder (its own files are read; sub-folders are not searched; files that are
+        A folder (its own files are read, or, when it holds no DICOM image itself, the
+        files of its sub-folders, one level down, as in a study folder; files that are
         not DICOM or hold no pixel data, such as DICOMDIR or README.txt, are skipped)
         or a list of DICOM files (each must be a DICOM image).
+    series : str, optional
+        The series to read when the files hold several: its SeriesInstanceUID, else
+        its SeriesNumber, else its SeriesDescription (exact, any case). Without it,
+        files of several series are refused with a list of them.
     memory_limit : int, optional
         Bytes the decoded slices may take, checked from Rows x Columns x NumberOfFrames
         before any pixel data is decoded; default the memory available now.
@@ -391,31 +569,18 @@ def read_series(
     Raises
     ------
     InputError
-        No readable slice; two slices at the same position; files of different series,
-        orientation, size or pixel spacing; multi-frame or colour files; undecodable
-        pixel data; an implausible geometry (spacing, positions, origin).
+        No readable slice; two slices at the same position; files of several series
+        and no ``series`` (the message lists them), or a ``series`` that matches none
+        or several; files of different orientation, size or pixel spacing; multi-frame
+        or colour files; undecodable pixel data; an implausible geometry (spacing,
+        positions, origin).
     ResourceError
         The slices decode to more than ``memory_limit``.
     """
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     paths = [Path(p) for p in inputs]
-    if len(paths) == 1 and paths[0].is_dir():
-        folder = paths[0]
-        slices = [s for p in _folder_candidates(folder) if (s := _read_header(p, strict=False))]
-        if not slices:
-            raise InputError(
-                f"folder {str(folder)!r} holds no readable DICOM slice; give a folder of "
-                "DICOM files, or pass image files (PNG, TIFF, ...) one by one in order"
-            )
-    else:
-        if not paths:
-            raise InputError("no DICOM files given")
-        for p in paths:
-            if not p.is_file():
-                raise InputError(f"DICOM file {str(p)!r} does not exist")
-        slices = [_read_header(p, strict=True) for p in paths]
-
+    slices = _pick_series(*_given_slices(paths), series)
     _check_consistent(slices)
     axes = _axes(slices[0])
     positions, rule = _positions(slices, axes[:, 2])
@@ -443,6 +608,7 @@ def read_series(
     origin = np.zeros(3) if ipp0 is None else ipp0 - positions[0] * normal
     if rule == "ImagePositionPatient":
         _check_in_plane_offsets(slices, origin, positions, normal, float(spacing.min()))
+    positions = _evened(positions)
     where = str(paths[0]) if len(paths) == 1 else str(slices[0].path)
     problem = geometry_problem(spacing, positions, origin, axes)
     if problem:
@@ -484,14 +650,15 @@ def read(paths: list[Path], options: ReadOptions) -> SliceStack:
     paths : list of Path
         One folder, or DICOM files.
     options : ReadOptions
-        Only ``spacing`` applies: when given it replaces the header's pixel spacing and
-        slice positions (positions become ``k * dz``), with a logged warning.
+        ``series`` picks the series (see :func:`read_series`); ``spacing``, when given,
+        replaces the header's pixel spacing and slice positions (positions become
+        ``k * dz``), with a logged warning.
 
     Returns
     -------
     SliceStack
     """
-    stack = read_series(paths, memory_limit=options.memory_limit)
+    stack = read_series(paths, series=options.series, memory_limit=options.memory_limit)
     return spacing_overridden(stack, options, paths[0].name)
 
 
