@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,6 +115,12 @@ class SliceStack:
         World convention of ``origin`` and ``axes``.
     sources : tuple of str
         One label per slice for messages (file name, or ``file[k]`` for volumes).
+    header_info : mapping of str to int or str
+        What the reader learned from the file header about its world space, for the
+        writers to keep; empty when there is none. The NIfTI reader fills
+        ``'sform_code'`` and ``'qform_code'`` (``nibabel.nifti1.xform_codes`` of the
+        space the geometry is in) and, when the header has an intent, ``'intent_code'``
+        and ``'intent_name'``.
     """
 
     images: np.ndarray
@@ -124,6 +130,7 @@ class SliceStack:
     axes: np.ndarray = field(default_factory=lambda: np.eye(3))
     frame: str = "RAS"
     sources: tuple[str, ...] = ()
+    header_info: Mapping[str, int | str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         images = np.asarray(self.images)

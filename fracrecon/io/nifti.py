@@ -42,10 +42,12 @@ logger = logging.getLogger(__name__)
 
 SUFFIXES = (".nii", ".nii.gz")
 
-#: NIfTI xform code written by :func:`write_volume`: 1 = scanner-based anatomical
-#: coordinates, i.e. the world coordinates of the input (DICOM patient space turned
-#: into RAS, or the input NIfTI's world space).
+#: NIfTI xform code written by :func:`write_volume` for a stack whose reader declared
+#: none (DICOM, images): 1 = scanner-based anatomical coordinates (DICOM patient space
+#: turned into RAS). A stack read from NIfTI keeps its own codes (``header_info``).
 XFORM_CODE = 1
+#: NIFTI_INTENT_LABEL: each voxel is an index into a set of labels
+LABEL_INTENT = 1002
 
 _LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 _UNIFORM_REL = 1e-6
@@ -118,9 +120,10 @@ def _check_size(path: Path, img, shape: tuple[int, ...]) -> None:
 
 def _load(
     path: Path, volume_index: int | None, memory_limit: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Data (3D at most) and affine of a NIfTI file; every failure is an InputError (a
-    ResourceError when the header declares more data than ``memory_limit``)."""
+) -> tuple[np.ndarray, np.ndarray, dict[str, int | str]]:
+    """Data (3D at most), affine and :func:`_header_info` of a NIfTI file; every failure is
+    an InputError (a ResourceError when the header declares more data than
+    ``memory_limit``)."""
     import nibabel as nib
 
     try:
@@ -158,9 +161,37 @@ def _gzip_damage(path: Path) -> str | None:
     return None
 
 
+def _header_info(nib, img) -> dict[str, int | str]:
+    """The xform codes of the space ``img.affine`` is in, and the header's intent.
+
+    ``img.affine`` is the sform when its code is set, else the qform when its code is
+    set, else nibabel's fallback from the voxel sizes, which declares no space (then
+    code 1, scanner, as :func:`write_volume` wrote before it kept codes). A written
+    volume holds that one matrix as both sform and qform, so ``'sform_code'`` is its
+    code, and ``'qform_code'`` is the input's qform code only where the input's qform
+    holds the same matrix. (nibabel's load resets codes it does not know to 0.)
+    """
+    header = img.header
+    fields = set(header.keys())
+    sform, qform = (int(header[f]) if f in fields else 0 for f in ("sform_code", "qform_code"))
+    code = sform or qform or 1
+    if qform and sform:
+        try:  # a damaged quaternion must not fail a read that uses the sform
+            same = np.allclose(header.get_qform(), img.affine, rtol=1e-5, atol=1e-4)
+        except Exception:
+            same = False
+        qform = qform if same else code
+    info: dict[str, int | str] = {"sform_code": code, "qform_code": qform or code}
+    intent = int(header["intent_code"]) if "intent_code" in fields else 0
+    if intent and intent in nib.nifti1.intent_codes.value_set("code"):
+        name = bytes(header["intent_name"][()]).split(b"\0")[0]
+        info.update(intent_code=intent, intent_name=name.decode("ascii", "replace"))
+    return info
+
+
 def _load_checked(
     nib, path: Path, volume_index: int | None, memory_limit: int | None
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, dict[str, int | str]]:
     """:func:`_load` without the translation of foreign exceptions."""
     img = nib.load(path)
     shape = tuple(int(n) for n in img.shape)
@@ -207,7 +238,7 @@ def _load_checked(
         data = img.get_fdata(dtype=np.float32) if scaled else np.asanyarray(proxy)
     data = np.asarray(data).reshape(shape[:3])
     affine = np.asarray(img.affine, dtype=np.float64)
-    return data, affine
+    return data, affine, _header_info(nib, img)
 
 
 def read_nifti(
@@ -238,7 +269,9 @@ def read_nifti(
     SliceStack
         ``images`` (Z, Y, X) in the file's dtype (integer label maps stay integer;
         float32 when the header sets a scaling), geometry from the affine in RAS mm
-        (see the module docstring), ``frame='RAS'``, ``sources`` ``"name[k]"``.
+        (see the module docstring), ``frame='RAS'``, ``sources`` ``"name[k]"``,
+        ``header_info`` the xform codes of the affine's space and the intent (see
+        :attr:`SliceStack.header_info`), which :func:`write_volume` keeps.
 
     Raises
     ------
@@ -257,7 +290,7 @@ def read_nifti(
     path = Path(path)
     if not path.is_file():
         raise InputError(f"NIfTI file {str(path)!r} does not exist")
-    data, affine = _load(path, volume_index, memory_limit)
+    data, affine, header_info = _load(path, volume_index, memory_limit)
     if data.ndim < 2:
         raise InputError(f"{str(path)!r} has shape {data.shape}; a slice needs two dimensions")
     if data.ndim == 2:
@@ -291,6 +324,7 @@ def read_nifti(
         axes=columns / lengths,
         frame="RAS",
         sources=tuple(f"{path.name}[{k}]" for k in range(n)),
+        header_info=header_info,
     )
 
 
@@ -371,9 +405,12 @@ def write_volume(
         voxel ``(x, y, k)`` to RAS mm: columns ``axes[:, 0] dx``, ``axes[:, 1] dy``,
         ``axes[:, 2] dz``, translation ``origin + axes[:, 2] plane_positions[0]``
         (an LPS stack is turned into RAS by ``diag(-1, -1, 1, 1)``). sform and qform
-        carry code :data:`XFORM_CODE` (1, scanner), units mm; a sheared affine cannot
-        be a qform, so then only the sform is set (qform code 0). The affine is stored
-        in float32, as NIfTI-1 requires (about 1e-5 mm at 100 mm from the origin).
+        carry the codes of ``stack.header_info`` (those of a NIfTI input, e.g. 4 for
+        MNI space), else :data:`XFORM_CODE` (1, scanner); units mm. A sheared affine
+        cannot be a qform, so then only the sform is set (qform code 0). The affine is
+        stored in float32, as NIfTI-1 requires (about 1e-5 mm at 100 mm from the
+        origin). The phase is not a label map, so an input's intent (e.g.
+        NIFTI_INTENT_LABEL) is not written: the intent is none.
 
     Notes
     -----
@@ -396,7 +433,8 @@ def write_volume(
     rows, cols = stack.shape[1:]
     y0, x0 = _check_window(volume, stack, offset)
     positions, source, weights, dz = _even_planes(plane_positions, volume.shape[0], stack)
-    header = _header(_world_affine(stack, positions[0], dz), (cols, rows, positions.size), path)
+    affine = _world_affine(stack, positions[0], dz)
+    header = _header(affine, (cols, rows, positions.size), path, _written_codes(stack))
 
     def plane(k: int) -> np.ndarray:
         full = np.full((rows, cols), fill, dtype=np.float32)
@@ -475,17 +513,37 @@ def _world_affine(stack: SliceStack, first_position: float, dz: float) -> np.nda
     return affine
 
 
-def _header(affine: np.ndarray, shape: tuple[int, int, int], path: Path):
-    """The header nibabel would write for the whole ``shape`` float32 array."""
+def _written_codes(stack: SliceStack, *, label_map: bool = False) -> dict[str, int | str]:
+    """The xform codes (and, for a label map, the intent) to write for ``stack``.
+
+    The codes of ``stack.header_info`` (a NIfTI input's space), else
+    :data:`XFORM_CODE` for both. The input's intent is kept only on a label map written
+    from a labelled input (NIFTI_INTENT_LABEL); a float phase carries none.
+    """
+    info = stack.header_info
+    codes: dict[str, int | str] = {
+        "sform_code": int(info.get("sform_code", XFORM_CODE)),
+        "qform_code": int(info.get("qform_code", XFORM_CODE)),
+    }
+    if label_map and info.get("intent_code") == LABEL_INTENT:
+        codes.update(intent_code=LABEL_INTENT, intent_name=str(info.get("intent_name", "")))
+    return codes
+
+
+def _header(affine: np.ndarray, shape: tuple[int, int, int], path: Path, codes: dict):
+    """The header nibabel would write for the whole ``shape`` float32 array, with the
+    xform codes (and intent) of :func:`_written_codes`."""
     import nibabel as nib
 
     img = nib.Nifti1Image(np.zeros((1, 1, 1), dtype=np.float32), affine)
     header = img.header
     header.set_data_shape(shape)
-    img.set_sform(affine, code=XFORM_CODE)
+    img.set_sform(affine, code=int(codes["sform_code"]))
+    if "intent_code" in codes:
+        header.set_intent(int(codes["intent_code"]), name=str(codes.get("intent_name", "")))
     directions = affine[:3, :3] / np.linalg.norm(affine[:3, :3], axis=0)
     if np.allclose(directions.T @ directions, np.eye(3), atol=1e-6):
-        img.set_qform(affine, code=XFORM_CODE)
+        img.set_qform(affine, code=int(codes["qform_code"]))
     else:
         logger.info("%s: sheared affine, written as sform only (qform code 0)", path.name)
         img.set_qform(affine, code=0)
