@@ -7,6 +7,7 @@ import numpy as np
 import pydicom
 import pytest
 from pydicom.uid import generate_uid
+from test_errors import _one_error_line  # the one-line error check of every CLI test
 
 from fracrecon.errors import InputError, ParameterError
 from fracrecon.io import ReadOptions, read_series, read_stack, write_volume
@@ -64,15 +65,6 @@ def two_series(tmp_path, write_series):
         for path in sorted((tmp_path / name).iterdir()):
             path.rename(folder / f"{name}{path.name}")
     return folder
-
-
-def _one_error_line(result, code=1):
-    assert result.exit_code == code, result.output
-    assert "Traceback" not in result.output
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: "), lines[0]
-    return lines[0]
 
 
 def _lists_both(message: str) -> None:
