@@ -616,6 +616,52 @@ def bench_scaling(quick: bool) -> dict:
     return {"records": records, "table": text}
 
 
+# ------------------------------------------------------------ 5. time per case
+
+
+def bench_cases(quick: bool) -> dict:
+    """Seconds per phantom case (every K-th 1 mm slice kept), defaults against the paper."""
+    import dataclasses as dc
+
+    from fracrecon.mesh import smooth_mesh
+    from fracrecon.phantoms import PHANTOMS, make_phantom
+    from fracrecon.pipeline import cubic_steps, reconstruct
+    from fracrecon.presets import DEFAULTS, PRESETS, solver_values
+
+    shapes = ("sphere", "torus") if quick else tuple(PHANTOMS)
+    rows, ratios = [], []
+    for shape in shapes:
+        phantom = make_phantom(shape, spacing=(1.0, 1.0), slice_spacing=1.0)
+        stack = phantom.stack
+        for k in (2, 4, 8):
+            kept = dc.replace(
+                stack,
+                images=(stack.images[::k] > 0).astype(np.uint8),
+                positions=stack.positions[::k],
+                sources=tuple(stack.sources[::k]),
+            )
+            seconds, steps = {}, {}
+            for name, options in (("default", DEFAULTS), ("paper", PRESETS["paper"])):
+                params = SolverParameters(**solver_values(options, nh=cubic_steps(kept)))
+                started = time.perf_counter()
+                rec = reconstruct(kept, params, jobs=1)
+                smooth_mesh(rec.to_mesh(), options.get("smooth", 0))
+                seconds[name] = time.perf_counter() - started
+                steps[name] = int(sum(g.iterations for g in rec.gaps))
+            ratios.append(seconds["default"] / seconds["paper"])
+            rows.append([shape, k, f"{seconds['default']:.2f}", steps["default"],
+                         f"{seconds['paper']:.2f}", steps["paper"]])  # fmt: skip
+            print(f"  case {shape} K={k}: {seconds['default']:.2f} s", file=sys.stderr)
+    text = table(["shape", "K", "default s", "default steps", "paper s", "paper steps"], rows)
+    text += (
+        "\n\nEach case: the phantom on 1 mm pixels, every K-th 1 mm slice kept, rebuilt with "
+        "`--jobs 1` (read and segmentation excluded), meshed and smoothed as `fracrecon run` "
+        "does; `paper` is `--preset paper` (nh 10). Median of default / paper time: "
+        f"{float(np.median(ratios)):.2f}."
+    )
+    return {"rows": rows, "median_ratio": float(np.median(ratios)), "table": text}
+
+
 # -------------------------------------------------------------------------- main
 
 
@@ -674,11 +720,13 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smaller, fewer repeats")
     parser.add_argument("--json", type=Path, help="write the numbers to this file")
     parser.add_argument(
-        "--only", choices=["step", "series", "memory", "scaling", "iteration"], action="append"
+        "--only",
+        choices=["step", "series", "memory", "scaling", "iteration", "cases"],
+        action="append",
     )
     parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
     args = parser.parse_args()
-    only = set(args.only or ["step", "series", "memory", "scaling", "iteration"])
+    only = set(args.only or ["step", "series", "memory", "scaling", "iteration", "cases"])
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -696,6 +744,7 @@ def main() -> None:
         "memory": "2b. Memory against series length",
         "scaling": "3. Scaling",
         "iteration": "4. Plain iteration against Anderson mixing",
+        "cases": "5. Time per case with the defaults",
     }
     benches = {
         "step": bench_step,
@@ -704,10 +753,11 @@ def main() -> None:
         "memory": bench_memory,
         "scaling": bench_scaling,
         "iteration": bench_iteration,
+        "cases": bench_cases,
     }
     if "step" in only:
         only.add("fft")
-    for key in ("step", "fft", "series", "memory", "scaling", "iteration"):
+    for key in ("step", "fft", "series", "memory", "scaling", "iteration", "cases"):
         if key in only:
             print(f"running {key}...", file=sys.stderr)
             results[key] = benches[key](args.quick)
@@ -734,7 +784,7 @@ def render_docs(results: dict, titles: dict) -> str:
         "across runs.",
         "",
     ]
-    for key in ("step", "fft", "series", "memory", "scaling", "iteration"):
+    for key in ("step", "fft", "series", "memory", "scaling", "iteration", "cases"):
         if key in results:
             lines += [f"## {titles[key]}", "", results[key]["table"], ""]
             lines += EXPLAIN.get(key, [])
