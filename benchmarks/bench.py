@@ -621,8 +621,6 @@ def bench_scaling(quick: bool) -> dict:
 
 def bench_cases(quick: bool) -> dict:
     """Seconds per phantom case (every K-th 1 mm slice kept), defaults against the paper."""
-    import dataclasses as dc
-
     from fracrecon.mesh import smooth_mesh
     from fracrecon.phantoms import PHANTOMS, make_phantom
     from fracrecon.pipeline import cubic_steps, reconstruct
@@ -634,12 +632,8 @@ def bench_cases(quick: bool) -> dict:
         phantom = make_phantom(shape, spacing=(1.0, 1.0), slice_spacing=1.0)
         stack = phantom.stack
         for k in (2, 4, 8):
-            kept = dc.replace(
-                stack,
-                images=(stack.images[::k] > 0).astype(np.uint8),
-                positions=stack.positions[::k],
-                sources=tuple(stack.sources[::k]),
-            )
+            indices = np.arange(0, len(stack), k)
+            kept = stack.take(indices, images=(stack.images[indices] > 0).astype(np.uint8))
             seconds, steps = {}, {}
             for name, options in (("default", DEFAULTS), ("paper", PRESETS["paper"])):
                 params = SolverParameters(**solver_values(options, nh=cubic_steps(kept)))

@@ -14,7 +14,6 @@ paragraphs are generated from the measured numbers.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import platform
@@ -92,13 +91,7 @@ def _task(task: tuple) -> list[dict]:
     )
     records = [(record, None) for record in result.records]
     if study == "main":  # and fracrecon run's defaults, smoothed as run smooths them
-        stack = phantom.stack
-        kept = dataclasses.replace(
-            stack,
-            images=stack.images[::keep_every],
-            positions=stack.positions[::keep_every],
-            sources=tuple(stack.sources[::keep_every]),
-        )
+        kept = phantom.stack.take(np.arange(0, len(phantom.stack), keep_every))
         defaults = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(kept)))
         default = evaluate(
             phantom.stack, keep_every=keep_every, methods=["fch-aligned"], s=DEFAULTS["s"],

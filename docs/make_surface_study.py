@@ -112,13 +112,7 @@ def kept_stack(phantom, keep_every: int):
     stack = padded(phantom.stack)
     kept = np.arange(0, len(stack), keep_every)
     removed = np.array([k for k in range(int(kept[-1])) if k % keep_every])
-    masks = dataclasses.replace(
-        stack,
-        images=(stack.images[kept] > 0).astype(np.uint8),
-        positions=stack.positions[kept],
-        sources=tuple(stack.sources[k] for k in kept),
-    )
-    return masks, removed
+    return stack.take(kept, images=(stack.images[kept] > 0).astype(np.uint8)), removed
 
 
 def held_out_dice(rec, phantom, removed: np.ndarray) -> float:
@@ -206,12 +200,7 @@ def cylinder_interior(keep_every: int) -> float:
     phantom = make_phantom("straight_cylinder", spacing=SPACING, slice_spacing=1.0)
     masks, _ = kept_stack(phantom, keep_every)
     full = np.flatnonzero(masks.images.reshape(len(masks), -1).any(axis=1))
-    disks = dataclasses.replace(
-        masks,
-        images=masks.images[full],
-        positions=masks.positions[full],
-        sources=tuple(masks.sources[k] for k in full),
-    )
+    disks = masks.take(full)
     params = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(disks)))
     rec = reconstruct(disks, params)
     inside = (rec.phase > 0).reshape(len(rec.phase), -1).sum(axis=1)

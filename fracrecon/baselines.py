@@ -181,10 +181,10 @@ def aligned_blend(
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
+    out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
     dy, dx = overlap_shift(bottom, top)
     if dy == 0.0 and dx == 0.0:
-        return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
-    out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
+        return out
     d_bottom, d_top = out[0], out[nh]
     for k in range(1, nh):
         theta = k / nh

@@ -383,12 +383,7 @@ def _kept_masks(
             f"the kept slices (every {keep_every}th) hold no foreground: every method would "
             "reconstruct nothing; use a smaller keep_every"
         )
-    return dataclasses.replace(
-        stack,
-        images=truth[kept].astype(np.uint8),
-        positions=stack.positions[kept],
-        sources=tuple(stack.sources[k] for k in kept),
-    )
+    return stack.take(kept, images=truth[kept].astype(np.uint8))
 
 
 def _base_parameters(params: SolverParameters, keep_every: int, nz) -> SolverParameters:

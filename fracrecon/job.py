@@ -177,7 +177,6 @@ def _input_files(inputs: Sequence[str | os.PathLike]) -> list[Path]:
 
 #: what :func:`stat.S_IFMT` of a non-regular file is, in words
 _KINDS = {
-    stat.S_IFDIR: "a folder",
     stat.S_IFIFO: "a FIFO (named pipe)",
     stat.S_IFCHR: "a character device",
     stat.S_IFBLK: "a block device",

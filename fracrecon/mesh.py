@@ -223,11 +223,13 @@ def smooth_mesh(mesh: trimesh.Trimesh, iterations: int) -> trimesh.Trimesh:
     from trimesh.smoothing import laplacian_calculation
 
     pinned = mesh.metadata.get(END_CAPS)
+    if pinned is not None and len(pinned) != len(mesh.vertices):
+        pinned = None  # the mask of another mesh (its vertices were changed since)
     operator = laplacian_calculation(mesh)
     vertices = mesh.vertices.copy().view(np.ndarray)
     for index in range(iterations):  # trimesh's filter_taubin, with the caps held still
         step = operator.dot(vertices) - vertices
-        if pinned is not None and len(pinned) == len(vertices):
+        if pinned is not None:
             step[pinned] = 0.0
         if index % 2 == 0:
             vertices += 0.5 * step

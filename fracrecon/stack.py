@@ -192,6 +192,17 @@ class SliceStack:
         m = self.world_matrix()
         return xyp @ m[:3, :3].T + m[:3, 3]
 
+    def take(self, indices, images: np.ndarray | None = None) -> SliceStack:
+        """The slices at ``indices`` (increasing), with the same geometry: their positions
+        and sources, and their images, or ``images`` (one per index) in their place."""
+        indices = np.asarray(indices, dtype=np.intp).reshape(-1)
+        return dataclasses.replace(
+            self,
+            images=self.images[indices] if images is None else images,
+            positions=self.positions[indices],
+            sources=tuple(self.sources[k] for k in indices),
+        )
+
     def replace_images(self, images: np.ndarray) -> SliceStack:
         """The same geometry with other images of the same (Z, Y, X) shape."""
         if np.shape(images) != self.images.shape:

@@ -175,3 +175,13 @@ def test_reconstruct_takes_the_mask_stack_of_the_pixels():
     empty = masks_stack.replace_images(np.zeros_like(masks_stack.images))
     with pytest.raises(InputError, match="no foreground"):
         reconstruct(empty, params)
+
+
+def test_take_keeps_the_geometry_of_the_slices_taken():
+    stack = _scattered_stack()
+    part = stack.take([0, 2])
+    assert np.array_equal(part.images, stack.images[[0, 2]])
+    assert part.positions.tolist() == [0.0, 20.0] and part.sources == stack.sources[::2]
+    assert part.spacing == stack.spacing and np.array_equal(part.origin, stack.origin)
+    masks = stack.take([1], images=np.ones((1, 128, 128), np.uint8))
+    assert masks.images.sum() == 128 * 128 and masks.positions.tolist() == [10.0]
