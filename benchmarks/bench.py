@@ -6,6 +6,7 @@ Not part of the test run. From the repository root, with fracrecon installed::
     python benchmarks/bench.py --quick          # smaller series, fewer repeats
     python benchmarks/bench.py --json out.json  # also write the numbers
     python benchmarks/bench.py --only step      # one table: step, series, scaling
+    python benchmarks/bench.py --only stages    # the 40-slice run split by stage
 
 Times are medians of repeats measured in this one process (or its children), so the
 ratios are comparable even on a noisy machine; absolute times are this machine's.
@@ -26,7 +27,12 @@ from pathlib import Path
 import numpy as np
 import scipy.fft
 
-from fracrecon.solver import SolverParameters, box_planes, solve_gap
+#: the checkout this file is in: measured in this process and in the child processes
+#: (before the installed copy of fracrecon, which may be an older one)
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fracrecon.solver import SolverParameters, box_planes, solve_gap  # noqa: E402
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -173,10 +179,12 @@ def bench_fft_backends(quick: bool) -> dict:
 # ------------------------------------------------------------------------ 2. series
 
 
-def write_phantom_series(folder: Path, slices: int, n: int) -> None:
+def write_phantom_series(folder: Path, slices: int, n: int, *, empty_ends: int = 0) -> None:
     """A CT-like DICOM series: air, a body ellipse of soft tissue, an organ (about 15% of
     the slice width) whose section grows, moves and changes shape along the series, in
-    HU with noise, written with shuffled file names."""
+    HU with noise, written with shuffled file names. The first and last ``empty_ends``
+    slices hold no organ (the shape ends inside the series); the other slices are the
+    same whatever ``empty_ends``."""
     import pydicom
     from pydicom.data import get_testdata_file
     from pydicom.uid import generate_uid
@@ -195,7 +203,8 @@ def write_phantom_series(folder: Path, slices: int, n: int) -> None:
         radius = 0.075 * n * (0.55 + 0.45 * np.sin(np.pi * t))  # diameter up to 15% of n
         cx, cy = n * (0.45 + 0.1 * t), n * (0.5 - 0.05 * t)
         organ = ((x - cx) / radius) ** 2 + ((y - cy) / (0.8 * radius)) ** 2 < 1
-        hu[organ] = 180.0
+        if empty_ends <= k < slices - empty_ends:
+            hu[organ] = 180.0
         hu += rng.normal(0, 10, hu.shape)
         raw = np.clip(np.round(hu + 1024), 0, 4095).astype(np.uint16)
         ds = template.copy()
@@ -452,6 +461,368 @@ def _mci_warm_seconds(folder: Path, nh: int) -> float:
         reconstruct(masks, SolverParameters(nh=nh), method="mci", jobs=1)
         seconds.append(time.perf_counter() - started)
     return seconds[-1]
+
+
+# ------------------------------------------------ 2c. where the 40-slice run's time goes
+
+#: The child process of :func:`bench_stages`: ``fracrecon run`` itself (the click command
+#: of fracrecon.cli, as ``python -m fracrecon.cli`` runs it), with the library functions
+#: that the command and :func:`fracrecon.job.run_job` call wrapped in timers. Nothing in
+#: the library changes; a wrapped function that the run never calls is reported missing,
+#: so the split cannot silently lose a stage when the job path changes.
+STAGE_DRIVER = r"""
+import json, sys, time
+started = time.perf_counter()
+import fracrecon.cli as cli
+from fracrecon import io, job, pipeline
+imported = time.perf_counter()
+spans = []
+
+def timed(owner, name, stage):
+    function = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        begin = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            spans.append((stage, begin, time.perf_counter()))
+
+    setattr(owner, name, wrapper)
+
+for owner, name, stage in json.loads(sys.argv[2]):
+    timed({"io": io, "job": job, "cli": cli, "Reconstruction": pipeline.Reconstruction}[owner],
+          name, stage)
+code = 0
+try:
+    cli.main(args=sys.argv[3:], prog_name="fracrecon")
+except SystemExit as exc:
+    code = exc.code or 0
+with open(sys.argv[1], "w") as fh:
+    json.dump({"started": started, "imported": imported, "finished": time.perf_counter(),
+               "spans": spans}, fh)
+sys.exit(code)
+"""
+
+#: (where, function, stage) of every timed call, in the order the run makes them
+STAGE_CALLS = [
+    ("io", "read_stack", "read"),
+    ("job", "segment_to_mask_stack", "segment"),
+    ("job", "reconstruct", "solve"),
+    ("Reconstruction", "to_mesh", "marching cubes"),
+    ("job", "smooth_mesh", "smoothing"),
+    ("job", "write_mesh", "write mesh"),
+    ("job", "write_volume", "write volume"),
+    ("job", "summarize", "summary"),
+    ("cli", "_emit_json", "report"),
+]
+
+
+def _timed_run(cli_args: list[str], tmp: Path, *, volume: bool) -> dict:
+    """One ``fracrecon run`` in a child process, split by stage (seconds from the start).
+
+    The clock is ``time.perf_counter`` (CLOCK_MONOTONIC on Linux, one clock for every
+    process), so the child's marks are comparable with the parent's launch time.
+    """
+    calls = [c for c in STAGE_CALLS if volume or c[2] != "write volume"]
+    marks = tmp / "marks.json"
+    command = [sys.executable, "-c", STAGE_DRIVER, str(marks), json.dumps(calls), *cli_args]
+    launched = time.perf_counter()
+    proc = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+    ended = time.perf_counter()
+    if proc.returncode != 0:
+        raise RuntimeError(f"timed run failed ({proc.returncode}): {proc.stderr.strip()}")
+    got = json.loads(marks.read_text())
+    stages: dict[str, float] = {}
+    for stage, begin, end in got["spans"]:
+        stages[stage] = stages.get(stage, 0.0) + end - begin
+    missing = [c[2] for c in calls if c[2] not in stages]
+    if missing:
+        raise RuntimeError(f"the run made no call of the stages {missing}: update STAGE_CALLS")
+    spans = sorted(got["spans"], key=lambda span: span[1])
+    for (inner, begin, _), (outer, _, end) in zip(spans[1:], spans[:-1], strict=True):
+        if begin < end:  # a timed call inside another: its time would count twice
+            raise RuntimeError(f"the stage {inner!r} runs inside {outer!r}: update STAGE_CALLS")
+    first = min(begin for _, begin, _ in got["spans"])
+    stages["interpreter start"] = got["started"] - launched
+    stages["import fracrecon.cli"] = got["imported"] - got["started"]
+    stages["options, output checks"] = first - got["imported"]
+    stages["exit"] = ended - got["finished"]
+    gaps = json.loads(proc.stdout)["results"][0]["gaps"]
+    seconds = [g["wall_time"] for g in gaps]
+    return {
+        "total": ended - launched,
+        "stages": stages,
+        "gap_sum": float(np.sum(seconds)),
+        "gap_median": float(np.median(seconds)),
+        "gaps": gaps,
+    }
+
+
+def _plain_run(cli_args: list[str]) -> float:
+    """Seconds of ``python -m fracrecon.cli ARGS`` (no timers), launch to exit."""
+    started = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "fracrecon.cli", *cli_args], capture_output=True, text=True, cwd=ROOT
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"fracrecon run failed ({proc.returncode}): {proc.stderr.strip()}")
+    return time.perf_counter() - started
+
+
+def _import_seconds(code: str, repeats: int) -> float:
+    """Median seconds of ``python -c CODE``, launch to exit."""
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+        times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
+#: rows of the stage table: (label, stages summed into it)
+STAGE_ROWS = [
+    ("start-up: interpreter", ["interpreter start"]),
+    ("start-up: import fracrecon.cli", ["import fracrecon.cli"]),
+    ("start-up: options, output checks", ["options, output checks"]),
+    ("read (DICOM folder)", ["read"]),
+    ("segment", ["segment"]),
+    ("solve (every gap, crop windows, stitching)", ["solve"]),
+    ("mesh: marching cubes (with the first import of trimesh, skimage), end caps",
+     ["marching cubes"]),
+    ("mesh: Taubin smoothing (150 passes)", ["smoothing"]),
+    ("write STL", ["write mesh"]),
+    ("write --volume (NIfTI)", ["write volume"]),
+    ("mesh summary (report figures)", ["summary"]),
+    ("JSON report", ["report"]),
+    ("exit (interpreter teardown)", ["exit"]),
+]  # fmt: skip
+
+
+def bench_stages(quick: bool) -> dict:
+    """The default 40-slice run (``--jobs 1``) split by stage; float32 and the end gaps."""
+    slices, n = (10, 256) if quick else (40, 512)
+    repeats = 1 if quick else 3
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        folder = tmp / "series"
+        folder.mkdir()
+        write_phantom_series(folder, slices, n)
+        base = ["run", str(folder), "--threshold", "110", "--force", "-o", str(tmp / "out.stl")]
+        runs = {"stl": [*base, "--jobs", "1"]}
+        runs["stl and volume"] = [*runs["stl"], "--volume", str(tmp / "v.nii.gz")]
+        runs["stl, jobs 2"] = [*base, "--jobs", "2"]
+        timed: dict[str, list[dict]] = {key: [] for key in runs}
+        plain: dict[str, list[float]] = {key: [] for key in runs}
+        for _ in range(repeats):  # interleaved, so load changes hit both alike
+            for key, args in runs.items():
+                plain[key].append(_plain_run([*args, "-q"]))
+                timed[key].append(
+                    _timed_run([*args, "--json", "-", "-q"], tmp, volume="volume" in key)
+                )
+                print(f"  stages {key}: {timed[key][-1]['total']:.1f} s", file=sys.stderr)
+        imports = {
+            "python -c pass": _import_seconds("pass", 5),
+            "import fracrecon.cli": _import_seconds("import fracrecon.cli", 5),
+            "import fracrecon.cli, trimesh, skimage.measure": _import_seconds(
+                "import fracrecon.cli, trimesh, skimage.measure", 5
+            ),
+        }
+        dtype = _float32_against_float64(folder, tmp)
+        ends = _end_gaps(tmp, slices, n)
+    return _stage_report(timed, plain, imports, dtype, ends, slices, n)
+
+
+def _command_in_process(args: list[str]):
+    """``fracrecon ARGS`` run in this process by its click command; the
+    :class:`fracrecon.job.Finished` of its one job (reconstruction, mesh, report entry),
+    caught on its way from :func:`fracrecon.job.run_job` to the command."""
+    import fracrecon.cli as cli
+
+    caught = []
+    real = cli.run_job
+
+    def keep(*a, **k):
+        caught.append(real(*a, **k))
+        return caught[-1]
+
+    cli.run_job = keep
+    try:
+        code = cli.main(args=args, prog_name="fracrecon", standalone_mode=False)
+    finally:
+        cli.run_job = real
+    if code or len(caught) != 1:
+        raise RuntimeError(f"fracrecon {' '.join(args)}: exit code {code}, {len(caught)} jobs")
+    return caught[0]
+
+
+def _float32_against_float64(folder: Path, tmp: Path) -> dict:
+    """``fracrecon run`` with ``--dtype float64`` and ``float32`` (``--jobs 1``, in this
+    process): solve seconds, inside cells that differ, and the smoothed meshes' largest
+    vertex distance. The float64 run's STL is compared with the bytes of the child
+    process's (``tmp / 'out.stl'``): the same run."""
+    from scipy.spatial import cKDTree
+
+    got = {}
+    for dtype in ("float64", "float32"):
+        out = tmp / f"in_process_{dtype}.stl"
+        args = ["run", str(folder), "--threshold", "110", "--jobs", "1", "--force", "-q"]
+        finished = _command_in_process([*args, "--dtype", dtype, "-o", str(out)])
+        rec = finished.reconstruction
+        got[dtype] = {
+            "rec": rec,
+            "mesh": finished.mesh,
+            "seconds": rec.wall_time,
+            "volume": finished.summary.volume,
+            "iterations": float(np.median([g.iterations for g in rec.gaps])),
+        }
+        print(f"  stages {dtype} solve: {rec.wall_time:.1f} s", file=sys.stderr)
+    same = (tmp / "in_process_float64.stl").read_bytes() == (tmp / "out.stl").read_bytes()
+    a, b = got["float64"], got["float32"]
+    inside_a, inside_b = a["rec"].window_phase > 0, b["rec"].window_phase > 0
+    va, vb = a["mesh"].vertices, b["mesh"].vertices
+    distance = max(cKDTree(vb).query(va)[0].max(), cKDTree(va).query(vb)[0].max())
+    return {
+        "seconds": {k: v["seconds"] for k, v in got.items()},
+        "iterations_median": {k: v["iterations"] for k, v in got.items()},
+        "cells": int(inside_a.size),
+        "inside_cells": int(inside_a.sum()),
+        "inside_differ": int(np.count_nonzero(inside_a != inside_b)),
+        "max_phase_difference": float(np.abs(a["rec"].window_phase - b["rec"].window_phase).max()),
+        "max_vertex_mm": float(distance),
+        "volume_rel": float(b["volume"] / a["volume"] - 1),
+        "float64_mesh_is_the_cli_stl": same,
+    }
+
+
+def _end_gaps(tmp: Path, slices: int, n: int) -> dict:
+    """What the gaps where the shape ends cost: the series with its first and last two
+    slices empty, ``--ends start`` (the default: the aligned start kept, no steps)
+    against ``--ends flow``; seconds of those gaps against a gap that is solved."""
+    folder = tmp / "ends"
+    folder.mkdir()
+    write_phantom_series(folder, slices, n, empty_ends=2 if slices > 8 else 1)
+    got = {}
+    for ends in ("start", "flow"):
+        args = ["run", str(folder), "--threshold", "110", "--jobs", "1", "--force", "-q"]
+        args += ["--ends", ends, "--json", "-", "-o", str(tmp / f"ends_{ends}.stl")]
+        started = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, "-m", "fracrecon.cli", *args], capture_output=True, text=True, cwd=ROOT
+        )
+        if proc.returncode != 0:
+            raise RuntimeError(f"--ends {ends} failed: {proc.stderr.strip()}")
+        got[ends] = {
+            "wall_s": time.perf_counter() - started,
+            "gaps": json.loads(proc.stdout)["results"][0]["gaps"],
+        }
+        print(f"  stages --ends {ends}: {got[ends]['wall_s']:.1f} s", file=sys.stderr)
+    start, flow = got["start"]["gaps"], got["flow"]["gaps"]
+    end = [i for i, g in enumerate(start) if g["stopped_by"] == "start"]
+    solved = [g for i, g in enumerate(start) if i not in end and g["iterations"] > 0]
+    return {
+        "end_gaps": end,
+        "start_seconds": [start[i]["wall_time"] for i in end],
+        "flow_seconds": [flow[i]["wall_time"] for i in end],
+        "flow_iterations": [flow[i]["iterations"] for i in end],
+        "boxes": [start[i]["box_shape"] for i in end],
+        "solved_gap_median_s": float(np.median([g["wall_time"] for g in solved])),
+        "solved_gap_iterations": float(np.median([g["iterations"] for g in solved])),
+        "wall_s": {k: v["wall_s"] for k, v in got.items()},
+        "gap_count": len(start),
+    }
+
+
+def _median_run(runs: list[dict]) -> dict:
+    """The run whose end-to-end time is the median (its stages add up exactly)."""
+    return sorted(runs, key=lambda r: r["total"])[(len(runs) - 1) // 2]
+
+
+def _stage_report(timed, plain, imports, dtype, ends, slices, n) -> dict:
+    keys = list(timed)
+    chosen = {key: _median_run(timed[key]) for key in keys}
+    main = chosen[keys[0]]
+    rows = []
+    for label, names in STAGE_ROWS:
+        cells = []
+        for key in keys:
+            have = [chosen[key]["stages"][s] for s in names if s in chosen[key]["stages"]]
+            cells.append(f"{sum(have):.2f}" if have else "")
+        share = sum(main["stages"].get(s, 0.0) for s in names) / main["total"]
+        rows.append([label, *cells, f"{100 * share:.1f}%" if cells[0] else ""])
+        if names == ["solve"]:
+            for sub, field in (("sum of the gaps' own times", "gap_sum"),
+                               ("median gap", "gap_median")):  # fmt: skip
+                rows.append([f"  (solve: {sub})", *(f"{chosen[k][field]:.3f}" for k in keys), ""])
+    between = {k: chosen[k]["total"] - sum(chosen[k]["stages"].values()) for k in keys}
+    rows.append(["between the timed calls", *(f"{between[k]:.2f}" for k in keys),
+                 f"{100 * between[keys[0]] / main['total']:.1f}%"])  # fmt: skip
+    rows.append(["end to end, the timed run", *(f"{chosen[k]['total']:.2f}" for k in keys),
+                 "100%"])  # fmt: skip
+    plain_s = {k: float(np.median(plain[k])) for k in keys}
+    rows.append(["end to end, `python -m fracrecon.cli` (no timers)",
+                 *(f"{plain_s[k]:.2f}" for k in keys), ""])  # fmt: skip
+    headers = ["stage", "s (STL)", "s (STL and --volume)", "s (STL, --jobs 2)", "share (STL)"]
+    not_solve = main["total"] - main["stages"]["solve"]
+    repeats = len(timed[keys[0]])
+    timed_sum = sum(main["stages"].values())
+    meshing_import = (
+        imports["import fracrecon.cli, trimesh, skimage.measure"] - imports["import fracrecon.cli"]
+    )
+    two = chosen[keys[-1]]
+    text = table(headers, rows)
+    text += (
+        f"\n\n{slices} slices of {n}x{n}, `fracrecon run DIR --threshold 110 --jobs 1` with the "
+        f"default settings, {len(main['gaps'])} gaps (and the same with `--volume v.nii.gz`, "
+        f"and with `--jobs 2`, where the gaps run in two worker processes, so their own times "
+        f"add up to more than the solve's); for each, the run of median end-to-end "
+        f"time of {repeats}, each interleaved with a run of the command without timers. The "
+        f"timed stages add up to {timed_sum:.2f} s of the timed run's "
+        f"{main['total']:.2f} s and to {100 * timed_sum / plain_s[keys[0]]:.0f}% "
+        f"of the command's own {plain_s[keys[0]]:.2f} s. Outside the solve: "
+        f"{not_solve:.2f} s ({100 * not_solve / main['total']:.0f}%) with `--jobs 1`, "
+        f"{two['total'] - two['stages']['solve']:.2f} s of {two['total']:.2f} s with `--jobs 2`."
+    )
+    text += (
+        f"\n\nStart-up alone (launch to exit, median of 5): `python -c pass` "
+        f"{imports['python -c pass']:.2f} s, `import fracrecon.cli` "
+        f"{imports['import fracrecon.cli']:.2f} s, with trimesh and skimage.measure (which "
+        f"meshing imports) {imports['import fracrecon.cli, trimesh, skimage.measure']:.2f} s: "
+        f"about {meshing_import:.2f} s of the marching-cubes row is that import."
+    )
+    d = dtype
+    t64, t32 = d["seconds"]["float64"], d["seconds"]["float32"]
+    text += (
+        f"\n\nfloat32 against float64: `fracrecon run` of this series with `--dtype float32` "
+        f"and `float64` in one process (`--jobs 1`; the float64 STL is byte for byte the "
+        f"child process's: {d['float64_mesh_is_the_cli_stl']}): solve {t64:.2f} s "
+        f"against {t32:.2f} s ({t64 / t32:.2f}x), "
+        f"median iterations {d['iterations_median']['float64']:.0f} against "
+        f"{d['iterations_median']['float32']:.0f}; {d['inside_differ']} of "
+        f"{d['inside_cells']} inside cells ({d['cells']} cells) change side, largest phase "
+        f"difference {d['max_phase_difference']:.1e}; the smoothed meshes: largest distance "
+        f"from a vertex of one to the other's vertices {d['max_vertex_mm']:.1e} mm, enclosed "
+        f"volume {100 * d['volume_rel']:+.1e}%."
+    )
+    e = ends
+    start_s = ", ".join(f"{s:.3f}" for s in e["start_seconds"])
+    flow_s = ", ".join(f"{s:.3f}" for s in e["flow_seconds"])
+    text += (
+        f"\n\nGaps where the shape ends: the same series with its first and last slices "
+        f"empty ({e['gap_count']} gaps, end gaps {e['end_gaps']}, boxes {e['boxes']}). With "
+        f"`--ends start` (the default) they take {start_s} s "
+        f"(no steps: crop, slice profiles, the aligned start and the box's symbols); with "
+        f"`--ends flow` {flow_s} s "
+        f"({e['flow_iterations']} iterations); a solved middle gap takes "
+        f"{e['solved_gap_median_s']:.3f} s (median, {e['solved_gap_iterations']:.0f} iterations). "
+        f"Whole run {e['wall_s']['start']:.1f} s with `--ends start`, "
+        f"{e['wall_s']['flow']:.1f} s with `--ends flow`."
+    )
+    records = {k: {"total": chosen[k]["total"], "stages": chosen[k]["stages"],
+                   "gap_sum": chosen[k]["gap_sum"], "gap_median": chosen[k]["gap_median"],
+                   "plain_s": plain_s[k], "all_totals": [r["total"] for r in timed[k]],
+                   "all_plain": plain[k]} for k in keys}  # fmt: skip
+    return {"runs": records, "imports": imports, "float32": dtype, "ends": ends, "table": text}
 
 
 # ------------------------------------------------------- 2b. memory against length
@@ -715,12 +1086,13 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="write the numbers to this file")
     parser.add_argument(
         "--only",
-        choices=["step", "series", "memory", "scaling", "iteration", "cases"],
+        choices=["step", "series", "memory", "stages", "scaling", "iteration", "cases"],
         action="append",
     )
     parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
     args = parser.parse_args()
-    only = set(args.only or ["step", "series", "memory", "scaling", "iteration", "cases"])
+    every = ["step", "series", "memory", "stages", "scaling", "iteration", "cases"]
+    only = set(args.only or every)
     results = {
         "machine": {
             "platform": platform.platform(),
@@ -735,6 +1107,7 @@ def main() -> None:
         "step": "1. Step cost over the three-FFT floor",
         "fft": "1b. FFT backends",
         "series": "2. CT-like series",
+        "stages": "2c. Where the time of the 40-slice run goes",
         "memory": "2b. Memory against series length",
         "scaling": "3. Scaling",
         "iteration": "4. Plain iteration against Anderson mixing",
@@ -744,6 +1117,7 @@ def main() -> None:
         "step": bench_step,
         "fft": bench_fft_backends,
         "series": bench_series,
+        "stages": bench_stages,
         "memory": bench_memory,
         "scaling": bench_scaling,
         "iteration": bench_iteration,
@@ -751,7 +1125,7 @@ def main() -> None:
     }
     if "step" in only:
         only.add("fft")
-    for key in ("step", "fft", "series", "memory", "scaling", "iteration", "cases"):
+    for key in ("step", "fft", "series", "memory", "stages", "scaling", "iteration", "cases"):
         if key in only:
             print(f"running {key}...", file=sys.stderr)
             results[key] = benches[key](args.quick)
@@ -778,7 +1152,7 @@ def render_docs(results: dict, titles: dict) -> str:
         "across runs.",
         "",
     ]
-    for key in ("step", "fft", "series", "memory", "scaling", "iteration", "cases"):
+    for key in ("step", "fft", "series", "memory", "stages", "scaling", "iteration", "cases"):
         if key in results:
             lines += [f"## {titles[key]}", "", results[key]["table"], ""]
             lines += EXPLAIN.get(key, [])
@@ -786,6 +1160,31 @@ def render_docs(results: dict, titles: dict) -> str:
 
 
 EXPLAIN = {
+    "stages": [
+        "How the split is measured: the child process is `fracrecon run` itself (the click "
+        "command of `fracrecon.cli`), with the library functions that the command and "
+        "`fracrecon.job.run_job` call (`read_stack`, `segment_to_mask_stack`, `reconstruct`, "
+        "`Reconstruction.to_mesh`, `smooth_mesh`, `write_mesh`, `write_volume`, `summarize`, "
+        "the JSON report) wrapped in timers from `benchmarks/bench.py`; nothing in the "
+        "library changes, and tests/test_stage_times.py checks that the timed run writes "
+        "the plain command's STL byte for byte. Start-up is launch to the first timed call; "
+        "exit is the end of the command to the end of the process. The solve is the whole "
+        "`reconstruct` call: the gaps' own times (each gap's box, start, symbols and steps) "
+        "plus crop windows, the memory check and stitching.",
+        "",
+        "What was tried outside the solve and not adopted, measured once on this machine "
+        "(2 shared cores): importing trimesh and scikit-image in a thread while the gaps are "
+        "solved took the import out of the meshing stage but slowed the solve by about as "
+        "much (8 interleaved pairs of a 7-gap run of the series: solve median 1.08 to 1.32 "
+        "s, solve plus import 1.30 to 1.32 s), since the import and the solve loop both need the "
+        "interpreter lock; the Taubin passes on a CSR copy of trimesh's COO Laplacian give "
+        "the same bytes in the same time (150 products 0.09-0.10 s either way, of 0.15 s); "
+        "a bytecode cache for the package's own modules (the benchmark machine runs with "
+        "PYTHONDONTWRITEBYTECODE=1; an installed package has one) saves about 40 ms of "
+        "`import fracrecon.cli`; skipping the interpreter's teardown (`os._exit`) would save "
+        "about 0.1 s and the exit handlers with it.",
+        "",
+    ],
     "iteration": [
         "One gap each, in one process with one FFT thread: the bundled sample pairs (64x64, "
         "nh 10, the default box) and a 4 mm gap of three phantoms (1 mm pixels, nh 4). "

@@ -95,7 +95,8 @@ def _task(task: tuple) -> list[dict]:
         defaults = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(kept)))
         default = evaluate(
             phantom.stack, keep_every=keep_every, methods=["fch-aligned"], s=DEFAULTS["s"],
-            params=defaults, segmentation=seg, smooth=DEFAULTS["smooth"], **truth,
+            params=defaults, segmentation=seg, smooth=DEFAULTS["smooth"],
+            mesh_field=DEFAULTS["mesh_field"], **truth,
         )  # fmt: skip
         records += [(record, DEFAULT_ROW) for record in default.records]
     rows = []
@@ -449,7 +450,8 @@ def _write(path: Path, rows: list[dict], elapsed: float, options: dict) -> None:
         "",
         "`fch default` is `fracrecon run` with no solver flags (`fracrecon.presets.DEFAULTS`:",
         "the aligned start, sdf slice planes, cubic cells, a 0.75-cell interface at s = 0.5, the",
-        "start kept where a shape ends, 150 Taubin passes; nh rounded up to a multiple of K).",
+        "start kept where a shape ends, the solved planes meshed as signed distances, 150",
+        "Taubin passes; nh rounded up to a multiple of K).",
         "",
         "Solver of the other fch rows: the paper's scheme (dt 0.1, alpha 0.5, the paper's eps, tol",
         f"1e-12, max_iter 20000), nh = {DEFAULT_NH} rounded up to a multiple of K "

@@ -14,12 +14,15 @@ the phase at the removed slices against their truth (held-out Dice, pooled).
 
 Rows:
 
-- ``fch ...``: the fractional Cahn-Hilliard reconstruction with the levers named in the
-  row added one at a time to today's default (nh 10, the paper's eps, linear start,
-  hard slice planes, no smoothing); ``start`` rows are the same pipeline with
-  ``max_iter = 0``, to measure what the flow adds over its own start.
+- ``fch ...``: the fractional Cahn-Hilliard reconstruction with the defaults
+  (:data:`fracrecon.presets.DEFAULTS`), and with one lever changed per row; ``start``
+  rows are the same pipeline with ``max_iter = 0``, to measure what the flow adds over
+  its own start. ``meshed from the phase`` rows mesh the phase itself instead of the
+  default's distance field (:mod:`fracrecon.redistance`); ``upsample 2`` solves on
+  slices brought to a grid twice as fine (:func:`fracrecon.segment.upsample_masks`),
+  with four times the Taubin passes (the same smoothing length in mm).
 - ``nearest``, ``sdf``, ``mci``: the baselines, meshed by the same marching cubes, with
-  and without the same smoothing.
+  and without the same smoothing, from the default's distance field and from the phase.
 - ``slicer``: 3D Slicer's default surface of the raw label map: the kept slices as
   K-mm voxels, discrete flying edges, windowed-sinc smoothing (20 iterations, passband
   0.01, what its smoothing factor 0.5 means), run with VTK when it is installed.
@@ -48,6 +51,7 @@ from fracrecon.metrics import surface_error  # noqa: E402
 from fracrecon.phantoms import PHANTOMS, make_phantom  # noqa: E402
 from fracrecon.pipeline import cubic_steps, reconstruct  # noqa: E402
 from fracrecon.presets import DEFAULTS, PRESETS, solver_values  # noqa: E402
+from fracrecon.segment import upsample_masks  # noqa: E402
 from fracrecon.solver import SolverParameters  # noqa: E402
 
 SPACING = (1.0, 1.0)
@@ -70,11 +74,15 @@ class Variant:
 
 def variants() -> list[Variant]:
     smooth = {"smooth": DEFAULTS["smooth"]}
+    phase = {"mesh_field": "phase"}
     rows = [
         Variant("fch default"),
         Variant("default's start (0 steps)", options={"max_iter": 0}),
         Variant("default, unsmoothed", options={"smooth": 0}),
         Variant("default's start, unsmoothed", options={"max_iter": 0, "smooth": 0}),
+        Variant("default meshed from the phase", options=phase),
+        Variant("default's start meshed from the phase", options={"max_iter": 0, **phase}),
+        Variant("default with upsample 2", options={"upsample": 2}),
         Variant("default with the flow at the ends", options={"ends": "flow"}),
         Variant("default with the plain sdf start", options={"init": "sdf"}),
         Variant("default with the linear start", options={"init": "linear"}),
@@ -88,6 +96,10 @@ def variants() -> list[Variant]:
     for method in BASELINES:
         rows.append(Variant(method, method=method, options={"smooth": 0}))
         rows.append(Variant(f"{method}, smoothed", method=method, options=smooth))
+        rows.append(Variant(f"{method}, meshed from the phase", method=method,
+                            options={"smooth": 0, **phase}))
+        rows.append(Variant(f"{method}, smoothed, meshed from the phase", method=method,
+                            options={**smooth, **phase}))  # fmt: skip
     return rows
 
 
@@ -115,8 +127,12 @@ def kept_stack(phantom, keep_every: int):
     return stack.take(kept, images=(stack.images[kept] > 0).astype(np.uint8)), removed
 
 
-def held_out_dice(rec, phantom, removed: np.ndarray) -> float:
+def held_out_dice(rec, phantom, removed: np.ndarray, upsample: int = 1) -> float:
     planes, _ = phase_at(rec.phase, rec.plane_positions, padded(phantom.stack).positions[removed])
+    if upsample > 1:  # the fine pixels of each original pixel, averaged
+        z, y, x = planes.shape
+        planes = planes.reshape(z, y // upsample, upsample, x // upsample, upsample)
+        planes = planes.mean(axis=(2, 4))
     truth = padded(phantom.stack).images[removed] > 0
     guess = planes > 0
     return float(2 * (guess & truth).sum() / max(guess.sum() + truth.sum(), 1))
@@ -180,12 +196,15 @@ def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     options = {**(PRESETS["paper"] if variant.paper else DEFAULTS), **variant.options}
     if variant.method != "fch":
         options = {**DEFAULTS, **variant.options}  # a baseline: cubic cells, its smoothing
+    upsample = options.pop("upsample", 1)
+    masks = upsample_masks(masks, upsample)
     params = SolverParameters(**solver_values(options, nh=cubic_steps(masks)))
     rec = reconstruct(masks, params, method=variant.method)
-    mesh = smooth_mesh(rec.to_mesh(), options.get("smooth", 0))
+    mesh = rec.to_mesh(field=options.get("mesh_field", "phase"))
+    mesh = smooth_mesh(mesh, options.get("smooth", 0) * upsample**2)  # the same length in mm
     seconds = time.perf_counter() - started
     steps = int(sum(g.iterations for g in rec.gaps))
-    dice = held_out_dice(rec, phantom, removed)
+    dice = held_out_dice(rec, phantom, removed, upsample)
     return _scores(mesh, phantom, dice=dice, seconds=seconds, iterations=steps)
 
 

@@ -48,9 +48,10 @@ from .job import (
     solve_job,
     write_json,
 )
-from .mesh import MESH_FORMAT_NAMES
+from .mesh import DEFAULT_SPACE, MESH_FORMAT_NAMES, check_space
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .pool import gap_pool
+from .redistance import check_mesh_field
 from .reports import report_header
 from .segment import Segmentation
 from .solver import SolverParameters
@@ -261,9 +262,13 @@ class BatchOptions:
     mesh_format: str = "stl"
     volume: bool = False
     smooth: int = 0
+    mesh_field: str = "phase"
     auto_nh: bool = False
+    space: str = DEFAULT_SPACE
 
     def __post_init__(self) -> None:
+        check_space(self.space)
+        check_mesh_field(self.mesh_field)
         if self.mesh_format not in MESH_FORMAT_NAMES:
             raise ParameterError(
                 f"mesh_format {self.mesh_format!r}: choose one of {', '.join(MESH_FORMAT_NAMES)}"
@@ -370,9 +375,12 @@ def _recorded_parameters(job: BatchJob, settings: BatchOptions) -> dict:
         "crop_margin": settings.crop_margin,
         "format": settings.mesh_format,
         "volume": settings.volume,
+        "space": settings.space,  # always: meshes of before declared no frame, redo them
     }
     if settings.smooth:  # recorded only when used: older batches' records stay equal
         record["smooth"] = settings.smooth
+    if settings.mesh_field != "phase":
+        record["mesh_field"] = settings.mesh_field
     if settings.auto_nh:
         record["nh"] = "auto"
     return json.loads(json.dumps(record))
@@ -446,6 +454,8 @@ def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_lim
         memory_limit=memory_limit,
         outputs=outputs,
         smooth=settings.smooth,
+        mesh_field=settings.mesh_field,
+        space=settings.space,
     )
     del stack  # the job holds the pixels until they are segmented, then only the masks
     return solve_job(description, **kw)

@@ -8,22 +8,22 @@ on stderr and exit code 1.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 import traceback
-from collections.abc import Iterator
 from pathlib import Path
 
 import click
 
 from . import __version__, io
+from . import progress as progress_display
 from .cli_options import (
     AXIS,
     CROP,
     DTYPE,
     EXECUTION,
     JOBS,
+    LABEL_MAP,
     READING,
     RECONSTRUCTION,
     SOLVER,
@@ -57,46 +57,15 @@ from .job import (
 )
 from .mesh import MESH_FORMAT_NAMES, is_mesh_path, load_mesh, summarize
 from .pool import scheduler_executor
-from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh
+from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh, space_title
 from .runtime import guarded
 from .segment import Segmentation, label_values
 from .solver import SolverParameters
 
 
-class _ProgressLine:
-    """A one-line progress display on stderr over gaps and iterations."""
-
-    def __init__(self, enabled: bool, max_iter: int, label: str = "") -> None:
-        self.enabled = enabled
-        self.max_iter = max_iter
-        self.label = label
-
-    def __call__(self, gap: int, count: int, iteration: int, update: float) -> None:
-        if not self.enabled:
-            return
-        width = 24
-        done = int(width * (gap + min(iteration / self.max_iter, 1.0)) / count)
-        bar = "#" * done + "-" * (width - done)
-        click.echo(
-            f"\r{self.label}gap {gap + 1}/{count} [{bar}] iteration {iteration} "
-            f"update {update:.2e}   ",
-            err=True,
-            nl=False,
-        )
-
-    def close(self) -> None:
-        if self.enabled:
-            click.echo("\r" + " " * 79 + "\r", err=True, nl=False)
-
-
-@contextlib.contextmanager
-def _progress(quiet: bool, max_iter: int, label: str = "") -> Iterator[_ProgressLine]:
-    """A progress line on a terminal's stderr (none when quiet), cleared at the end."""
-    line = _ProgressLine(not quiet and sys.stderr.isatty(), max_iter, label)
-    try:
-        yield line
-    finally:
-        line.close()
+def _progress(quiet: bool, label: str = ""):
+    """The gaps' progress on stderr (:mod:`fracrecon.progress`; none when quiet)."""
+    return progress_display.gap_display(sys.stderr, quiet=quiet, label=label)
 
 
 def _emit_json(report: dict, json_path: str | None) -> None:
@@ -132,7 +101,7 @@ def _guard(
     traceback. With ``transaction`` a failed run leaves every output file as it was."""
     failed = guarded(
         body,
-        write=lambda line: click.echo(line, err=True),
+        write=lambda line: progress_display.echo(line, sys.stderr),  # above a progress bar
         quiet=quiet,
         verbose=verbose,
         transaction=transaction,
@@ -179,7 +148,8 @@ Examples:
     "--volume",
     type=click.Path(path_type=Path),
     default=None,
-    help="Also write the phase field (float32) as NIfTI (.nii or .nii.gz).",
+    help="Also write the phase field (float32) as .nii, .nii.gz or .nrrd, or its label map "
+    "as a 3D Slicer segmentation (.seg.nrrd).",
 )
 @click.option(
     "--json",
@@ -194,6 +164,7 @@ Examples:
     default=None,
     help="Also render the mesh with the slice contours to this PNG (needs fracrecon[plot]).",
 )
+@LABEL_MAP
 @options(RECONSTRUCTION)
 @label_option(
     "Label map: voxels equal to N, any non-zero label, or each label separately "
@@ -202,16 +173,19 @@ Examples:
 )
 @options(READING, EXECUTION, talk())
 @click.pass_context
-def run(ctx: click.Context, inputs, output, volume, json_path, preview, **opts) -> None:
+def run(
+    ctx: click.Context, inputs, output, volume, json_path, preview, label_map, **opts
+) -> None:
     """Reconstruct a closed surface from INPUTS and write it to --output.
 
     INPUTS is two or more image files (PNG, TIFF, JPEG, BMP, DICOM), stacked in the order
     given (first file lowest), one DICOM series folder (ordered by slice position), or one
-    NIfTI volume (.nii, .nii.gz) sliced along --axis.
+    NIfTI or NRRD volume (.nii, .nii.gz, .nrrd, .nhdr, 3D Slicer's .seg.nrrd) sliced along
+    --axis.
     """
     settings = parse_settings(opts)
     each = settings.label == "each"
-    wanted = Outputs(mesh=output, volume=volume, preview=preview)
+    wanted = Outputs(mesh=output, volume=volume, preview=preview, label_map=label_map)
 
     def body() -> None:
         # a missing or read-only output folder stops the run before reading the input
@@ -228,7 +202,7 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, **opts) 
         records = []
         for job in jobs:
             prefix = "" if job.label is None else f"label {job.label}: "
-            with _progress(opts["quiet"], settings.params.max_iter, prefix) as progress:
+            with _progress(opts["quiet"], prefix) as progress:
                 finished = run_job(job, jobs=opts["n_jobs"], progress=progress)
             records.append(finished.record)
             del finished  # one label's volume and mesh at a time
@@ -526,11 +500,11 @@ def preview(
         check_job_outputs([wanted], inputs=inputs, force=opts["force"])
         if mesh_input:
             mesh = load_mesh(inputs[0])
-            render_mesh(mesh, output, **view.render_options())
+            render_mesh(mesh, output, title=space_title(mesh), **view.render_options())
             summary = summarize(mesh)
         else:
             job = settings.job(_read(inputs, opts), wanted)
-            with _progress(opts["quiet"], settings.params.max_iter) as progress:
+            with _progress(opts["quiet"]) as progress:
                 summary = run_job(job, jobs=opts["n_jobs"], progress=progress).summary
         if not opts["quiet"]:
             click.echo(preview_line(output, view, summary))
@@ -603,7 +577,9 @@ def batch(ctx: click.Context, inputs, outdir, mesh_format, volume, scheduler, **
         mesh_format=mesh_format,
         volume=volume,
         smooth=settings.smooth,
+        mesh_field=settings.mesh_field,
         auto_nh=settings.auto_nh,
+        space=settings.space,
     )
     quiet = opts["quiet"]
     failed: list = []

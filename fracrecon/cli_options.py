@@ -14,6 +14,7 @@ import os
 import re
 from dataclasses import dataclass
 from decimal import Decimal
+from pathlib import Path
 
 import click
 from click.core import ParameterSource
@@ -21,8 +22,10 @@ from click.core import ParameterSource
 from .errors import ParameterError
 from .io._common import check_spacing
 from .job import Job, Outputs
+from .mesh import DEFAULT_SPACE, SPACES
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .presets import DEFAULTS, PRESETS
+from .redistance import MESH_FIELDS
 from .segment import Segmentation
 from .solver import ENDS, INITS, ITERATIONS, PAPER_CELL, SLICE_PROFILES, SolverParameters
 from .stack import SliceStack
@@ -194,10 +197,14 @@ class Settings:
     crop_margin: float | None
     memory_limit: int | str
     smooth: int = 0
+    #: ``--mesh-field``: what marching cubes meshes
+    mesh_field: str = "phase"
     #: ``--nh auto``: the grid steps come from the stack's spacing (cubic cells)
     auto_nh: bool = False
     #: ``--nz`` was given (else the z box follows nh)
     nz_given: bool = False
+    #: ``--space``: the world frame of the mesh
+    space: str = DEFAULT_SPACE
 
     def params_for(self, stack: SliceStack) -> SolverParameters:
         """The solver parameters for ``stack``: ``--nh auto`` resolved from its spacing
@@ -223,6 +230,8 @@ class Settings:
             outputs=outputs,
             label=label,
             smooth=self.smooth,
+            mesh_field=self.mesh_field,
+            space=self.space,
         )
 
 
@@ -284,8 +293,10 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
         crop_margin=None if opts["no_crop"] else opts["crop_margin"],
         memory_limit="available" if max_memory is None else max_memory,
         smooth=opts.get("smooth", 0),
+        mesh_field=opts.get("mesh_field", "phase"),
         auto_nh=auto_nh,
         nz_given=opts.get("nz") is not None,
+        space=opts.get("space", DEFAULT_SPACE),
     )
 
 
@@ -341,7 +352,16 @@ AXIS = click.option(
     type=click.IntRange(0, 2),
     default=2,
     show_default=True,
-    help="NIfTI voxel axis the slices are taken along.",
+    help="NIfTI or NRRD voxel axis the slices are taken along.",
+)
+
+#: ``run``: the reconstructed label map as a file of its own (job.Outputs.label_map).
+LABEL_MAP = click.option(
+    "--label-map",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Also write the label map (uint8, 1 where the phase is > 0) at the solved planes: "
+    ".nii/.nii.gz (intent label), .nrrd, or .seg.nrrd (a 3D Slicer segmentation).",
 )
 
 JOBS = click.option(
@@ -424,7 +444,7 @@ MAX_MEMORY = click.option(
     "machine has available]; one estimated to need more stops before solving.",
 )
 
-#: How the gaps are filled: run, preview and batch.
+#: How the gaps are filled, and the world frame of the mesh: run, preview and batch.
 RECONSTRUCTION = (
     click.option(
         "--method",
@@ -449,8 +469,9 @@ RECONSTRUCTION = (
         type=float,
         default=DEFAULTS["s"],
         show_default=True,
-        help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard, smoothest, but it cuts "
-        "shapes a few cells across; see docs/accuracy.md).",
+        help="Fractional order, 0 < s <= 1 (1: classic Cahn-Hilliard). At the default "
+        "interface s = 0.5 and 1 give nearly the same surface; with the paper's eps "
+        "(--preset paper) s = 1 is smoothest but cuts shapes a few cells across.",
     ),
     click.option(
         "--nh",
@@ -511,6 +532,15 @@ RECONSTRUCTION = (
         help="Taubin smoothing passes of the mesh (volume-preserving); 0: none.",
     ),
     click.option(
+        "--mesh-field",
+        type=click.Choice(MESH_FIELDS),
+        default=DEFAULTS["mesh_field"],
+        show_default=True,
+        help="What marching cubes meshes: every plane as a signed distance (one profile "
+        "across slice and solved planes, sub-pixel contours), or the phase as it is "
+        "(the paper).",
+    ),
+    click.option(
         "--ends",
         type=click.Choice(ENDS),
         default=DEFAULTS["ends"],
@@ -524,9 +554,17 @@ RECONSTRUCTION = (
         default=None,
         help="Named settings for the options not given: 'paper' is the seed paper's scheme "
         "(cell 1/64, nh 10, its eps, linear start, hard slice planes, the flow in every gap, "
-        "no smoothing, the plain iteration).",
+        "the phase meshed, no smoothing, the plain iteration).",
     ),
     *THRESHOLD,
+    click.option(
+        "--space",
+        type=click.Choice(SPACES),
+        default=DEFAULT_SPACE,
+        show_default=True,
+        help="World frame of the mesh, declared in the file (SPACE=LPS, as 3D Slicer and "
+        "DICOM use it; RAS mirrors x and y). Plain images keep their pixel coordinates.",
+    ),
 )
 
 #: Where the gaps are solved and with how much: run, preview and batch.
@@ -546,7 +584,7 @@ READING = (
         "--volume-index",
         type=click.IntRange(min=0),
         default=None,
-        help="Volume of a 4D NIfTI to use.",
+        help="Volume of a 4D NIfTI or NRRD to use (a 3D Slicer segmentation's layer).",
     ),
     spacing_option(
         "Pixel and slice spacing in mm; overrides the header. Image files default to "

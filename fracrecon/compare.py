@@ -3,7 +3,11 @@
 The library behind ``fracrecon compare NEW REF`` (regression checks in CI). Both inputs
 are meshes (``.stl``, ``.obj``, ``.ply``) or NIfTI volumes (``.nii``, ``.nii.gz``); a
 volume is turned into its closed surface first (:func:`load_surface`). Everything is in
-the inputs' world units (mm).
+the inputs' world units (mm), and in one world frame, LPS: a mesh file is read in the
+frame it declares (``SPACE=LPS`` or ``SPACE=RAS``, LPS without a declaration, as 3D
+Slicer reads it) and a NIfTI volume is in RAS by definition; each is mirrored in x and y
+into LPS where needed (:func:`fracrecon.mesh.to_space`), so a run's mesh and its own
+``--volume`` overlap.
 
 How each figure is computed, and how accurate it is
 ---------------------------------------------------
@@ -59,7 +63,15 @@ from scipy.spatial import cKDTree
 from .errors import InputError, ParameterError
 from .io.atomic import full_suffix
 from .io.registry import VOLUME_FORMATS
-from .mesh import MESH_FORMATS, load_mesh, phase_to_mesh
+from .mesh import (
+    DEFAULT_SPACE,
+    MESH_FORMATS,
+    SPACE,
+    load_mesh,
+    mesh_space,
+    phase_to_mesh,
+    to_space,
+)
 from .reports import report_header
 
 if TYPE_CHECKING:
@@ -120,6 +132,8 @@ class Comparison:
         Voxel side of the Dice grid, mm.
     watertight : bool
         Both meshes are closed (otherwise Dice is unreliable).
+    space : {'LPS', 'RAS'}
+        The world frame both surfaces were compared in.
     """
 
     volume_new: float
@@ -135,6 +149,7 @@ class Comparison:
     sample_spacing: float
     pitch: float
     watertight: bool
+    space: str = DEFAULT_SPACE
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -195,14 +210,17 @@ class Tolerances:
         return reasons
 
 
-def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
-    """A closed mesh from a mesh file, or the surface of a NIfTI volume.
+def load_surface(
+    path: str | os.PathLike, *, axis: int = 2, space: str = DEFAULT_SPACE
+) -> trimesh.Trimesh:
+    """A closed mesh from a mesh file, or the surface of a NIfTI volume, in ``space``.
 
     A volume with negative values is read as a phase field (the surface is its zero
     level set, as written by ``fracrecon run --volume``); otherwise as a mask or label
     map (the surface of its non-zero voxels, halfway between voxel centres). Either way
-    it is meshed like ``fracrecon run`` meshes (:func:`fracrecon.mesh.phase_to_mesh`),
-    in the volume's world frame.
+    it is meshed like ``fracrecon run`` meshes (:func:`fracrecon.mesh.phase_to_mesh`).
+    A mesh file is read in the frame it declares (LPS without a declaration), a volume
+    in its own (RAS for NIfTI); either is brought into the world frame ``space``.
 
     Raises
     ------
@@ -223,7 +241,7 @@ def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
         if len(stack) < 2:
             raise InputError(f"{str(path)!r} has one slice: no solid to compare")
         try:
-            return phase_to_mesh(phase, stack.positions, stack)
+            return phase_to_mesh(phase, stack.positions, stack, space=space)
         except SolverError as exc:
             raise InputError(f"{str(path)!r}: {exc}") from exc
     if suffix not in MESH_FORMATS:
@@ -231,7 +249,7 @@ def load_surface(path: str | os.PathLike, *, axis: int = 2) -> trimesh.Trimesh:
             f"{str(path)!r}: cannot compare {suffix or 'a file without suffix'}; give a mesh "
             f"({', '.join(MESH_FORMATS)}) or a NIfTI volume ({', '.join(VOLUME_FORMATS)})"
         )
-    return load_mesh(path, purpose="to compare")
+    return load_mesh(path, purpose="to compare", space=space)
 
 
 def check_surface(mesh: trimesh.Trimesh, name: str, *, allow_open: bool = False) -> None:
@@ -528,6 +546,11 @@ def compare(
     names : (str, str)
         How messages name ``new`` and ``ref`` (their files).
 
+    ``new`` is compared in the world frame of ``ref`` (``metadata[SPACE]``, which
+    :func:`~fracrecon.mesh.load_mesh` and :func:`~fracrecon.mesh.phase_to_mesh` set):
+    mirrored in x and y when it is in the other. A mesh without a frame (made in
+    memory) is taken to be in the other's.
+
     Returns
     -------
     Comparison
@@ -542,6 +565,9 @@ def compare(
     """
     if not isinstance(voxels, int) or voxels < 8:
         raise ParameterError(f"voxels must be an integer >= 8, got {voxels!r}")
+    space = mesh_space(ref if SPACE in ref.metadata else new)
+    if SPACE in new.metadata and SPACE in ref.metadata:
+        new = to_space(new, space)  # one frame for both (a copy when it moves)
     for mesh, name in zip((new, ref), names, strict=True):
         check_surface(mesh, name, allow_open=allow_open)
     origin, pitch, shape = _dice_grid(new, ref, voxels)
@@ -576,6 +602,7 @@ def compare(
         sample_spacing=float(spacing),
         pitch=pitch,
         watertight=watertight,
+        space=space,
     )
 
 
@@ -588,7 +615,7 @@ def compare_files(
     voxels: int = 128,
     allow_open: bool = False,
 ) -> Comparison:
-    """:func:`compare` of two files read by :func:`load_surface`."""
+    """:func:`compare` of two files read by :func:`load_surface`, both in LPS."""
     return compare(
         load_surface(new, axis=axis),
         load_surface(ref, axis=axis),

@@ -52,6 +52,7 @@ from .io.registry import folder_reader, reader_for
 from .metrics import score
 from .pipeline import DEFAULT_CROP_MARGIN, reconstruct
 from .pool import gap_pool
+from .redistance import check_mesh_field
 from .reports import report_header
 from .segment import Segmentation, segment
 from .solver import SolverParameters, box_planes
@@ -287,6 +288,7 @@ def evaluate(
     truth_surface: Callable[[np.ndarray], np.ndarray] | None = None,
     true_area: float | None = None,
     smooth: int = 0,
+    mesh_field: str = "phase",
 ) -> Evaluation:
     """Keep every ``keep_every``-th slice of ``stack``, reconstruct, score the removed ones.
 
@@ -325,6 +327,8 @@ def evaluate(
         The true surface's area (mm^2), for the records' ``area_error``.
     smooth : int
         Taubin passes of each mesh before it is scored against ``truth_surface``.
+    mesh_field : {'phase', 'distance'}
+        What those meshes are made from (:meth:`fracrecon.pipeline.Reconstruction.to_mesh`).
 
     Returns
     -------
@@ -338,16 +342,10 @@ def evaluate(
         Too few slices for ``keep_every``, or kept slices without any foreground.
     """
     method_names = parse_methods(methods)
-    s_values = (s,) if isinstance(s, (int, float)) else tuple(s)
-    if not s_values:
-        raise ParameterError("s: give at least one fractional order")
+    check_mesh_field(mesh_field)
     kept, scored = kept_and_scored(len(stack), keep_every)
     base = _base_parameters(params or SolverParameters(), keep_every, nz)
-    # every (s, init) is checked before any work
-    checked = {
-        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
-        for m, v, i in _runs(method_names, s_values)
-    }
+    s_values, checked = _checked_runs(method_names, s, base)
     truth = segment(stack.images, segmentation).mask
     kept_stack = _kept_masks(stack, truth, kept, keep_every)
     scored_truth = (truth[scored], stack.positions[scored], stack.spacing)
@@ -363,7 +361,9 @@ def evaluate(
             record, rec = _run_and_score(kept_stack, checked[(method, s_value)], run, solve,
                                          scored_truth)  # fmt: skip
             if truth_surface is not None:
-                record = _with_surface(record, rec, truth_surface, true_area, smooth)
+                record = _with_surface(
+                    record, rec, truth_surface, true_area, smooth=smooth, field=mesh_field
+                )
             records.append(record)
     return Evaluation(
         records=tuple(records),
@@ -372,6 +372,21 @@ def evaluate(
         scored=tuple(int(k) for k in scored),
         params=base,
     )
+
+
+def _checked_runs(
+    method_names: tuple[str, ...], s: float | Sequence[float], base: SolverParameters
+) -> tuple[tuple[float, ...], dict]:
+    """The orders to run, and the parameters of every (method, s): each is checked
+    (a ParameterError) before any work."""
+    s_values = (s,) if isinstance(s, (int, float)) else tuple(s)
+    if not s_values:
+        raise ParameterError("s: give at least one fractional order")
+    checked = {
+        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
+        for m, v, i in _runs(method_names, s_values)
+    }
+    return s_values, checked
 
 
 def _kept_masks(
@@ -443,12 +458,14 @@ def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
     return _record(rec, *scored_truth, run=run, wall_time=wall_time), rec
 
 
-def _with_surface(record, rec, truth_surface, true_area, smooth: int) -> EvaluationRecord:
+def _with_surface(
+    record, rec, truth_surface, true_area, *, smooth: int, field: str
+) -> EvaluationRecord:
     """``record`` with its reconstruction's mesh scored against the true surface."""
     from .mesh import smooth_mesh
     from .metrics import surface_error
 
-    mesh = smooth_mesh(rec.to_mesh(), smooth)
+    mesh = smooth_mesh(rec.to_mesh(field=field), smooth)
     error = surface_error(mesh, truth_surface, true_area=true_area)
     return dataclasses.replace(
         record, surface_rms=error.rms, surface_p95=error.p95, area_error=error.area_error

@@ -42,7 +42,15 @@ from .io.atomic import (
     write_text,
 )
 from .memory import resident_memory
-from .mesh import MeshSummary, check_mesh_path, smooth_mesh, summarize, write_mesh
+from .mesh import (
+    DEFAULT_SPACE,
+    MeshSummary,
+    check_mesh_path,
+    in_space,
+    smooth_mesh,
+    summarize,
+    write_mesh,
+)
 from .pipeline import DEFAULT_CROP_MARGIN, Progress, Reconstruction, reconstruct
 from .preview import (
     DEFAULT_AZIM,
@@ -51,6 +59,7 @@ from .preview import (
     check_preview_path,
     render_reconstruction,
 )
+from .redistance import check_mesh_field
 from .reports import report_header
 from .segment import Segmentation, SegmentResult, segment_to_mask_stack
 from .solver import SolverParameters
@@ -108,19 +117,30 @@ class Outputs:
         A PNG of the surface with the slice contours.
     view : View
         How the preview is drawn.
+    label_map : Path, optional
+        The reconstructed label map (uint8, 1 where the phase is > 0) at the solved
+        planes, by suffix (:data:`fracrecon.io.VOLUME_FORMATS`; ``.seg.nrrd``: a 3D
+        Slicer segmentation).
     """
 
     mesh: Path | None = None
     volume: Path | None = None
     preview: Path | None = None
     view: View = field(default_factory=View)
+    label_map: Path | None = None
 
     def paths(self) -> list[Path]:
         return [p for _, p in self.named_paths()]
 
     def named_paths(self) -> list[tuple[str, Path]]:
-        """``(option, path)`` of each wanted file: ``-o``, ``--preview``, ``--volume``."""
-        named = (("-o", self.mesh), ("--preview", self.preview), ("--volume", self.volume))
+        """``(option, path)`` of each wanted file: ``-o``, ``--preview``, ``--volume``,
+        ``--label-map``."""
+        named = (
+            ("-o", self.mesh),
+            ("--preview", self.preview),
+            ("--volume", self.volume),
+            ("--label-map", self.label_map),
+        )
         return [(option, p) for option, p in named if p is not None]
 
     def check_formats(self) -> None:
@@ -131,6 +151,8 @@ class Outputs:
             check_preview_path(self.preview)
         if self.volume is not None:
             check_volume_path(self.volume)
+        if self.label_map is not None:
+            check_volume_path(self.label_map, option="--label-map")
 
     def for_label(self, label: int | None) -> Outputs:
         """The outputs of one label of ``--label each``: ``NAME_label-N.EXT``."""
@@ -139,6 +161,7 @@ class Outputs:
             mesh=self.mesh and labelled(self.mesh, label),
             volume=self.volume and labelled(self.volume, label),
             preview=self.preview and labelled(self.preview, label),
+            label_map=self.label_map and labelled(self.label_map, label),
         )
 
 
@@ -350,6 +373,12 @@ class Job:
         The label of ``--label each`` this job meshes (for its report).
     smooth : int
         Taubin smoothing passes of the mesh (:func:`fracrecon.mesh.smooth_mesh`); 0: none.
+    mesh_field : {'phase', 'distance'}
+        What is meshed (:meth:`fracrecon.pipeline.Reconstruction.to_mesh`): the phase,
+        or every plane as a signed distance (:mod:`fracrecon.redistance`).
+    space : {'LPS', 'RAS'}
+        World frame of the mesh (and of the preview); a stack without one (plain images)
+        is taken to be in it (:func:`fracrecon.mesh.in_space`).
     """
 
     stack: SliceStack
@@ -361,6 +390,11 @@ class Job:
     outputs: Outputs = field(default_factory=Outputs)
     label: int | None = None
     smooth: int = 0
+    mesh_field: str = "phase"
+    space: str = DEFAULT_SPACE
+
+    def __post_init__(self) -> None:  # before any work: to_mesh would refuse it after the solve
+        check_mesh_field(self.mesh_field)
 
 
 @dataclass(frozen=True)
@@ -391,6 +425,7 @@ def solve_job(
     ``jobs``, ``executor`` and ``progress`` go to :func:`fracrecon.pipeline.reconstruct`.
     """
     started = time.perf_counter()
+    job.stack = in_space(job.stack, job.space)  # plain images: in the frame asked for
     masks, segmented = segment_to_mask_stack(job.stack, job.segmentation)
     job.stack = masks  # the pixels are let go: one byte a pixel while solving and meshing
     rec = reconstruct(
@@ -410,13 +445,23 @@ def solve_job(
 def finish_job(solved: Solved) -> Finished:
     """Mesh a solved job and write every output it asks for, all or none."""
     rec, out = solved.reconstruction, solved.job.outputs
-    mesh = smooth_mesh(rec.to_mesh(), solved.job.smooth)
+    job = solved.job
+    mesh = smooth_mesh(rec.to_mesh(space=job.space, field=job.mesh_field), job.smooth)
     with output_transaction():
         if out.mesh is not None:
             write_mesh(mesh, out.mesh)
         if out.volume is not None:
             write_volume(
                 out.volume, rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset
+            )
+        if out.label_map is not None:
+            write_volume(
+                out.label_map,
+                rec.window_phase,
+                rec.plane_positions,
+                rec.stack,
+                offset=rec.offset,
+                label_map=True,
             )
         if out.preview is not None:
             options = out.view.render_options()
@@ -448,6 +493,7 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
         "output": None if out.mesh is None else str(out.mesh),
         "volume": None if out.volume is None else str(out.volume),
         "preview": None if out.preview is None else str(out.preview),
+        "label_map": None if out.label_map is None else str(out.label_map),
         "segmentation": {
             "threshold_used": masks.threshold_used,
             "label_used": masks.label_used,
@@ -456,6 +502,8 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
             "empty_slices": list(masks.empty_slices),
         },
         "smooth": job.smooth,
+        "mesh_field": job.mesh_field,
+        "space": job.space,
         "converged": rec.converged,
         "wall_time": solved.wall_time,
         "gaps": rec.gap_records(),
@@ -473,6 +521,7 @@ def run_report(
         "slices": len(stack),
         "slice_positions": stack.positions.tolist(),
         "frame": stack.frame,
+        "space": results[0]["space"] if results else DEFAULT_SPACE,
         "parameters": params.to_dict(),
         "converged": all(r["converged"] for r in results),
         "results": results,

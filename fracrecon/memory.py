@@ -55,7 +55,10 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _MASK_BYTES = 2  # bytes per stack pixel while segmenting (the mask and a finite check)
-_MESH_VOLUMES = 1.0  # the float32 volume (its border is the padding)
+#: the float32 volume (its border is the padding), and the float32 distance field of
+#: ``--mesh-field distance`` (fracrecon.redistance) made from it; counted whichever is
+#: meshed, so the estimate never falls short
+_MESH_VOLUMES = 2.0
 _MESH_BYTES_PER_FACE = 185
 _WORKER_BYTES = 45 * 2**20
 

@@ -8,6 +8,19 @@ padded with -1 on every side so the surface is closed: in-plane one pixel out (t
 contour of a shape touching the image border closes half a pixel beyond it, like every
 other contour), and along the stacking axis by a plane ``cap_offset`` of a plane
 spacing beyond the first and last slice, so the caps lie on the end slices.
+
+World frame
+-----------
+A mesh is in one world frame, ``'LPS'`` (DICOM's patient coordinates, and what 3D
+Slicer writes model files in since version 4.11) or ``'RAS'`` (NIfTI's world), kept in
+``mesh.metadata[SPACE]``. :func:`phase_to_mesh` places the surface in the frame asked
+for. The two differ by ``diag(-1, -1, 1)``, a half turn about z (determinant +1), so the
+faces keep their winding and the enclosed volume its sign. Every file
+:func:`write_mesh` writes declares its frame as Slicer's writers do: ``SPACE=LPS`` at
+the start of a binary STL's 80-byte header, a first line ``# SPACE=LPS`` in OBJ, a
+header line ``comment SPACE=LPS`` in PLY. :func:`load_mesh` reads a declaration as
+Slicer reads it (``SPACE=RAS`` in the STL header or a comment line, else ``SPACE=LPS``)
+and takes a file without one as LPS, as Slicer does.
 """
 
 from __future__ import annotations
@@ -16,13 +29,13 @@ import functools
 import logging
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import InputError, OutputError, SolverError
+from .errors import InputError, OutputError, ParameterError, SolverError
 from .io.atomic import atomic_output, full_suffix
 from .stack import SliceStack
 
@@ -30,19 +43,29 @@ if TYPE_CHECKING:
     import trimesh
 
 __all__ = [
+    "DEFAULT_SPACE",
     "MESH_FORMATS",
     "MESH_FORMAT_NAMES",
     "MESH_SUFFIXES",
+    "SPACE",
+    "SPACES",
+    "SPACE_DECLARED",
     "MeshFormat",
     "MeshSummary",
     "check_mesh_path",
+    "check_space",
     "edge_topology",
+    "has_world_frame",
+    "in_space",
     "is_mesh_path",
     "load_mesh",
+    "mesh_space",
     "phase_to_mesh",
+    "read_space",
     "signed_volume",
     "smooth_mesh",
     "summarize",
+    "to_space",
     "write_mesh",
 ]
 
@@ -80,6 +103,74 @@ class MeshSummary:
         return asdict(self)
 
 
+#: The world frames a mesh may be in, and the one fracrecon writes by default
+SPACES = ("LPS", "RAS")
+DEFAULT_SPACE = "LPS"
+#: ``mesh.metadata`` key of the mesh's world frame (one of :data:`SPACES`)
+SPACE = "fracrecon_space"
+#: ``mesh.metadata`` key: whether a loaded file declared its frame (else read as LPS)
+SPACE_DECLARED = "fracrecon_space_declared"
+#: LPS <-> RAS: x and y change sign (its own inverse; a rotation, determinant +1)
+_MIRROR_XY = np.array([-1.0, -1.0, 1.0])
+
+
+def check_space(space: str) -> str:
+    """``space`` when it is one of :data:`SPACES`, else a ParameterError naming them."""
+    if space not in SPACES:
+        raise ParameterError(f"space must be one of {', '.join(SPACES)}, got {space!r}")
+    return space
+
+
+def has_world_frame(stack: SliceStack) -> bool:
+    """Whether ``stack``'s geometry comes from a world frame a file declared.
+
+    False for plain image files (PNG, TIFF, ...): they carry no world information, and
+    their reader gives frame RAS with identity axes, origin 0 and nothing learned from a
+    header. Every DICOM stack (LPS) and every NIfTI stack (whose header codes are kept
+    in ``header_info``) has one.
+    """
+    return not (
+        stack.frame == "RAS"
+        and not stack.header_info
+        and np.array_equal(stack.axes, np.eye(3))
+        and not np.any(stack.origin)
+    )
+
+
+def in_space(stack: SliceStack, space: str) -> SliceStack:
+    """``stack`` as it is placed for a mesh in ``space``: a stack without a world frame
+    (:func:`has_world_frame`) is taken to be in ``space``, so its pixel coordinates are
+    kept as they are (x along the columns, y along the rows) whatever the frame; any
+    other stack is returned unchanged (its mesh is converted)."""
+    check_space(space)
+    if has_world_frame(stack) or stack.frame == space:
+        return stack
+    return replace(stack, frame=space)
+
+
+def mesh_space(mesh: trimesh.Trimesh) -> str:
+    """The world frame of ``mesh`` (``mesh.metadata[SPACE]``; LPS when it has none)."""
+    space = mesh.metadata.get(SPACE, DEFAULT_SPACE)
+    return space if space in SPACES else DEFAULT_SPACE
+
+
+def to_space(mesh: trimesh.Trimesh, space: str) -> trimesh.Trimesh:
+    """``mesh`` in the world frame ``space``: itself when it is in it already, else a
+    copy with x and y mirrored (the same faces: a half turn keeps their winding)."""
+    check_space(space)
+    if mesh_space(mesh) == space:
+        mesh.metadata[SPACE] = space
+        return mesh
+    import trimesh
+
+    moved = trimesh.Trimesh(
+        vertices=np.asarray(mesh.vertices) * _MIRROR_XY, faces=mesh.faces, process=False
+    )
+    moved.metadata.update(mesh.metadata)
+    moved.metadata[SPACE] = space
+    return moved
+
+
 def phase_to_mesh(
     phase: np.ndarray,
     plane_positions: np.ndarray,
@@ -88,8 +179,9 @@ def phase_to_mesh(
     level: float = 0.0,
     cap_offset: float = 1e-3,
     offset: tuple[int, int] = (0, 0),
+    space: str | None = None,
 ) -> trimesh.Trimesh:
-    """Closed surface ``phase == level`` placed in the world frame of ``geometry``.
+    """Closed surface ``phase == level`` placed in world mm through ``geometry``.
 
     Parameters
     ----------
@@ -106,11 +198,14 @@ def phase_to_mesh(
         adjacent plane spacing; the caps sit at half of it. Must be in (0, 1].
     offset : (row, column) tuple of int
         Pixel of the slices that ``phase[:, 0, 0]`` is (when the phase covers a window).
+    space : {'LPS', 'RAS'}, optional
+        World frame of the mesh; ``geometry.frame`` by default. The other frame than the
+        geometry's mirrors x and y (see the module docstring).
 
     Returns
     -------
     trimesh.Trimesh
-        Outward-wound, watertight mesh in world mm.
+        Outward-wound, watertight mesh in world mm, its frame in ``metadata[SPACE]``.
     """
     # marching cubes works in float32: pad in float32, so no float64 copy is made
     phase = np.asarray(phase, dtype=np.float32)
@@ -123,6 +218,8 @@ def phase_to_mesh(
         raise SolverError(f"cap_offset must be in (0, 1], got {cap_offset}")
     if not np.any(phase > level):
         raise SolverError("the reconstructed phase has no inside anywhere: nothing to mesh")
+    space = geometry.frame if space is None else check_space(space)
+    mirror = space != geometry.frame
     fill = min(-1.0, level - 1.0)
     padded = _padding_around(phase, fill)
     if padded is None:
@@ -139,10 +236,15 @@ def phase_to_mesh(
     rows = verts[:, 1] - 1.0 + offset[0]
     cols = verts[:, 2] - 1.0 + offset[1]
     xyp = np.column_stack([cols, rows, z])
-    mesh = trimesh.Trimesh(vertices=geometry.to_world(xyp), faces=faces, process=True)
+    world = geometry.to_world(xyp)
+    if mirror:  # into ``space``: a half turn about z
+        world *= _MIRROR_XY
+    mesh = trimesh.Trimesh(vertices=world, faces=faces, process=True)
     if signed_volume(mesh.vertices, mesh.faces) < 0:
         mesh.invert()
-    mesh.metadata[END_CAPS] = _beyond_the_slices(mesh.vertices, geometry, positions)
+    placed = mesh.vertices * _MIRROR_XY if mirror else mesh.vertices  # back in the stack's
+    mesh.metadata[END_CAPS] = _beyond_the_slices(placed, geometry, positions)
+    mesh.metadata[SPACE] = space
     return mesh
 
 
@@ -297,17 +399,24 @@ _STL_FACET = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("a
 
 
 def _write_binary_stl(
-    vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike, *, chunk: int = 2**16
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    path: str | os.PathLike,
+    *,
+    chunk: int = 2**16,
+    header: bytes = b"",
 ) -> None:
     """Binary STL, ``chunk`` facets at a time; the bytes of trimesh's binary export.
 
-    An 80-byte zero header, the facet count, then per facet the unit normal of
-    ``(v1 - v0) x (v2 - v1)`` (zero for a degenerate facet) and the three vertices in
-    float32. Written in chunks, so the export costs a chunk of memory instead of about
-    260 bytes a face.
+    An 80-byte header (``header`` padded with zero bytes), the facet count, then per
+    facet the unit normal of ``(v1 - v0) x (v2 - v1)`` (zero for a degenerate facet) and
+    the three vertices in float32. Written in chunks, so the export costs a chunk of
+    memory instead of about 260 bytes a face.
     """
+    if len(header) > 80 or header[:5].lower() == b"solid":  # "solid": ASCII STL's start
+        raise ValueError(f"a binary STL header is 80 bytes not starting 'solid', got {header!r}")
     with open(path, "wb") as fh:
-        fh.write(bytes(80))
+        fh.write(header.ljust(80, b"\0"))
         fh.write(np.uint32(len(faces)).tobytes())
         for tri in _triangles(vertices, faces, chunk):
             normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1])
@@ -338,17 +447,35 @@ class MeshFormat:
     write: Callable[[trimesh.Trimesh, Path], None]
 
 
+def _declaration(mesh: trimesh.Trimesh) -> str:
+    """``SPACE=LPS`` or ``SPACE=RAS``: the frame of ``mesh`` as Slicer writes it."""
+    return f"SPACE={mesh_space(mesh)}"
+
+
 def _write_stl(mesh: trimesh.Trimesh, path: Path) -> None:
-    _write_binary_stl(mesh.vertices, mesh.faces, path)
+    header = f"{_declaration(mesh)} fracrecon".encode("ascii")
+    _write_binary_stl(mesh.vertices, mesh.faces, path, header=header)
 
 
 def _export(mesh: trimesh.Trimesh, path: Path, *, file_type: str) -> None:
-    mesh.export(str(path), file_type=file_type)
+    """trimesh's export, with the declaration of the frame as a comment line: the first
+    line of an OBJ (``# SPACE=LPS``), the line after ``format`` of a PLY header
+    (``comment SPACE=LPS``); other types as trimesh writes them."""
+    data = mesh.export(file_type=file_type)
+    data = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    if file_type == "obj":
+        data = f"# {_declaration(mesh)}\n".encode("ascii") + data
+    elif file_type == "ply":  # "ply\nformat ... 1.0\n" first
+        after = data.index(b"\n", data.index(b"\nformat ") + 1) + 1
+        data = data[:after] + f"comment {_declaration(mesh)}\n".encode("ascii") + data[after:]
+    with open(path, "wb") as fh:
+        fh.write(data)
 
 
 #: The mesh formats by suffix (as trimesh's ``_mesh_exporters``): binary STL by
-#: :func:`_write_binary_stl`, OBJ and binary PLY by trimesh's export. A new format is a
-#: row here; the checks, :func:`write_mesh` and :func:`load_mesh` follow the table.
+#: :func:`_write_binary_stl`, OBJ and binary PLY by trimesh's export; each declares the
+#: mesh's frame (see the module docstring). A new format is a row here; the checks,
+#: :func:`write_mesh` and :func:`load_mesh` follow the table.
 MESH_FORMATS: dict[str, MeshFormat] = {
     ".stl": MeshFormat("stl", _write_stl),
     ".obj": MeshFormat("obj", functools.partial(_export, file_type="obj")),
@@ -385,7 +512,10 @@ def is_mesh_path(path: str | os.PathLike) -> bool:
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
-    """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``), atomically."""
+    """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``), atomically.
+
+    The file declares the mesh's frame (:func:`mesh_space`: LPS for a mesh that does not
+    say, the frame a file without a declaration is read in)."""
     fmt = _mesh_format(path)
     with atomic_output(path) as tmp:
         try:
@@ -421,7 +551,59 @@ def _stl_problem(path: Path) -> str | None:
     )
 
 
-def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.Trimesh:
+_HEADER_LINES = 4096  # lines of an OBJ or PLY header searched for the frame
+_LINE = 4096  # bytes of a header line read at most
+
+
+def _header_text(path: Path, file_type: str) -> bytes:
+    """Where a mesh file declares its frame: the 80-byte header of a binary STL (the
+    first line of an ASCII one), the leading comment lines of an OBJ, the comment lines
+    of a PLY header; nothing for another format."""
+    if file_type not in ("stl", "obj", "ply"):
+        return b""
+    with path.open("rb") as fh:
+        if file_type == "stl":
+            head = fh.read(_STL_HEADER)
+            count = int.from_bytes(head[80:], "little") if len(head) == _STL_HEADER else -1
+            if path.stat().st_size == _STL_HEADER + _STL_FACET_BYTES * count:
+                return head[:80]  # binary
+            return (head + fh.readline(_LINE)).split(b"\n", 1)[0]  # ASCII: "solid NAME"
+        found = []
+        for _ in range(_HEADER_LINES):
+            line = fh.readline(_LINE)
+            if not line:
+                break
+            line = line.strip()
+            if file_type == "obj" and line.startswith(b"#"):
+                found.append(line[1:])
+            elif file_type == "ply" and line.startswith((b"comment", b"obj_info")):
+                found.append(line)
+            elif (file_type == "obj" and line) or line == b"end_header":
+                break  # the comments before the first data line; the PLY header
+        return b"\n".join(found)
+
+
+def read_space(path: str | os.PathLike) -> str | None:
+    """The world frame a mesh file declares (``'LPS'`` or ``'RAS'``), None when it has no
+    declaration; read as 3D Slicer reads it: ``SPACE=RAS`` in the header text (see
+    :func:`_header_text`) means RAS, else ``SPACE=LPS`` LPS."""
+    path = Path(path)
+    fmt = MESH_FORMATS.get(full_suffix(path))
+    if fmt is None:
+        raise InputError(f"{str(path)!r} is not a mesh file; use one of {', '.join(MESH_FORMATS)}")
+    try:
+        text = _header_text(path, fmt.file_type)
+    except OSError as exc:
+        raise InputError(f"cannot read the mesh {str(path)!r}: {exc.strerror or exc}") from exc
+    for space in ("RAS", "LPS"):
+        if f"SPACE={space}".encode("ascii") in text:
+            return space
+    return None
+
+
+def load_mesh(
+    path: str | os.PathLike, *, purpose: str = "to draw", space: str | None = None
+) -> trimesh.Trimesh:
     """Read a triangle mesh file of one of :data:`MESH_FORMATS`.
 
     Parameters
@@ -431,10 +613,15 @@ def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.T
     purpose : str
         What the mesh is for, ending the message about a file without triangles
         (``mesh 'x.stl' has no triangles to draw``).
+    space : {'LPS', 'RAS'}, optional
+        Bring the mesh into this world frame (mirror x and y when the file declares the
+        other one); by default it keeps the coordinates of the file.
 
     Returns
     -------
     trimesh.Trimesh
+        ``metadata[SPACE]`` its frame (the file's declaration, LPS without one, or
+        ``space``) and ``metadata[SPACE_DECLARED]`` whether the file declared one.
 
     Raises
     ------
@@ -471,4 +658,8 @@ def load_mesh(path: str | os.PathLike, *, purpose: str = "to draw") -> trimesh.T
             f"mesh {str(path)!r} has a NaN or infinite coordinate at {bad} of its "
             f"{len(mesh.vertices)} vertices: the file is corrupt"
         )
-    return mesh.process()  # what trimesh.load does by default: merge duplicate vertices
+    mesh = mesh.process()  # what trimesh.load does by default: merge duplicate vertices
+    declared = read_space(path)
+    mesh.metadata[SPACE] = declared or DEFAULT_SPACE
+    mesh.metadata[SPACE_DECLARED] = declared is not None
+    return mesh if space is None else to_space(mesh, space)

@@ -27,6 +27,7 @@ from .baselines import BASELINES, interpolate_gap
 from .errors import InputError, ParameterError
 from .memory import check_memory
 from .pool import run_tasks
+from .redistance import check_mesh_field, distance_field
 from .solver import GapReport, SolverParameters, slice_phase, solve_gap
 from .stack import SliceStack
 
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_CROP_MARGIN",
     "METHODS",
+    "GapProgress",
     "Reconstruction",
     "crop_window",
     "cubic_steps",
@@ -58,6 +60,23 @@ DEFAULT_CROP_MARGIN = 4.0
 
 #: progress(gap_index, gap_count, iteration, update)
 Progress = Callable[[int, int, int, float], None]
+
+
+class GapProgress:
+    """A progress callback that is also told when each gap is finished.
+
+    Pass an instance of a subclass as ``progress`` to :func:`reconstruct`: it is called
+    as a :data:`Progress` during the solves that run in this process, and
+    :meth:`gap_done` is called once for every gap as it finishes (a gap with nothing to
+    solve included), in this process and in the order the gaps finish, whatever
+    ``jobs``. Counting those calls gives a count of finished gaps that never goes back.
+    """
+
+    def __call__(self, gap_index: int, gap_count: int, iteration: int, update: float) -> None:
+        """A solve in this process at ``iteration`` (``jobs == 1`` only)."""
+
+    def gap_done(self, gap_index: int, gap_count: int, report: GapReport) -> None:
+        """Gap ``gap_index`` of ``gap_count`` is finished; ``report`` says how."""
 
 
 @dataclass(frozen=True)
@@ -122,16 +141,45 @@ class Reconstruction:
         """(Z, Y, X) bool: inside of each input slice (a view of the mask stack)."""
         return _mask_of(self.stack)
 
-    def to_mesh(self, *, level: float = 0.0) -> trimesh.Trimesh:
+    def to_mesh(
+        self, *, level: float = 0.0, space: str | None = None, field: str = "phase"
+    ) -> trimesh.Trimesh:
         """The closed surface ``phase == level`` in world mm.
 
-        :func:`fracrecon.mesh.phase_to_mesh` of the window phase, placed at the window.
+        :func:`fracrecon.mesh.phase_to_mesh` of the window phase, placed at the window,
+        in the world frame ``space`` ('LPS' or 'RAS'; default the stack's frame).
+        ``field='distance'`` meshes :func:`fracrecon.redistance.distance_field` of the
+        phase instead, on the planes the flow or a baseline filled (the slice planes and
+        the gaps that kept their start hold the slice profile already): the same inside
+        in every plane, one profile across the planes; only for ``level`` 0.
         """
         from .mesh import phase_to_mesh
 
+        volume = self.window_phase
+        if field == "distance":
+            if level != 0:
+                raise ParameterError(f"a distance field is meshed at level 0, got {level}")
+            volume = distance_field(volume, self._filled_planes())
+        else:
+            check_mesh_field(field)
         return phase_to_mesh(
-            self.window_phase, self.plane_positions, self.stack, level=level, offset=self.offset
+            volume,
+            self.plane_positions,
+            self.stack,
+            level=level,
+            offset=self.offset,
+            space=space,
         )
+
+    def _filled_planes(self) -> np.ndarray:
+        """(P,) bool: the planes inside a gap the flow or a baseline filled (not one that
+        kept its start, or a constant one)."""
+        nh = self.params.nh
+        filled = np.zeros(self.window_phase.shape[0], bool)
+        for i, report in enumerate(self.gaps):
+            if report.stopped_by not in ("start", "constant"):
+                filled[i * nh + 1 : (i + 1) * nh] = True
+        return filled
 
     def full_phase(self, dtype=np.float64) -> np.ndarray:
         """The phase on the whole slice area, -1 outside the window."""
@@ -354,15 +402,17 @@ def _gap_tasks(
     method: str,
     spacing: tuple[float, float],
     reports: list,
+    done: Callable[[int, GapReport], None],
 ) -> Iterator[tuple]:
     """The arguments of :func:`_solve_task` for every gap with something to solve.
 
-    A gap between two empty slices has no window: its report is filled in here and its
-    planes stay -1.
+    A gap between two empty slices has no window: its report is filled in here (and
+    given to ``done``) and its planes stay -1.
     """
     for i, window in enumerate(gap_windows):
         if window is None:
             reports[i] = _direct_report(-np.ones((params.nh + 1, 1, 1)), "constant", 0.0)
+            done(i, reports[i])
             continue
         y0, y1, x0, x1 = window
         bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
@@ -378,6 +428,19 @@ def _run_here(tasks, on_result, *, workers, progress: Progress | None, count: in
         if progress is not None:
             callback = lambda n, u, i=i: progress(i, count, n, u)  # noqa: E731
         on_result(*_solve_task(*task, workers=workers, progress=callback))
+
+
+def _gap_done(
+    progress: Progress | None, count: int, pooled: bool
+) -> Callable[[int, GapReport], None]:
+    """What ``progress`` is told of a finished gap ``(index, report)``: a
+    :class:`GapProgress` its ``gap_done``; a plain callback the gap's last step, when
+    the gap ran elsewhere (it heard nothing during the solve); otherwise nothing."""
+    if isinstance(progress, GapProgress):
+        return lambda i, report: progress.gap_done(i, count, report)
+    if pooled and progress is not None:
+        return lambda i, report: progress(i, count, report.iterations, report.final_update)
+    return lambda i, report: None
 
 
 def _warn_unconverged(reports: list, stack: SliceStack, max_iter: int) -> None:
@@ -435,7 +498,8 @@ def reconstruct(
         FFT threads when ``jobs == 1`` (None: see :func:`fracrecon.solver.solve_gap`).
     progress : callable, optional
         ``progress(gap_index, gap_count, iteration, update)``: during the solves when
-        ``jobs == 1``, once per finished gap otherwise.
+        ``jobs == 1``, once per finished gap otherwise. A :class:`GapProgress` is also
+        told of every finished gap (its ``gap_done``), whatever ``jobs``.
     memory_limit : int or 'available' or None
         Before solving, refuse (ResourceError) a run whose
         :func:`fracrecon.memory.estimate_memory` for the crop window exceeds this many
@@ -477,10 +541,10 @@ def reconstruct(
             1:-1, ya - y0 : yb - y0, xa - x0 : xb - x0
         ]
         reports[i] = report
-        if pooled and progress is not None:
-            progress(i, count, report.iterations, report.final_update)
+        done(i, report)
 
-    tasks = _gap_tasks(mask, gap_windows, params, method, masks.spacing, reports)
+    done = _gap_done(progress, count, pooled)
+    tasks = _gap_tasks(mask, gap_windows, params, method, masks.spacing, reports, done)
     if pooled:
         run_tasks(_solve_task, tasks, jobs=jobs, on_result=paste, executor=executor)
     else:

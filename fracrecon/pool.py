@@ -16,20 +16,34 @@ server, which lives as long as the workers do.) On Linux the worker also asks fo
 SIGKILL when its own parent dies (``prctl(PR_SET_PDEATHSIG)``). With the workers gone,
 the fork server and the resource tracker see their pipes close and exit too; the tracker
 unlinks the semaphores the killed parent left.
+
+What a task warns or logs in a worker comes back with its result: the worker catches
+its Python warnings (numpy's RuntimeWarning, ``warnings.warn``) and the log records
+that reach its root logger, and :func:`run_tasks` gives them to this process's warning
+machinery and loggers, task by task in the order of the tasks (not the order they
+finish in) and each task's in the order they were made, before it hands on the result
+or raises the task's error. So they take the path they take when the gap runs here
+(:func:`fracrecon.runtime.library_messages`, :func:`fracrecon.runtime.log_to`), and a
+warning repeated by several tasks or workers shows once, as it does in one process.
+Tasks that a Dask worker runs in one of its threads are left as they are: the warning
+filters are process-wide, and that worker logs them itself.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import importlib
 import itertools
+import logging
 import multiprocessing
 import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from multiprocessing.connection import Connection
 
 from .errors import FracreconError
@@ -108,6 +122,144 @@ def gap_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
         lifeline.close()
 
 
+#: A message of a task: ("warning", (text, category module, category name, file, line))
+#: or ("log", the attributes of a LogRecord).
+Message = tuple[str, tuple]
+
+
+class _Collect(logging.Handler):
+    """Log records, made picklable (message formatted, no arguments or exception)."""
+
+    def __init__(self, messages: list[Message]) -> None:
+        super().__init__(logging.NOTSET)
+        self.messages = messages
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            attrs = dict(record.__dict__)
+            attrs.update(msg=record.getMessage(), args=None, exc_info=None)
+            if record.exc_info and not record.exc_text:
+                attrs["exc_text"] = logging.Formatter().formatException(record.exc_info)
+            attrs.pop("message", None)
+            plain = (str, int, float, bool, type(None))
+            self.messages.append(
+                ("log", tuple((k, v if isinstance(v, plain) else str(v)) for k, v in attrs.items()))
+            )
+        except Exception:  # pragma: no cover - logging must never raise
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def _captured(level: int) -> Iterator[list[Message]]:
+    """In a worker, for one task: its warnings (each distinct one once) and the log
+    records at ``level`` and up of fracrecon's loggers (other libraries' at their own
+    levels), collected instead of printed."""
+    messages: list[Message] = []
+    seen: set[tuple] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        key = (str(message), category, filename, lineno)
+        if key not in seen:
+            seen.add(key)
+            named = (category.__module__, category.__qualname__)
+            messages.append(("warning", (str(message), *named, filename, lineno)))
+
+    root, ours = logging.getLogger(), logging.getLogger("fracrecon")
+    handler, old_level = _Collect(messages), ours.level
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")  # this process's filters decide, at the replay
+        warnings.showwarning = show
+        root.addHandler(handler)
+        ours.setLevel(level)
+        try:
+            yield messages
+        finally:
+            root.removeHandler(handler)
+            ours.setLevel(old_level)
+
+
+def _reporting(level: int, function: Callable, *task) -> tuple[object, list[Message]]:
+    """``(function(*task), messages)``, run in a worker; on an error the messages go
+    with the exception (``_fracrecon_messages``)."""
+    if threading.current_thread() is not threading.main_thread():
+        return function(*task), []  # a Dask worker's thread: see the module docstring
+    with _captured(level) as messages:
+        try:
+            result = function(*task)
+        except BaseException as exc:
+            with contextlib.suppress(AttributeError, TypeError):  # an exception with slots
+                exc._fracrecon_messages = messages  # type: ignore[attr-defined]
+            raise
+    return result, messages
+
+
+def _category(module: str, name: str) -> type[Warning]:
+    """The warning class ``module.name``, or UserWarning when it cannot be imported here."""
+    try:
+        found = importlib.import_module(module)
+        for part in name.split("."):
+            found = getattr(found, part)
+    except (ImportError, AttributeError):
+        return UserWarning
+    return found if isinstance(found, type) and issubclass(found, Warning) else UserWarning
+
+
+#: warning registries of source files that are no loaded module's (see _where)
+_registries: dict[str, dict] = {}
+
+
+def _where(filename: str) -> tuple[str | None, dict]:
+    """The module name and warning registry that a warning from ``filename`` has here:
+    those of the loaded module of that file, so that a warning a worker and this process
+    both give (or several workers) shows once under the "default" filter, as in one
+    process."""
+    for name, module in list(sys.modules.items()):
+        if getattr(module, "__file__", None) == filename:
+            return name, module.__dict__.setdefault("__warningregistry__", {})
+    return None, _registries.setdefault(filename, {})
+
+
+def _replay(messages: Iterable[Message]) -> None:
+    """A worker's warnings and log records, made again in this process."""
+    for kind, payload in messages:
+        if kind == "warning":
+            text, module, name, filename, lineno = payload
+            where, registry = _where(filename)
+            category = _category(module, name)
+            warnings.warn_explicit(text, category, filename, lineno, where, registry)
+        else:
+            record = logging.makeLogRecord(dict(payload))
+            logger = logging.getLogger(record.name)
+            if logger.isEnabledFor(record.levelno):
+                logger.handle(record)
+
+
+class _InOrder:
+    """The tasks' messages made again here in the order the tasks were submitted, not
+    the order they finish in: the lines are those of one process running the tasks one
+    after the other, whatever the number of workers. A task's messages wait for those
+    of the tasks before it."""
+
+    def __init__(self) -> None:
+        self.held: dict[int, list[Message]] = {}
+        self.next = 0
+
+    def result(self, index: int, future: Future) -> object:
+        """The task's result after the messages due; on its error, all messages held."""
+        try:
+            result, messages = future.result()
+        except BaseException as exc:
+            self.held[index] = getattr(exc, "_fracrecon_messages", [])
+            for i in sorted(self.held):
+                _replay(self.held.pop(i))
+            raise
+        self.held[index] = messages
+        while self.next in self.held:
+            _replay(self.held.pop(self.next))
+            self.next += 1
+        return result
+
+
 def _drive(
     executor: Executor,
     function: Callable,
@@ -116,13 +268,22 @@ def _drive(
     on_result: Callable,
 ) -> None:
     """Submit ``function(*task)`` to ``executor``, at most ``in_flight`` at once."""
-    pending = {executor.submit(function, *t) for t in itertools.islice(tasks, in_flight)}
+    level = logging.getLogger("fracrecon").getEffectiveLevel()
+    numbered = enumerate(tasks)
+    replay = _InOrder()
+    pending: dict[Future, int] = {}
+
+    def submit(index: int, task: tuple) -> None:
+        pending[executor.submit(_reporting, level, function, *task)] = index
+
+    for index, task in itertools.islice(numbered, in_flight):
+        submit(index, task)
     while pending:
-        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
         for future in done:
-            on_result(*future.result())
-            for task in itertools.islice(tasks, 1):
-                pending.add(executor.submit(function, *task))
+            on_result(*replay.result(pending.pop(future), future))  # type: ignore[misc]
+            for index, task in itertools.islice(numbered, 1):
+                submit(index, task)
 
 
 def run_tasks(
@@ -136,9 +297,10 @@ def run_tasks(
     """Run ``function(*task)`` for every task on ``jobs`` processes (or on ``executor``).
 
     ``on_result(*function(*task))`` is called in this thread as each result arrives;
-    ``2 jobs`` tasks are in flight at most. ``function`` must be picklable (module
-    level). A local pool is started and stopped here; a caller's ``executor`` is
-    not stopped.
+    the warnings and log records of the tasks are made again here in the tasks' order
+    (see the module docstring). ``2 jobs`` tasks are in flight at most. ``function``
+    must be picklable (module level). A local pool is started and stopped here; a
+    caller's ``executor`` is not stopped.
     """
     tasks = iter(tasks)
     if executor is not None:

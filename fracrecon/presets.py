@@ -8,16 +8,22 @@ same settings with :func:`solver_values`.
 - :data:`DEFAULTS`: chosen by docs/surface-study.md (the mesh against the true surface of
   eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a three-quarter-cell interface at
   s = 0.5, the aligned signed-distance start and slice planes, the start kept where the
-  shape ends, 150 Taubin passes. docs/method.md says why each.
+  shape ends, every plane meshed as a signed distance, 150 Taubin passes.
+  docs/method.md says why each.
 - ``paper``: Section 4 of the seed paper: cell 1/64, nh 10, its eps, the linear start,
-  hard +1/-1 slice planes, the flow in every gap, no smoothing, the plain iteration.
+  hard +1/-1 slice planes, the flow in every gap, the phase meshed as it is, no
+  smoothing, the plain iteration.
 """
 
 from __future__ import annotations
 
 from .solver import PAPER_CELL
 
-__all__ = ["DEFAULTS", "PRESETS", "solver_values"]
+__all__ = ["DEFAULTS", "MESH_OPTIONS", "PRESETS", "solver_values"]
+
+#: The options of the meshing, not of the solve: Taubin passes, and the field meshed
+#: (:data:`fracrecon.redistance.MESH_FIELDS`).
+MESH_OPTIONS = ("smooth", "mesh_field")
 
 #: What ``fracrecon run`` does with no solver flags (``nh``: ``"auto"``, cubic cells).
 DEFAULTS = {
@@ -28,6 +34,7 @@ DEFAULTS = {
     "slice_profile": "sdf",
     "ends": "start",
     "smooth": 150,
+    "mesh_field": "distance",
     "iteration": "plain",
 }
 
@@ -41,6 +48,7 @@ PRESETS = {
         "slice_profile": "hard",
         "ends": "flow",
         "smooth": 0,
+        "mesh_field": "phase",
         "interface": None,
         "iteration": "plain",
     },
@@ -49,8 +57,9 @@ PRESETS = {
 
 def solver_values(options: dict, nh: int) -> dict:
     """The :class:`~fracrecon.solver.SolverParameters` keywords of a set of options, with
-    ``nh`` (for ``"auto"``: the caller's cubic steps) and without the mesh's ``smooth``."""
+    ``nh`` (for ``"auto"``: the caller's cubic steps) and without the mesh's options
+    (:data:`MESH_OPTIONS`)."""
     names = {"cell_size": "cell"}
-    values = {names.get(k, k): v for k, v in options.items() if k != "smooth"}
+    values = {names.get(k, k): v for k, v in options.items() if k not in MESH_OPTIONS}
     values["nh"] = nh if values.get("nh", "auto") == "auto" else values["nh"]
     return values

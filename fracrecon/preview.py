@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io.atomic import atomic_output, full_suffix
-from .mesh import is_mesh_path, load_mesh  # the one mesh loader, re-exported here
+from .mesh import SPACE_DECLARED, is_mesh_path, load_mesh, mesh_space  # the loader, re-exported
 from .stack import SliceStack
 
 if TYPE_CHECKING:
@@ -50,6 +50,7 @@ __all__ = [
     "render_reconstruction",
     "require_matplotlib",
     "slice_contours",
+    "space_title",
 ]
 
 logger = logging.getLogger(__name__)
@@ -347,5 +348,22 @@ def render_reconstruction(
     check_preview_path(path)
     if mesh is None:
         mesh = rec.to_mesh()
-    lines = slice_contours(rec.masks, rec.stack) if contours else None
+    lines = _contours_on(mesh, rec) if contours else None
     return render_mesh(mesh, path, contours=lines, **view)
+
+
+def _contours_on(mesh: trimesh.Trimesh, rec) -> list[np.ndarray]:
+    """The slice contours of ``rec`` in the world frame of ``mesh`` (mirrored in x and y
+    when the mesh is in the other frame than the stack's)."""
+    lines = slice_contours(rec.masks, rec.stack)
+    if mesh_space(mesh) != rec.stack.frame:
+        lines = [line * np.array([-1.0, -1.0, 1.0]) for line in lines]
+    return lines
+
+
+def space_title(mesh: trimesh.Trimesh) -> str:
+    """The world frame of ``mesh`` as a picture's title: ``SPACE=LPS``, and for a file
+    that declared none, that it was read as LPS."""
+    if mesh.metadata.get(SPACE_DECLARED, True):
+        return f"SPACE={mesh_space(mesh)}"
+    return f"SPACE={mesh_space(mesh)} (not declared in the file: read as LPS, as Slicer does)"

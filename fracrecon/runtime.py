@@ -13,7 +13,9 @@ the caller passes the function that writes a line to the user.
 - :func:`library_messages` turns other libraries' warnings (Python warnings such as
   numpy's RuntimeWarning or Pillow's DecompressionBombWarning, and their log records)
   into info lines of fracrecon's, shown only when verbose, so that a normal run prints
-  only fracrecon's own lines.
+  only fracrecon's own lines. Those made in the worker processes of
+  :func:`fracrecon.pool.run_tasks` come back with each result and are made again in
+  this process, so they take the same path.
 """
 
 from __future__ import annotations

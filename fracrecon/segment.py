@@ -44,7 +44,12 @@ __all__ = [
     "segment_to_mask_stack",
     "label_values",
     "to_phase",
+    "upsample_masks",
 ]
+
+#: Largest ``--upsample`` factor: the solve grid has ``U**2`` times the cells in the
+#: plane (``U**3`` with cubic cells), so 4 is already 64 times the work.
+MAX_UPSAMPLE = 4
 
 logger = logging.getLogger(__name__)
 
@@ -371,6 +376,55 @@ def segment_to_mask_stack(
     """
     result = segment(stack.images, segmentation)
     return stack.replace_images(result.mask.view(np.uint8)), result
+
+
+def upsample_masks(masks: SliceStack, factor: int) -> SliceStack:
+    """The slice masks of ``masks`` on a grid ``factor`` times finer in the plane.
+
+    Each slice's signed distance (:func:`fracrecon.baselines.signed_distance`, zero
+    halfway between boundary pixels) is interpolated with a cubic spline onto pixels
+    ``factor`` times smaller that tile the same area (``grid_mode``: fine pixel ``j``'s
+    centre is coarse coordinate ``(j + 0.5) / factor - 0.5``), and the new mask is where
+    it is positive. The contour then runs between the coarse pixels' corners instead of
+    along their edges, and the solve grid (with ``--nh auto`` also the steps per gap)
+    resolves it ``factor`` times finer. No fine pixel centre falls halfway between two
+    coarse centres, so a straight edge keeps its place and a shape its area. The world
+    placement is unchanged: the spacing is divided by ``factor`` and the origin moved to
+    the first fine pixel's centre.
+
+    Parameters
+    ----------
+    masks : SliceStack
+        0/1 slice masks, as :func:`segment_to_mask_stack` gives.
+    factor : int
+        1 (``masks`` itself) to :data:`MAX_UPSAMPLE`.
+
+    Returns
+    -------
+    SliceStack
+        ``(Z, factor * Y, factor * X)`` uint8 masks with the same positions and sources.
+    """
+    import dataclasses
+
+    from scipy import ndimage
+
+    from .baselines import signed_distance
+
+    if not isinstance(factor, numbers.Integral) or not 1 <= factor <= MAX_UPSAMPLE:
+        raise ParameterError(f"upsample must be an integer 1..{MAX_UPSAMPLE}, got {factor!r}")
+    if factor == 1:
+        return masks
+    z, y, x = masks.shape
+    fine = np.empty((z, y * factor, x * factor), dtype=np.uint8)
+    for k in range(z):  # slice by slice: one fine float plane at a time
+        distance = signed_distance(masks.images[k] > 0)
+        fine[k] = ndimage.zoom(distance, factor, order=3, mode="nearest", grid_mode=True) > 0
+    dy, dx = masks.spacing
+    shift = 0.5 / factor - 0.5  # of a coarse pixel, along the rows and the columns
+    origin = masks.origin + masks.axes[:, 0] * dx * shift + masks.axes[:, 1] * dy * shift
+    return dataclasses.replace(
+        masks, images=fine, spacing=(dy / factor, dx / factor), origin=origin
+    )
 
 
 def _hint(seg: Segmentation, images: np.ndarray, *, too: Literal["few", "many"]) -> str:

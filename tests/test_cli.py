@@ -270,7 +270,8 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(cli, tmp_
     assert result.exit_code == 0, result.output
     mesh = trimesh.load(out, force="mesh")
     assert mesh.is_watertight and mesh.body_count == 1
-    centres = nib.affines.apply_affine(affine, np.argwhere(labels == 1))
+    lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ affine  # meshes are in LPS by default (--space)
+    centres = nib.affines.apply_affine(lps, np.argwhere(labels == 1))
     lo, hi = _world_bbox(centres)
     np.testing.assert_allclose(mesh.bounds[0], lo, atol=2.5)
     np.testing.assert_allclose(mesh.bounds[1], hi, atol=2.5)
@@ -280,7 +281,7 @@ def test_nifti_label_mesh_matches_foreground_world_bbox_and_label_each(cli, tmp_
     for value in (1, 2):
         piece = trimesh.load(tmp_path / f"organ_label-{value}.stl", force="mesh")
         assert piece.is_watertight
-        centres = nib.affines.apply_affine(affine, np.argwhere(labels == value))
+        centres = nib.affines.apply_affine(lps, np.argwhere(labels == value))
         lo, hi = _world_bbox(centres)
         np.testing.assert_allclose(piece.bounds[0], lo, atol=2.5)
         np.testing.assert_allclose(piece.bounds[1], hi, atol=2.5)
@@ -358,11 +359,16 @@ def test_no_flags_run_the_documented_defaults_and_paper_restores_the_seed(
         assert got[name] == DEFAULTS[name], name
     assert got["nh"] == 10  # 'auto' on image files: slices nh = 10 pixels apart
     assert report["results"][0]["mesh"]["watertight"]
+    for name in ("smooth", "mesh_field"):  # the meshing's options, in the result
+        assert report["results"][0][name] == DEFAULTS[name], name
     paper = cli("run", *pair, "--preset", "paper", "-o", tmp_path / "b.stl", "--json", "-", "-q")
-    got = json.loads(paper.stdout)["parameters"]
+    report = json.loads(paper.stdout)
+    got = report["parameters"]
     for name, value in PRESETS["paper"].items():
         field = {"cell_size": "cell"}.get(name, name)
-        if name not in ("smooth", "eps"):
+        if name in ("smooth", "mesh_field"):
+            assert report["results"][0][name] == value, name
+        elif name != "eps":
             assert got[field] == value, name
     assert got["eps"] == pytest.approx(paper_eps())
 

@@ -44,6 +44,7 @@ PNG_SEED[3:9, 4:10] = 255
 DICOM_SEED = np.arange(8 * 8, dtype=np.uint16).reshape(8, 8)  # stored values, HU - 1024
 NIFTI_SEED = np.zeros((6, 6, 3), dtype=np.int16)  # (i, j, k): three slices along k
 NIFTI_SEED[1:5, 2:5, :] = 1
+NRRD_SEED = NIFTI_SEED.astype(np.uint8)  # (i, j, k), written fastest axis first
 
 
 def _png() -> bytes:
@@ -54,7 +55,18 @@ def _nifti() -> bytes:
     return nib.Nifti1Image(NIFTI_SEED, np.diag([0.8, 0.9, 2.0, 1.0])).to_bytes()
 
 
-SUFFIXES = [".png", ".dcm", ".nii", ".nii.gz"]
+def _nrrd(keys: str = "") -> bytes:
+    header = (
+        "NRRD0004\ntype: unsigned char\ndimension: 3\nspace: left-posterior-superior\n"
+        "sizes: 6 6 3\nspace directions: (0.8,0,0) (0,0.9,0) (0,0,2)\n"
+        "kinds: domain domain domain\nencoding: raw\nspace origin: (1,2,3)\n" + keys + "\n"
+    )
+    return header.encode() + NRRD_SEED.tobytes(order="F")
+
+
+SEGMENT_KEYS = "Segment0_ID:=Segment_1\nSegment0_LabelValue:=1\nSegment0_Layer:=0\n"
+
+SUFFIXES = [".png", ".dcm", ".nii", ".nii.gz", ".nrrd", ".seg.nrrd"]
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +81,7 @@ def valid(ct_slice) -> dict[str, bytes]:
     dicom.save_as(buffer)
     files = {".png": _png(), ".dcm": buffer.getvalue(), ".nii": _nifti()}
     files[".nii.gz"] = gzip.compress(files[".nii"], mtime=0)
+    files[".nrrd"], files[".seg.nrrd"] = _nrrd(), _nrrd(SEGMENT_KEYS)
     return files
 
 
@@ -115,6 +128,8 @@ def test_valid_seed_files_are_read(valid, suffix, tmp_path):
         ".dcm": DICOM_SEED[None] - 1024.0,  # slope 1, intercept -1024
         ".nii": NIFTI_SEED.transpose(2, 1, 0),
         ".nii.gz": NIFTI_SEED.transpose(2, 1, 0),
+        ".nrrd": NRRD_SEED.transpose(2, 1, 0),
+        ".seg.nrrd": NRRD_SEED.transpose(2, 1, 0),
     }[suffix]
     assert len(stack) == len(expected)
     np.testing.assert_array_equal(stack.images, expected)

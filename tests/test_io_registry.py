@@ -46,6 +46,7 @@ from fracrecon.stack import SliceStack
 LEGACY_SUPPORTED = (
     "a folder holding one DICOM series; DICOM files (.dcm, .dicom, or no suffix); "
     "one NIfTI volume (.nii, .nii.gz); "
+    "one NRRD volume or 3D Slicer segmentation (.nrrd, .nhdr, .seg.nrrd, .seg.nhdr); "
     "image files, one per slice (.png, .tif, .tiff, .jpg, .jpeg, .bmp)"
 )
 
@@ -68,8 +69,17 @@ def _nifti(path):
     return path
 
 
+def _nrrd(path):
+    header = (
+        "NRRD0004\ntype: unsigned char\ndimension: 3\nspace: left-posterior-superior\n"
+        "sizes: 2 2 2\nspace directions: (1,0,0) (0,1,0) (0,0,1)\nencoding: raw\n\n"
+    )
+    path.write_bytes(header.encode() + bytes(8))
+    return path
+
+
 #: a sample file per family, written under a name without the family's suffix
-MAGIC_SAMPLES = {"image": _png, "dicom": _dicom}
+MAGIC_SAMPLES = {"image": _png, "dicom": _dicom, "nrrd": _nrrd}
 
 
 def _reader(family):
@@ -217,13 +227,13 @@ def test_read_truth_classifies_a_folder_through_the_registry(tmp_path):
 
 def test_check_volume_path_refuses_other_suffixes_naming_the_table(tmp_path):
     with pytest.raises(OutputError) as info:
-        check_volume_path("x.nrrd")
-    assert str(info.value) == "--volume 'x.nrrd': use a .nii or .nii.gz file name"
-    with pytest.raises(OutputError, match=r"^volume 'y\.vtk': use a \.nii or \.nii\.gz"):
+        check_volume_path("x.mha")
+    assert str(info.value) == "--volume 'x.mha': use a .nii, .nii.gz, .nrrd or .seg.nrrd file name"
+    with pytest.raises(OutputError, match=r"^volume 'y\.vtk': use a \.nii, \.nii\.gz, \.nrrd"):
         check_volume_path("y.vtk", option=None)
-    for name in ("a.nii", "a.NII", "a.nii.gz", "a.NII.GZ", "a.Nii.Gz"):
+    for name in ("a.nii", "a.NII", "a.nii.gz", "a.NII.GZ", "a.Nii.Gz", "a.nrrd", "a.SEG.NRRD"):
         assert check_volume_path(tmp_path / name) == tmp_path / name
-    assert set(VOLUME_FORMATS) == set(nifti.SUFFIXES)
+    assert set(VOLUME_FORMATS) == {*nifti.SUFFIXES, ".nrrd", ".seg.nrrd"}
 
 
 @pytest.mark.parametrize("suffix", [".nii", ".nii.gz"])
@@ -237,19 +247,19 @@ def test_write_volume_through_the_table_writes_the_bytes_of_the_nifti_writer(tmp
     # a gzip header names its (temporary, random) file: compare what it holds
     unpack = gzip.decompress if suffix.endswith(".gz") else bytes
     assert unpack(a.read_bytes()) == unpack(b.read_bytes())
-    with pytest.raises(OutputError, match=r"a volume is written as \.nii or \.nii\.gz"):
-        write_volume(tmp_path / "out.nrrd", volume, stack.positions, stack)
+    with pytest.raises(OutputError, match=r"a volume is written as \.nii, \.nii\.gz, \.nrrd"):
+        write_volume(tmp_path / "out.mha", volume, stack.positions, stack)
 
 
 def test_a_new_volume_row_is_checked_and_dispatched(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setitem(VOLUME_FORMATS, ".nrrd", lambda *args, **kw: calls.append(kw) or args[0])
-    assert check_volume_path("x.nrrd").name == "x.nrrd"
-    with pytest.raises(OutputError, match=r"\.nii, \.nii\.gz or \.nrrd file name"):
+    monkeypatch.setitem(VOLUME_FORMATS, ".mha", lambda *args, **kw: calls.append(kw) or args[0])
+    assert check_volume_path("x.mha").name == "x.mha"
+    with pytest.raises(OutputError, match=r"\.nrrd, \.seg\.nrrd or \.mha file name"):
         check_volume_path("x.vtk")
     stack = SliceStack(images=np.zeros((2, 2, 2)), positions=[0.0, 1.0])
-    assert write_volume("x.nrrd", np.zeros((2, 2, 2)), [0.0, 1.0], stack) == "x.nrrd"
-    assert calls == [{"offset": (0, 0), "fill": -1.0}]
+    assert write_volume("x.mha", np.zeros((2, 2, 2)), [0.0, 1.0], stack) == "x.mha"
+    assert calls == [{"offset": (0, 0), "fill": -1.0, "label_map": False}]
 
 
 # ---- meshes --------------------------------------------------------------------------

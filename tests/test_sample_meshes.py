@@ -10,6 +10,10 @@ Bytes can only match where numpy and scipy compute the same floats (their builds
 SIMD kernels by CPU). The file also holds the hash of a probe, four tiny gap solves;
 where the probe differs, the platform's arithmetic differs, and the meshes are checked
 by their vertex and face counts and volume instead (1e-6 relative).
+
+The files declare their world frame now (``SPACE=LPS``, issue 14), which the meshes of
+before did not: the declaration is taken out before hashing (:func:`_undeclared`), and
+plain images keep their pixel coordinates in either frame, so the rest is unchanged.
 """
 
 from __future__ import annotations
@@ -47,6 +51,16 @@ def _probe() -> str:
 SAME_ARITHMETIC = _probe() == RECORD["probe"]
 
 
+def _undeclared(data: bytes, suffix: str) -> bytes:
+    """The bytes of a mesh file as written before it declared its frame."""
+    if suffix == ".stl":
+        assert data[:10] == b"SPACE=LPS "
+        return bytes(80) + data[80:]
+    line = b"# SPACE=LPS\n" if suffix == ".obj" else b"comment SPACE=LPS\n"
+    assert data.count(line) == 1
+    return data.replace(line, b"", 1)
+
+
 @pytest.mark.parametrize("name", sorted(RECORD["meshes"]))
 def test_sample_mesh_is_the_mesh_of_before(tmp_path, name):
     case = RECORD["meshes"][name]
@@ -61,7 +75,8 @@ def test_sample_mesh_is_the_mesh_of_before(tmp_path, name):
     job.outputs = Outputs(mesh=path)
     run_job(job, jobs=jobs)
     if SAME_ARITHMETIC:
-        assert hashlib.sha256(path.read_bytes()).hexdigest() == case["sha256"]
+        data = _undeclared(path.read_bytes(), path.suffix)
+        assert hashlib.sha256(data).hexdigest() == case["sha256"]
     else:  # another CPU or library build: the same mesh up to rounding
         mesh = trimesh.load(path, force="mesh")
         assert (len(mesh.vertices), len(mesh.faces)) == (case["vertices"], case["faces"])

@@ -369,3 +369,54 @@ def test_segment_then_phase_round_trip():
     phase = to_phase(result.mask)
     np.testing.assert_array_equal(phase > 0, expected_two_level_mask())
     assert set(np.unique(phase)) == {-1.0, 1.0}
+
+
+def _upsample_case():
+    from fracrecon.stack import SliceStack
+
+    y, x = np.mgrid[:40, :50]
+    disk = (y - 20.3) ** 2 + (x - 24.1) ** 2 < 12.2**2
+    box = np.zeros((40, 50), bool)
+    box[10:30, 5:25] = True
+    axes = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # columns x, y, n
+    return SliceStack(
+        np.stack([disk, box]).astype(np.uint8),
+        np.array([0.0, 3.0]),
+        spacing=(0.8, 0.5),
+        origin=np.array([10.0, -4.0, 7.0]),
+        axes=axes,
+    )
+
+
+@pytest.mark.parametrize("factor", [2, 3])
+def test_upsampled_masks_tile_the_same_area_in_the_same_place(factor):
+    from fracrecon.segment import upsample_masks
+
+    stack = _upsample_case()
+    fine = upsample_masks(stack, factor)
+    assert fine.shape == (2, 40 * factor, 50 * factor)
+    assert fine.spacing == (0.8 / factor, 0.5 / factor)
+    np.testing.assert_array_equal(fine.positions, stack.positions)
+    # the centre of fine pixel (f r + (f - 1) / 2, f c + (f - 1) / 2) is coarse pixel (r, c)
+    coarse = np.array([[3.0, 7.0, 0.0], [49.0, 39.0, 3.0]])  # (column, row, position)
+    mid = (factor - 1) / 2
+    finer = np.column_stack(
+        [factor * coarse[:, 0] + mid, factor * coarse[:, 1] + mid, coarse[:, 2]]
+    )
+    np.testing.assert_allclose(fine.to_world(finer), stack.to_world(coarse), atol=1e-12)
+    pixel, fine_pixel = 0.8 * 0.5, 0.8 * 0.5 / factor**2
+    # an axis-aligned box keeps its area exactly: its edges fall between fine centres
+    assert fine.images[1].sum() * fine_pixel == pytest.approx(stack.images[1].sum() * pixel)
+    # a disk keeps its area to within the length of its contour times 1/20 pixel
+    true_area = np.pi * 12.2**2 * pixel
+    assert abs(fine.images[0].sum() * fine_pixel - true_area) < 2 * np.pi * 12.2 * 0.05 * pixel
+
+
+def test_upsample_of_one_is_the_stack_and_a_bad_factor_is_refused():
+    from fracrecon.segment import upsample_masks
+
+    stack = _upsample_case()
+    assert upsample_masks(stack, 1) is stack
+    for bad in (0, 5, 1.5):
+        with pytest.raises(ParameterError, match="upsample must be an integer 1..4"):
+            upsample_masks(stack, bad)

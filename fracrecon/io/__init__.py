@@ -1,9 +1,10 @@
-"""Readers: image files, DICOM series, NIfTI volumes -> SliceStack; the NIfTI writer.
+"""Readers: image files, DICOM series, NIfTI and NRRD volumes -> SliceStack; the writers.
 
 :func:`read_stack` picks the reader from what it is given::
 
     read_stack(["series_folder/"])          # DICOM series, ordered by header position
     read_stack(["ct.nii.gz"], axis=2)       # NIfTI volume, slices along voxel axis 2
+    read_stack(["seg.seg.nrrd"])            # NRRD volume or 3D Slicer segmentation
     read_stack(["a.png", "b.png", "c.png"]) # images stacked in the order given
 
 The formats are rows of the tables in :mod:`fracrecon.io.registry`: :data:`READERS`
@@ -20,11 +21,12 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..stack import SliceStack
-from . import dicom, images, nifti  # noqa: F401 - the reader modules, as attributes
+from . import dicom, images, nifti, nrrd  # noqa: F401 - the reader modules, as attributes
 from ._common import ReadOptions, one_file
 from .dicom import read_series
 from .images import read_image, read_images
 from .nifti import read_nifti
+from .nrrd import read_nrrd
 from .registry import (
     READERS,
     SUPPORTED,
@@ -47,6 +49,7 @@ __all__ = [
     "read_stack",
     "read_series",
     "read_nifti",
+    "read_nrrd",
     "read_image",
     "read_images",
     "reader_for",
@@ -57,11 +60,12 @@ logger = logging.getLogger(__name__)
 
 
 def detect_format(path: str | os.PathLike) -> str | None:
-    """Family of a file: ``'dicom'``, ``'nifti'``, ``'image'``, or ``None`` if unknown.
+    """Family of a file: ``'dicom'``, ``'nifti'``, ``'nrrd'``, ``'image'``, or ``None``.
 
     The suffix decides; without a known suffix the magic bytes do (DICM at offset 128,
-    PNG/TIFF/JPEG/BMP signatures); a file with no suffix at all is tried as DICOM. The
-    family is the ``family`` of the row :func:`~fracrecon.io.registry.reader_for` picks.
+    the NRRD magic line, PNG/TIFF/JPEG/BMP signatures); a file with no suffix at all is
+    tried as DICOM. The family is the ``family`` of the row
+    :func:`~fracrecon.io.registry.reader_for` picks.
     """
     reader = reader_for(path)
     return None if reader is None else reader.family
@@ -77,16 +81,17 @@ def read_stack(
     memory_limit: int | None = None,
     series: str | None = None,
 ) -> SliceStack:
-    """Read slices from a DICOM folder, DICOM files, a NIfTI volume or image files.
+    """Read slices from a DICOM folder, DICOM files, a NIfTI or NRRD volume or image files.
 
     Parameters
     ----------
     inputs : sequence of path-like
-        One folder (a DICOM series), one ``.nii``/``.nii.gz`` file, one or more DICOM
+        One folder (a DICOM series), one ``.nii``/``.nii.gz`` file, one ``.nrrd``,
+        ``.nhdr`` or ``.seg.nrrd`` file (a 3D Slicer segmentation), one or more DICOM
         files (ordered by header position), or one or more image files (stacked in
         the order given). All files must be of one family.
     axis : {0, 1, 2}
-        NIfTI only: the voxel axis to slice along.
+        NIfTI and NRRD: the voxel axis to slice along.
     spacing : (dx, dy, dz) tuple of float, optional
         Column, row and slice spacing in mm. For images it sets the geometry; for
         DICOM and NIfTI it overrides the header (positions become ``k * dz``), with
@@ -94,7 +99,7 @@ def read_stack(
     default_slice_spacing : float
         Slice spacing in mm for image files when ``spacing`` is not given.
     volume_index : int, optional
-        NIfTI only: the volume of a 4D file.
+        NIfTI and NRRD: the volume of a 4D file (a segmentation's layer).
     memory_limit : int, optional
         Bytes the decoded pixels may take, checked from the file headers before any
         pixel is decompressed; default the memory available now.

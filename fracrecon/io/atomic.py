@@ -105,10 +105,13 @@ def _undo(created: list[tuple[Path, tuple[int, int]]]) -> None:
 
 
 def full_suffix(path: str | os.PathLike) -> str:
-    """Lower-case suffix, with ``.nii.gz`` (and other ``.gz``) kept whole."""
+    """Lower-case suffix, with ``.nii.gz`` (and other ``.gz``) and 3D Slicer's
+    segmentations ``.seg.nrrd``, ``.seg.nhdr`` kept whole."""
     name = Path(path).name.lower()
     suffixes = Path(name).suffixes
-    if len(suffixes) >= 2 and suffixes[-1] == ".gz":
+    if len(suffixes) >= 2 and (
+        suffixes[-1] == ".gz" or (suffixes[-2] == ".seg" and suffixes[-1] in (".nrrd", ".nhdr"))
+    ):
         return "".join(suffixes[-2:])
     return suffixes[-1] if suffixes else ""
 

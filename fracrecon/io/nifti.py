@@ -377,6 +377,7 @@ def write_volume(
     *,
     offset: tuple[int, int] = (0, 0),
     fill: float = -1.0,
+    label_map: bool = False,
 ) -> Path:
     """Write a (Z, Y, X) volume as a NIfTI file in the world frame of ``stack``.
 
@@ -397,6 +398,9 @@ def write_volume(
         Slice pixel of ``volume[:, 0, 0]`` when ``volume`` covers a window.
     fill : float
         Value of the voxels outside the window.
+    label_map : bool
+        Write the uint8 mask ``volume > 0`` (1 inside) with intent NIFTI_INTENT_LABEL
+        (and the input's intent name, if it had one) instead of the float32 values.
 
     Returns
     -------
@@ -434,14 +438,18 @@ def write_volume(
     y0, x0 = _check_window(volume, stack, offset)
     positions, source, weights, dz = _even_planes(plane_positions, volume.shape[0], stack)
     affine = _world_affine(stack, positions[0], dz)
-    header = _header(affine, (cols, rows, positions.size), path, _written_codes(stack))
+    codes = _written_codes(stack, label_map=label_map)
+    if label_map:
+        codes.setdefault("intent_code", LABEL_INTENT)
+    dtype = np.uint8 if label_map else np.float32
+    header = _header(affine, (cols, rows, positions.size), path, codes, dtype=dtype)
 
     def plane(k: int) -> np.ndarray:
         full = np.full((rows, cols), fill, dtype=np.float32)
         window = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
         i, t = int(source[k]), float(weights[k])
         window[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
-        return full
+        return (full > 0).astype(np.uint8) if label_map else full
 
     _write_planes(path, header, (plane(k) for k in range(positions.size)))
     return path
@@ -530,12 +538,14 @@ def _written_codes(stack: SliceStack, *, label_map: bool = False) -> dict[str, i
     return codes
 
 
-def _header(affine: np.ndarray, shape: tuple[int, int, int], path: Path, codes: dict):
-    """The header nibabel would write for the whole ``shape`` float32 array, with the
-    xform codes (and intent) of :func:`_written_codes`."""
+def _header(
+    affine: np.ndarray, shape: tuple[int, int, int], path: Path, codes: dict, dtype=np.float32
+):
+    """The header nibabel would write for the whole ``shape`` array of ``dtype`` (float32,
+    or uint8 for a label map), with the xform codes (and intent) of :func:`_written_codes`."""
     import nibabel as nib
 
-    img = nib.Nifti1Image(np.zeros((1, 1, 1), dtype=np.float32), affine)
+    img = nib.Nifti1Image(np.zeros((1, 1, 1), dtype=dtype), affine)
     header = img.header
     header.set_data_shape(shape)
     img.set_sform(affine, code=int(codes["sform_code"]))
@@ -553,7 +563,8 @@ def _header(affine: np.ndarray, shape: tuple[int, int, int], path: Path, codes: 
 
 
 def _write_planes(path: Path, header, planes) -> None:
-    """The header, no extensions, then each float32 plane: atomically, gzip by suffix."""
+    """The header, no extensions, then each plane in the header's dtype: atomically, gzip
+    by suffix."""
     import gzip
 
     try:
@@ -567,8 +578,9 @@ def _write_planes(path: Path, header, planes) -> None:
             with fh as fh:
                 fh.write(header.binaryblock)
                 fh.write(bytes(4))  # no extensions
+                dtype = header.get_data_dtype()  # the byte order the header declares
                 for plane in planes:
-                    fh.write(plane.astype("<f4", copy=False).tobytes())
+                    fh.write(plane.astype(dtype, copy=False).tobytes())
     except OutputError:
         raise
     except OSError as exc:

@@ -8,10 +8,10 @@ are derived from the tables, never from a list of formats of their own.
 
 Picking the reader of a file (:func:`reader_for`)
 -------------------------------------------------
-1. The suffix (:func:`~fracrecon.io.atomic.full_suffix`: lower case, ``.nii.gz``
-   whole) is one of a row's ``suffixes``.
+1. The suffix (:func:`~fracrecon.io.atomic.full_suffix`: lower case, ``.nii.gz`` and
+   ``.seg.nrrd`` whole) is one of a row's ``suffixes``.
 2. Else the first row whose ``sniff`` recognises the file's bytes (the DICM marker at
-   offset 128; the PNG, TIFF, JPEG and BMP signatures).
+   offset 128; the NRRD magic line; the PNG, TIFF, JPEG and BMP signatures).
 3. Else a file with no suffix at all goes to the row that ``takes_no_suffix`` (DICOM).
 
 A folder given as input goes to the row that ``reads_folders`` (a DICOM series).
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import OutputError
-from . import dicom, images, nifti
+from . import dicom, images, nifti, nrrd
 from ._common import ReadOptions
 from .atomic import full_suffix
 
@@ -113,6 +113,15 @@ READERS: tuple[Reader, ...] = (
         many_files=False,
     ),
     Reader(
+        name="NRRD",
+        family="nrrd",
+        suffixes=nrrd.SUFFIXES,
+        read=nrrd.read,
+        what="one NRRD volume or 3D Slicer segmentation",
+        sniff=nrrd.is_nrrd_file,
+        many_files=False,
+    ),
+    Reader(
         name="image",
         family="image",
         suffixes=images.SUFFIXES,
@@ -162,9 +171,13 @@ def folder_reader() -> Reader:
 
 
 #: Volume writers by suffix: ``write(path, volume, plane_positions, stack, *, offset,
-#: fill) -> Path``, each readable back by a row of :data:`READERS`.
+#: fill, label_map) -> Path``, each readable back by a row of :data:`READERS`
+#: (``label_map``: the uint8 mask ``phase > 0`` instead of the phase; a ``.seg.nrrd`` is
+#: always the mask, as a 3D Slicer segmentation).
 VOLUME_FORMATS: dict[str, Callable[..., Path]] = {
-    suffix: nifti.write_volume for suffix in nifti.SUFFIXES
+    **{suffix: nifti.write_volume for suffix in nifti.SUFFIXES},
+    ".nrrd": nrrd.write_volume,
+    ".seg.nrrd": nrrd.write_segmentation,
 }
 
 
@@ -192,8 +205,8 @@ def check_volume_path(path: str | os.PathLike, *, option: str | None = "--volume
     Raises
     ------
     OutputError
-        The suffix is not one of :data:`VOLUME_FORMATS`, e.g. ``--volume 'x.nrrd': use a
-        .nii or .nii.gz file name``.
+        The suffix is not one of :data:`VOLUME_FORMATS`, e.g. ``--volume 'x.vtk': use a
+        .nii, .nii.gz, .nrrd or .seg.nrrd file name``.
     """
     path = Path(path)
     if full_suffix(path) not in VOLUME_FORMATS:
@@ -211,12 +224,14 @@ def write_volume(
     *,
     offset: tuple[int, int] = (0, 0),
     fill: float = -1.0,
+    label_map: bool = False,
 ) -> Path:
     """Write a (Z, Y, X) volume in the world frame of ``stack``, by the suffix of ``path``.
 
     The writer of :data:`VOLUME_FORMATS` for the suffix gets the arguments as they are;
     they mean what they mean for :func:`fracrecon.io.nifti.write_volume` (``.nii``,
-    ``.nii.gz``). Returns the written file.
+    ``.nii.gz``). With ``label_map`` the file holds the uint8 mask ``phase > 0``
+    (a NIfTI one with intent NIFTI_INTENT_LABEL). Returns the written file.
 
     Raises
     ------
@@ -230,4 +245,6 @@ def write_volume(
         raise OutputError(
             f"cannot write {str(path)!r}: a volume is written as {_either(VOLUME_FORMATS)}"
         )
-    return writer(path, volume, plane_positions, stack, offset=offset, fill=fill)
+    return writer(
+        path, volume, plane_positions, stack, offset=offset, fill=fill, label_map=label_map
+    )
