@@ -175,6 +175,36 @@ def _disk(radius: float, n: int) -> np.ndarray:
     return np.where(inside, 255, 0).astype(np.uint8)
 
 
+#: radii of :func:`disk_masks`' slices: six concentric disks, one tube of five gaps
+DISK_RADII = (8, 12, 16, 12, 8, 10)
+
+
+def _disk_masks(radii=DISK_RADII, shape: int = 48) -> np.ndarray:
+    y, x = np.mgrid[:shape, :shape]
+    c = shape // 2
+    return np.stack([((y - c) ** 2 + (x - c) ** 2 < r**2) for r in radii]).astype(np.uint8)
+
+
+@pytest.fixture(scope="session")
+def disk_masks() -> Callable[..., np.ndarray]:
+    """``(radii=DISK_RADII, shape=48) -> (Z, shape, shape)`` uint8 masks of centred disks."""
+    return _disk_masks
+
+
+@pytest.fixture(scope="session")
+def disk_pngs() -> Callable[[Path], list[Path]]:
+    """``(folder) -> paths``: the :func:`disk_masks` slices as 0/255 PNGs m0.png, m1.png..."""
+
+    def write(folder: Path) -> list[Path]:
+        paths = []
+        for k, mask in enumerate(_disk_masks()):
+            paths.append(folder / f"m{k}.png")
+            iio.imwrite(paths[-1], mask * np.uint8(255))
+        return paths
+
+    return write
+
+
 @pytest.fixture
 def png_pair(tmp_path) -> tuple[Path, Path]:
     """Two small valid PNG slices, ``tmp_path/a.png`` and ``b.png``: 24x24 uint8, centred

@@ -16,8 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-import imageio.v3 as iio
-import numpy as np
 import pytest
 
 from fracrecon.pipeline import GapProgress, reconstruct
@@ -27,7 +25,6 @@ from fracrecon.stack import SliceStack
 
 ROOT = Path(__file__).resolve().parent.parent
 #: radii of the disks of the test stack: 6 slices, 5 gaps
-RADII = (8, 12, 16, 12, 8, 10)
 DONE = re.compile(r"^(\d+)/(\d+) gaps done \(gap (\d+): (\d+) iterations, [0-9.]+ s\)$")
 
 
@@ -40,20 +37,6 @@ class FakeTerminal(io.StringIO):
 
 def _report(iterations: int = 10, wall_time: float = 0.5) -> GapReport:
     return GapReport(iterations, "tol", 0.0, 0.0, wall_time, (8, 8, 8), 4)
-
-
-def _disks(shape=48, radii=RADII) -> np.ndarray:
-    y, x = np.mgrid[:shape, :shape]
-    c = shape // 2
-    return np.stack([((y - c) ** 2 + (x - c) ** 2 < r**2) for r in radii]).astype(np.uint8)
-
-
-def _pngs(folder: Path) -> list[Path]:
-    paths = []
-    for k, mask in enumerate(_disks()):
-        paths.append(folder / f"m{k}.png")
-        iio.imwrite(paths[-1], mask * np.uint8(255))
-    return paths
 
 
 # ---- the display, on streams it is given ---------------------------------------------
@@ -167,9 +150,9 @@ class _Recorder(GapProgress):
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
-def test_reconstruct_tells_of_every_gap_once_also_the_empty_ones(jobs):
+def test_reconstruct_tells_of_every_gap_once_also_the_empty_ones(jobs, disk_masks):
     # slices 0-1 and 5-6 empty: gap 0 (empty -> empty) has nothing to solve, gap 5 ends
-    masks = _disks(radii=(0, 0, 8, 12, 8, 0, 0))
+    masks = disk_masks(radii=(0, 0, 8, 12, 8, 0, 0))
     stack = SliceStack(images=masks, positions=[4.0 * k for k in range(7)])
     recorder = _Recorder()
     params = SolverParameters(nh=4, max_iter=200)
@@ -190,10 +173,10 @@ def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
-def test_run_jobs_2_off_a_terminal_writes_one_line_per_gap_as_it_finishes(tmp_path):
+def test_run_jobs_2_off_a_terminal_writes_one_line_per_gap_as_it_finishes(tmp_path, disk_pngs):
     # --tol 0: every gap runs its 600 steps (about a second), so the run is still going
     # when the first gap's line arrives
-    command = _command("run", *_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 600)
+    command = _command("run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 600)
     proc = subprocess.Popen(
         [*command, "-o", tmp_path / "x.stl"],
         stderr=subprocess.PIPE,
@@ -222,9 +205,9 @@ def test_run_jobs_2_off_a_terminal_writes_one_line_per_gap_as_it_finishes(tmp_pa
     assert out.startswith("gap 0 (m0.png -> m1.png): 600 iterations")  # the summary, as before
 
 
-def test_run_quiet_writes_no_progress(tmp_path):
+def test_run_quiet_writes_no_progress(tmp_path, disk_pngs):
     done = subprocess.run(
-        [*_command("run", *_pngs(tmp_path), "--jobs", "2", "-q", "-o", tmp_path / "x.stl")],
+        [*_command("run", *disk_pngs(tmp_path), "--jobs", "2", "-q", "-o", tmp_path / "x.stl")],
         capture_output=True,
         text=True,
         env=_env(),
@@ -271,9 +254,11 @@ def _on_a_terminal(command: list, columns: int) -> tuple[int, str]:
 
 @pytest.mark.skipif(os.name != "posix", reason="pseudo-terminals")
 @pytest.mark.parametrize("columns", [100, 0])
-def test_run_jobs_2_on_a_terminal_draws_a_tqdm_bar_that_never_goes_back(tmp_path, columns):
+def test_run_jobs_2_on_a_terminal_draws_a_tqdm_bar_that_never_goes_back(
+    tmp_path, columns, disk_pngs
+):
     pytest.importorskip("tqdm")
-    command = _command("run", *_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 300)
+    command = _command("run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 300)
     code, drawn = _on_a_terminal([*command, "-o", tmp_path / "x.stl"], columns)
     assert code == 0, drawn
     counts = _counts(drawn, r"gaps:.*?(\d)/5")

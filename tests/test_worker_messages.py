@@ -22,30 +22,15 @@ import time
 import warnings
 from pathlib import Path
 
-import imageio.v3 as iio
 import nibabel as nib
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-RADII = (8, 12, 16, 12, 8, 10)
 #: a tiny eps: the slice profiles overflow (RuntimeWarning) in every gap's task
 OVERFLOW = ("--eps", "1e-320", "--max-iter", "5")
 #: fracrecon's one-line form of a Python warning: ``info: Category: text (file:line)``
 RELAYED = re.compile(r"^info: RuntimeWarning: .+ encountered in \w+ \(.+\.py:\d+\)$")
-
-
-def _disks() -> np.ndarray:
-    y, x = np.mgrid[:48, :48]
-    return np.stack([((y - 24) ** 2 + (x - 24) ** 2 < r**2) for r in RADII]).astype(np.uint8)
-
-
-def _pngs(folder: Path) -> list[Path]:
-    paths = []
-    for k, mask in enumerate(_disks()):
-        paths.append(folder / f"m{k}.png")
-        iio.imwrite(paths[-1], mask * np.uint8(255))
-    return paths
 
 
 def _fracrecon(*args) -> subprocess.CompletedProcess:
@@ -69,8 +54,8 @@ def _relayed(err: str) -> list[str]:
     return [line for line in err.splitlines() if "RuntimeWarning" in line]
 
 
-def test_a_worker_warning_is_one_line_once_as_with_one_job(tmp_path):
-    slices = _pngs(tmp_path)
+def test_a_worker_warning_is_one_line_once_as_with_one_job(tmp_path, disk_pngs):
+    slices = disk_pngs(tmp_path)
     here = _fracrecon("run", *slices, "--jobs", "1", *OVERFLOW, "-v", "-o", tmp_path / "a.stl")
     pooled = _fracrecon("run", *slices, "--jobs", "2", *OVERFLOW, "-v", "-o", tmp_path / "b.stl")
     assert here.returncode == pooled.returncode == 0, pooled.stderr
@@ -82,16 +67,18 @@ def test_a_worker_warning_is_one_line_once_as_with_one_job(tmp_path):
     assert (tmp_path / "a.stl").read_bytes() == (tmp_path / "b.stl").read_bytes()
 
 
-def test_a_worker_warning_is_not_shown_without_verbose(tmp_path):
-    done = _fracrecon("run", *_pngs(tmp_path), "--jobs", "2", *OVERFLOW, "-o", tmp_path / "x.stl")
+def test_a_worker_warning_is_not_shown_without_verbose(tmp_path, disk_pngs):
+    done = _fracrecon(
+        "run", *disk_pngs(tmp_path), "--jobs", "2", *OVERFLOW, "-o", tmp_path / "x.stl"
+    )
     assert done.returncode == 0, done.stderr
     assert "Warning" not in done.stderr, done.stderr
     assert "overflow" not in done.stderr, done.stderr
 
 
-def test_batch_workers_warn_in_the_one_line_form(tmp_path):
+def test_batch_workers_warn_in_the_one_line_form(tmp_path, disk_masks):
     volume = tmp_path / "disks.nii.gz"
-    nib.save(nib.Nifti1Image(np.moveaxis(_disks(), 0, -1), np.eye(4)), volume)
+    nib.save(nib.Nifti1Image(np.moveaxis(disk_masks(), 0, -1), np.eye(4)), volume)
     out = tmp_path / "results"
     out.mkdir()
     done = _fracrecon("batch", volume, "--label", "1", "--jobs", "2", *OVERFLOW, "-v", "-o", out)
