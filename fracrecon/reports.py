@@ -9,8 +9,9 @@ from __future__ import annotations
 
 __all__ = ["SCHEMA", "report_header"]
 
-#: The version of the JSON reports' layout.
-SCHEMA = 1
+#: The version of the JSON reports' layout. 2: a run's mesh ``bounds`` are in the frame
+#: the mesh is written in (``space``, LPS by default), no longer the input's ``frame``.
+SCHEMA = 2
 
 
 def report_header(kind: str) -> dict:
