@@ -419,9 +419,11 @@ SOLVER = (
 DTYPE = click.option(
     "--dtype",
     type=click.Choice(["float64", "float32"]),
-    default="float64",
+    default=DEFAULTS["dtype"],
     show_default=True,
-    help="Floating point type of the solve.",
+    help="Floating point type of the solve: float32 takes half the memory and time and "
+    "stops at its rounding floor (the meshes of docs/surface-study.md's shapes move by "
+    "under 0.002 mm); float64 with the paper's stopping test (--preset paper).",
 )
 
 CROP = (
@@ -554,7 +556,7 @@ RECONSTRUCTION = (
         default=None,
         help="Named settings for the options not given: 'paper' is the seed paper's scheme "
         "(cell 1/64, nh 10, its eps, linear start, hard slice planes, the flow in every gap, "
-        "the phase meshed, no smoothing, the plain iteration).",
+        "the phase meshed, no smoothing, the plain iteration, float64).",
     ),
     *THRESHOLD,
     click.option(

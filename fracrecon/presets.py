@@ -8,11 +8,11 @@ same settings with :func:`solver_values`.
 - :data:`DEFAULTS`: chosen by docs/surface-study.md (the mesh against the true surface of
   eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a three-quarter-cell interface at
   s = 0.5, the aligned signed-distance start and slice planes, the start kept where the
-  shape ends, every plane meshed as a signed distance, 150 Taubin passes.
-  docs/method.md says why each.
+  shape ends, the solved planes meshed as signed distances, 150 Taubin passes, a
+  float32 solve. docs/method.md says why each.
 - ``paper``: Section 4 of the seed paper: cell 1/64, nh 10, its eps, the linear start,
   hard +1/-1 slice planes, the flow in every gap, the phase meshed as it is, no
-  smoothing, the plain iteration.
+  smoothing, the plain iteration, float64.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ DEFAULTS = {
     "smooth": 150,
     "mesh_field": "distance",
     "iteration": "plain",
+    "dtype": "float32",
 }
 
 #: ``--preset NAME``: values for the options not given on the command line.
@@ -51,6 +52,7 @@ PRESETS = {
         "mesh_field": "phase",
         "interface": None,
         "iteration": "plain",
+        "dtype": "float64",
     },
 }
 

@@ -355,7 +355,7 @@ def test_no_flags_run_the_documented_defaults_and_paper_restores_the_seed(
     assert plain.exit_code == 0, plain.output
     report = json.loads(plain.stdout)
     got = report["parameters"]
-    for name in ("s", "interface", "init", "slice_profile", "ends", "iteration"):
+    for name in ("s", "interface", "init", "slice_profile", "ends", "iteration", "dtype"):
         assert got[name] == DEFAULTS[name], name
     assert got["nh"] == 10  # 'auto' on image files: slices nh = 10 pixels apart
     assert report["results"][0]["mesh"]["watertight"]

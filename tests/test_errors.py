@@ -730,9 +730,10 @@ def test_a_run_over_max_memory_stops_before_solving_with_the_figure(
     )  # the limit bounds the whole process, which holds more than 100K already
     assert "this process already holds" in held and "give --max-memory" in held, held
     monkeypatch.setattr(fracrecon.job, "resident_memory", lambda: 0)  # the solve alone
-    line = _one_error_line(
-        cli("run", *png_pair, "--max-memory", "100K", "-o", out / "x.stl", *FAST)
-    )
+    line = _one_error_line(  # a float64 solve: float32 is one of the cures
+        cli("run", *png_pair, "--max-memory", "100K", "--dtype", "float64", "-o", out / "x.stl",
+            *FAST)
+    )  # fmt: skip
     assert re.search(r"the run needs about \d+(\.\d+)? [KMG]iB for 2 slices", line), line
     assert "more than the --max-memory limit (100 KiB)" in line
     for cure in ("--dtype float32", "--nz", "--nh"):

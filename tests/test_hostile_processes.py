@@ -45,6 +45,7 @@ def _three_disks(folder) -> list:
 def test_workers_die_with_a_killed_main_process(tmp_path, signum):
     command = [sys.executable, "-m", "fracrecon.cli", "run", *_three_disks(tmp_path)]
     command += ["--nz", "64", "--nh", "14", "--tol", "0", "--max-iter", "1000000"]
+    command += ["--dtype", "float64"]  # float32 stops at its rounding floor whatever --tol
     command += ["--jobs", "2", "-o", tmp_path / "x.stl", "-v"]
     proc = _start(command)
     workers: list[int] = []

@@ -223,7 +223,8 @@ def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     command = [sys.executable, "-m", "fracrecon.cli", "run", *slices, "--nz", "64", "--nh", "14"]
-    command += ["--tol", "0", "--max-iter", "1000000", "--jobs", "2", "-o", out / "x.stl", "-v"]
+    command += ["--tol", "0", "--max-iter", "1000000", "--dtype", "float64"]  # a long solve
+    command += ["--jobs", "2", "-o", out / "x.stl", "-v"]
     proc = _start(command)
     workers: list[int] = []
     try:
