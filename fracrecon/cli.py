@@ -26,6 +26,7 @@ from .cli_options import (
     LABEL_MAP,
     READING,
     RECONSTRUCTION,
+    SERIES,
     SOLVER,
     FiniteFloat,
     label_option,
@@ -259,6 +260,7 @@ Examples:
 @options(SOLVER, DTYPE, JOBS, CROP)
 @label_option("Label map: score voxels equal to N, or any.")
 @AXIS
+@SERIES
 @spacing_option("Pixel and slice spacing in mm; overrides the header (image files: default 1 1 1).")
 @click.option(
     "--json", "json_path", default=None, metavar="PATH|-", help="Records as JSON (- : stdout)."
@@ -302,7 +304,9 @@ def evaluate(
         files = {"--json": json_path, "--csv": csv_path}
         files = {o: p for o, p in files.items() if p not in (None, "-")}
         check_outputs(list(files.values()), roles=list(files), inputs=inputs, force=opts["force"])
-        stack = evaluation.read_truth(inputs, axis=opts["axis"], spacing=opts["spacing"])
+        stack = evaluation.read_truth(
+            inputs, axis=opts["axis"], spacing=opts["spacing"], series=opts["series"]
+        )
         show = not quiet and sys.stderr.isatty()
 
         def progress(method: str, s: float | None) -> None:

@@ -573,15 +573,17 @@ RECONSTRUCTION = (
 EXECUTION = (JOBS, *CROP, MAX_MEMORY)
 
 #: How the slices are read: run and preview.
+SERIES = click.option(
+    "--series",
+    default=None,
+    metavar="UID|NUMBER|DESCRIPTION",
+    help="DICOM series to read from a folder holding several: its SeriesInstanceUID, "
+    "else SeriesNumber, else SeriesDescription (any case).",
+)
+
 READING = (
     AXIS,
-    click.option(
-        "--series",
-        default=None,
-        metavar="UID|NUMBER|DESCRIPTION",
-        help="DICOM series to read from a folder holding several: its SeriesInstanceUID, "
-        "else SeriesNumber, else SeriesDescription (any case).",
-    ),
+    SERIES,
     click.option(
         "--volume-index",
         type=click.IntRange(min=0),

@@ -481,8 +481,12 @@ def read_truth(
     *,
     axis: int = 2,
     spacing: Sequence[float] | None = None,
+    series: str | None = None,
 ) -> SliceStack:
     """Read the full truth stack, as :func:`fracrecon.io.read_stack` does, plus one case.
+
+    ``series`` picks one DICOM series of a folder that holds several, as ``--series``
+    does for ``run``.
 
     A single folder that holds image files (``.png``, ``.tif``, ...) and no DICOM file
     (each file classified by :func:`fracrecon.io.registry.reader_for`: suffix, then
@@ -500,7 +504,7 @@ def read_truth(
         pictures = [p for p, r in readers.items() if r is not None and r.family == "image"]
         if pictures and folder_reader() not in readers.values():
             paths = sorted(pictures, key=_natural_key)
-    return read_stack(paths, axis=axis, spacing=spacing)
+    return read_stack(paths, axis=axis, spacing=spacing, series=series)
 
 
 def evaluation_report(result: Evaluation, inputs: Sequence[str | os.PathLike]) -> dict:

@@ -187,7 +187,7 @@ def test_cli_refusal_names_the_option_and_run_series_picks_one(cli, two_series, 
     assert not (tmp_path / "c.stl").exists()
 
 
-@pytest.mark.parametrize("command", ["run", "preview"])
+@pytest.mark.parametrize("command", ["run", "preview", "evaluate"])
 def test_series_option_is_offered(cli, command):
     result = cli(command, "--help")
     assert result.exit_code == 0
@@ -288,3 +288,15 @@ def test_cli_study_folder_with_series(cli, tmp_path, write_series):
 def test_series_labels_are_read_from_the_file(two_series):
     ds = pydicom.dcmread(sorted(two_series.iterdir())[0])
     assert ds.SeriesNumber == 3 and ds.SeriesDescription == "Axial 2.5"
+
+
+def test_evaluate_scores_the_series_it_is_asked_for(cli, two_series):
+    """Without --series the two-series folder is refused; with it, evaluate reads the
+    series picked (its slice count is the table's first line)."""
+    refused = cli("evaluate", two_series, "--keep-every", "2", "--method", "nearest")
+    assert refused.exit_code == 1 and "--series" in refused.output
+    for pick, count in (("3", 3), ("Bone", 4)):  # A by its number, B by its description
+        done = cli("evaluate", two_series, "--series", pick, "--keep-every", "2",
+                   "--method", "nearest")  # fmt: skip
+        assert done.exit_code == 0, done.output
+        assert done.output.startswith(f"{count} slices, kept 2 (every 2)"), done.output
