@@ -306,7 +306,7 @@ def bench_series(quick: bool) -> dict:
         runs = [
             ("fch, cropped", ["--jobs", "1"]),
             ("fch, cropped", ["--jobs", "2"]),
-            ("fch, cropped, float32", ["--jobs", "2", "--dtype", "float32"]),
+            ("fch, cropped, float64", ["--jobs", "2", "--dtype", "float64"]),
             (
                 "fch, cropped, with --volume",
                 ["--jobs", "1", "--volume", str(Path(tmp) / "v.nii.gz")],
@@ -347,7 +347,7 @@ def bench_series(quick: bool) -> dict:
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
         has_mci = any(r[0] == "ITK mci" for r in runs)
         mci_warm = _mci_warm_seconds(folder, records[0]["nh"]) if has_mci else None
-        float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float64 vs float32
+        float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float32 (default) vs float64
         print(f"  float32 vs float64: {float32}", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
         sub = 1 if quick else 2
@@ -423,7 +423,7 @@ def bench_series(quick: bool) -> dict:
         f"{estimate_uncropped / records[1]['wall_s']:.0f}x the cropped `--jobs 2` run."
     )
     text += (
-        f"\n\nfloat32 against float64 (both `--jobs 2`): enclosed volume "
+        f"\n\nfloat32 (the default) against float64 (both `--jobs 2`): enclosed volume "
         f"{100 * float32['volume_rel']:+.3f}%, largest distance from a vertex of one mesh to "
         f"the other's vertices {float32['max_vertex_mm']:.3f} mm (pixels are 0.7 mm)."
     )
@@ -659,8 +659,8 @@ def _command_in_process(args: list[str]):
 def _float32_against_float64(folder: Path, tmp: Path) -> dict:
     """``fracrecon run`` with ``--dtype float64`` and ``float32`` (``--jobs 1``, in this
     process): solve seconds, inside cells that differ, and the smoothed meshes' largest
-    vertex distance. The float64 run's STL is compared with the bytes of the child
-    process's (``tmp / 'out.stl'``): the same run."""
+    vertex distance. The default (float32) run's STL is compared with the bytes of the
+    child process's (``tmp / 'out.stl'``): the same run."""
     from scipy.spatial import cKDTree
 
     got = {}
@@ -677,7 +677,7 @@ def _float32_against_float64(folder: Path, tmp: Path) -> dict:
             "iterations": float(np.median([g.iterations for g in rec.gaps])),
         }
         print(f"  stages {dtype} solve: {rec.wall_time:.1f} s", file=sys.stderr)
-    same = (tmp / "in_process_float64.stl").read_bytes() == (tmp / "out.stl").read_bytes()
+    same = (tmp / "in_process_float32.stl").read_bytes() == (tmp / "out.stl").read_bytes()
     a, b = got["float64"], got["float32"]
     inside_a, inside_b = a["rec"].window_phase > 0, b["rec"].window_phase > 0
     va, vb = a["mesh"].vertices, b["mesh"].vertices
@@ -691,7 +691,7 @@ def _float32_against_float64(folder: Path, tmp: Path) -> dict:
         "max_phase_difference": float(np.abs(a["rec"].window_phase - b["rec"].window_phase).max()),
         "max_vertex_mm": float(distance),
         "volume_rel": float(b["volume"] / a["volume"] - 1),
-        "float64_mesh_is_the_cli_stl": same,
+        "default_mesh_is_the_cli_stl": same,
     }
 
 
@@ -794,8 +794,8 @@ def _stage_report(timed, plain, imports, dtype, ends, slices, n) -> dict:
     t64, t32 = d["seconds"]["float64"], d["seconds"]["float32"]
     text += (
         f"\n\nfloat32 against float64: `fracrecon run` of this series with `--dtype float32` "
-        f"and `float64` in one process (`--jobs 1`; the float64 STL is byte for byte the "
-        f"child process's: {d['float64_mesh_is_the_cli_stl']}): solve {t64:.2f} s "
+        f"and `float64` in one process (`--jobs 1`; the float32 STL, the default's, is byte "
+        f"for byte the child process's: {d['default_mesh_is_the_cli_stl']}): solve {t64:.2f} s "
         f"against {t32:.2f} s ({t64 / t32:.2f}x), "
         f"median iterations {d['iterations_median']['float64']:.0f} against "
         f"{d['iterations_median']['float32']:.0f}; {d['inside_differ']} of "
@@ -1222,7 +1222,8 @@ EXPLAIN = {
         "PSS are summed over the process and its workers, sampled at 20 Hz (RSS counts the "
         "libraries shared by the worker processes once per process, PSS splits them). Each gap "
         "is solved on the bounding box of its two slices' foreground plus 4 interface widths "
-        "(16 cells), rounded up to fast FFT sizes, instead of the whole 512x512 slice; the "
+        "(a calibrated interface counting at least 8 cells: 32 cells), rounded up to fast FFT "
+        "sizes, instead of the whole 512x512 slice; the "
         "stitched volume is kept on the window holding every slice's foreground. `--volume` "
         "writes the full-size NIfTI plane by plane from that window (before, a full-size "
         "float32 copy and its transpose were built first: 969 MiB RSS and 15.3 s for this "
