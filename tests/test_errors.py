@@ -612,7 +612,10 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(
         return real(*args, progress=ctrl_c, **kwargs)
 
     monkeypatch.setattr(fracrecon.job, "reconstruct", interrupted)
-    result = cli("run", *png_pair, *_outputs_in(previous_outputs), "--force", "--tol", "0", *FAST)
+    result = cli(
+        "run", *png_pair, *_outputs_in(previous_outputs), "--force", "--tol", "0",
+        "--dtype", "float64", *FAST,  # float64: --tol 0 keeps it solving past step 50
+    )  # fmt: skip
     assert result.exit_code == 130, result.output
     assert "interrupted (Ctrl-C)" in result.stderr
     assert "no output file was written or changed" in result.stderr

@@ -311,7 +311,7 @@ def test_two_runs_at_once_onto_the_same_outputs_one_wins(tmp_path, sample_pair):
     # a solve of a few seconds: both runs are past their checks before either writes
     command = [sys.executable, "-m", "fracrecon.cli", "run", *sample_pair("cylinder")]
     command += ["-o", mesh, "--json", report, "--nh", "3", "--jobs", "1", "--tol", "0"]
-    command += ["--max-iter", "3000", "-q"]
+    command += ["--max-iter", "3000", "--dtype", "float64", "-q"]  # float64: --tol 0 holds
     runs = [
         subprocess.Popen(
             [str(c) for c in command], cwd=root, env=env, stderr=subprocess.PIPE, text=True

@@ -187,6 +187,8 @@ def test_signal_mid_solve_stops_cleanly_and_leaves_the_folder_as_it_was(
         "0",
         "--max-iter",
         "1000000",
+        "--dtype",
+        "float64",  # float32 stops at its rounding floor whatever --tol: a short solve
         "--jobs",
         "1",
         "-o",
