@@ -174,9 +174,7 @@ Examples:
 )
 @options(READING, EXECUTION, talk())
 @click.pass_context
-def run(
-    ctx: click.Context, inputs, output, volume, json_path, preview, label_map, **opts
-) -> None:
+def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_map, **opts) -> None:
     """Reconstruct a closed surface from INPUTS and write it to --output.
 
     INPUTS is two or more image files (PNG, TIFF, JPEG, BMP, DICOM), stacked in the order

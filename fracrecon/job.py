@@ -444,8 +444,8 @@ def solve_job(
 
 def finish_job(solved: Solved) -> Finished:
     """Mesh a solved job and write every output it asks for, all or none."""
-    rec, out = solved.reconstruction, solved.job.outputs
-    job = solved.job
+    rec, job = solved.reconstruction, solved.job
+    out = job.outputs
     mesh = smooth_mesh(rec.to_mesh(space=job.space, field=job.mesh_field), job.smooth)
     with output_transaction():
         if out.mesh is not None:

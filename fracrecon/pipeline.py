@@ -155,13 +155,14 @@ class Reconstruction:
         """
         from .mesh import phase_to_mesh
 
+        check_mesh_field(field)
         volume = self.window_phase
         if field == "distance":
             if level != 0:
                 raise ParameterError(f"a distance field is meshed at level 0, got {level}")
-            volume = distance_field(volume, self._filled_planes())
-        else:
-            check_mesh_field(field)
+            filled = self._filled_planes()
+            if filled.any():  # else the field is the phase itself: no copy to make
+                volume = distance_field(volume, filled)
         return phase_to_mesh(
             volume,
             self.plane_positions,

@@ -192,12 +192,13 @@ def disk_masks() -> Callable[..., np.ndarray]:
 
 
 @pytest.fixture(scope="session")
-def disk_pngs() -> Callable[[Path], list[Path]]:
-    """``(folder) -> paths``: the :func:`disk_masks` slices as 0/255 PNGs m0.png, m1.png..."""
+def disk_pngs() -> Callable[..., list[Path]]:
+    """``(folder, radii=DISK_RADII, shape=48) -> paths``: the :func:`disk_masks` slices as
+    0/255 PNGs m0.png, m1.png..."""
 
-    def write(folder: Path) -> list[Path]:
+    def write(folder: Path, radii=DISK_RADII, shape: int = 48) -> list[Path]:
         paths = []
-        for k, mask in enumerate(_disk_masks()):
+        for k, mask in enumerate(_disk_masks(radii, shape)):
             paths.append(folder / f"m{k}.png")
             iio.imwrite(paths[-1], mask * np.uint8(255))
         return paths

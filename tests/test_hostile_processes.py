@@ -17,10 +17,16 @@ import subprocess
 import sys
 import time
 
-import imageio.v3 as iio
-import numpy as np
 import pytest
-from test_signals import PROC, _kill_group, _session_cpu, _solving_in_workers, _start, _wait_until
+from test_signals import (
+    LONG_SOLVE,
+    PROC,
+    _kill_group,
+    _session_cpu,
+    _solving_in_workers,
+    _start,
+    _wait_until,
+)
 
 pytestmark = [
     pytest.mark.skipif(os.name != "posix", reason="POSIX signals"),
@@ -31,21 +37,10 @@ pytestmark = [
 GRACE = 10.0
 
 
-def _three_disks(folder) -> list:
-    slices = []
-    for k, radius in enumerate((12, 18, 12)):
-        path = folder / f"m{k}.png"
-        y, x = np.mgrid[:64, :64]
-        iio.imwrite(path, np.where((y - 32) ** 2 + (x - 32) ** 2 < radius**2, 255, 0).astype("u1"))
-        slices.append(path)
-    return slices
-
-
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGHUP])
-def test_workers_die_with_a_killed_main_process(tmp_path, signum):
-    command = [sys.executable, "-m", "fracrecon.cli", "run", *_three_disks(tmp_path)]
-    command += ["--nz", "64", "--nh", "14", "--tol", "0", "--max-iter", "1000000"]
-    command += ["--dtype", "float64"]  # float32 stops at its rounding floor whatever --tol
+def test_workers_die_with_a_killed_main_process(tmp_path, signum, disk_pngs):
+    slices = disk_pngs(tmp_path, radii=(12, 18, 12), shape=64)
+    command = [sys.executable, "-m", "fracrecon.cli", "run", *slices, *LONG_SOLVE]
     command += ["--jobs", "2", "-o", tmp_path / "x.stl", "-v"]
     proc = _start(command)
     workers: list[int] = []

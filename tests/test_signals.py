@@ -23,11 +23,23 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import imageio.v3 as iio
-import numpy as np
 import pytest
 
 PROC = Path("/proc")
+#: options of a solve that does not stop by itself: --tol 0 in float64 (the float32
+#: default stops at its rounding floor whatever --tol)
+LONG_SOLVE = [
+    "--nz",
+    "64",
+    "--nh",
+    "14",
+    "--tol",
+    "0",
+    "--max-iter",
+    "1000000",
+    "--dtype",
+    "float64",
+]
 
 pytestmark = [
     pytest.mark.skipif(os.name != "posix", reason="POSIX signals"),
@@ -179,16 +191,7 @@ def test_signal_mid_solve_stops_cleanly_and_leaves_the_folder_as_it_was(
         "fracrecon.cli",
         "run",
         *sample_pair("oblique"),
-        "--nz",
-        "64",
-        "--nh",
-        "14",
-        "--tol",
-        "0",
-        "--max-iter",
-        "1000000",
-        "--dtype",
-        "float64",  # float32 stops at its rounding floor whatever --tol: a short solve
+        *LONG_SOLVE,
         "--jobs",
         "1",
         "-o",
@@ -215,17 +218,11 @@ def test_signal_mid_solve_stops_cleanly_and_leaves_the_folder_as_it_was(
     assert _listing(out) == before
 
 
-def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path):
-    slices = []
-    for k, radius in enumerate((12, 18, 12)):
-        path = tmp_path / f"m{k}.png"
-        y, x = np.mgrid[:64, :64]
-        iio.imwrite(path, np.where((y - 32) ** 2 + (x - 32) ** 2 < radius**2, 255, 0).astype("u1"))
-        slices.append(path)
+def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path, disk_pngs):
+    slices = disk_pngs(tmp_path, radii=(12, 18, 12), shape=64)
     out = tmp_path / "out"
     out.mkdir()
-    command = [sys.executable, "-m", "fracrecon.cli", "run", *slices, "--nz", "64", "--nh", "14"]
-    command += ["--tol", "0", "--max-iter", "1000000", "--dtype", "float64"]  # a long solve
+    command = [sys.executable, "-m", "fracrecon.cli", "run", *slices, *LONG_SOLVE]
     command += ["--jobs", "2", "-o", out / "x.stl", "-v"]
     proc = _start(command)
     workers: list[int] = []
