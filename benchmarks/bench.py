@@ -1038,8 +1038,8 @@ def bench_iteration(quick: bool) -> dict:
 
     samples = Path(__file__).resolve().parent.parent / "sample_slices"
     gaps = []
-    names = ("oblique", "cylinder") if quick else ("oblique", "cylinder", "two_cylinders", "fig6b")
-    for name in names:
+    names = sorted({p.name.rsplit("_", 1)[0] for p in samples.glob("*_top.png")})
+    for name in names[:2] if quick else names:
         stack = read_stack([samples / f"{name}_bottom.png", samples / f"{name}_top.png"])
         mask = segment(stack.images).mask
         gaps.append((f"sample {name}", mask[0], mask[1]))
@@ -1073,11 +1073,52 @@ def bench_iteration(quick: bool) -> dict:
     headers = ["gap", "s", "plain steps", "Anderson steps", "steps ratio", "plain s", "Anderson s",
                "max |difference|"]  # fmt: skip
     median = float(np.median(ratios))
+    at_defaults = _iteration_at_defaults(gaps)
     return {
         "rows": rows,
         "median_steps_ratio_s1": median,
-        "table": table(headers, rows) + f"\n\nMedian steps ratio at s = 1: {median:.1f}.",
+        "defaults": at_defaults,
+        "table": table(headers, rows)
+        + f"\n\nMedian steps ratio at s = 1: {median:.1f}.\n\n"
+        + table(
+            [
+                "settings",
+                "s",
+                "median steps ratio",
+                "fewest",
+                "most",
+                "largest |difference|",
+                "cells that change side",
+            ],  # fmt: skip
+            at_defaults,
+        ),
     }
+
+
+def _iteration_at_defaults(gaps: list) -> list[list]:
+    """Plain against Anderson steps on the same gaps with the command's defaults (the
+    calibrated interface, signed-distance slice planes, the aligned start), in float64
+    and in float32 (the default dtype, which stops at its rounding floor)."""
+    from fracrecon.presets import DEFAULTS, solver_values
+
+    rows = []
+    for dtype in ("float64", "float32"):
+        for s in (0.5, 1.0):
+            ratios, diffs, flips = [], [], 0
+            for label, bottom, top in gaps:
+                b, t = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
+                nh = 4 if "phantom" in label else 10
+                values = {**solver_values(DEFAULTS, nh), "dtype": dtype, "s": s}
+                plain = solve_gap(b, t, SolverParameters(**values), workers=1)
+                values["iteration"] = "anderson"
+                mixed = solve_gap(b, t, SolverParameters(**values), workers=1)
+                ratios.append(plain.report.iterations / max(mixed.report.iterations, 1))
+                diffs.append(float(np.abs(plain.phase - mixed.phase).max()))
+                flips += int(np.count_nonzero((plain.phase > 0) != (mixed.phase > 0)))
+            rows.append([f"defaults, {dtype}", s, f"{np.median(ratios):.2f}",
+                         f"{min(ratios):.2f}", f"{max(ratios):.2f}", f"{max(diffs):.1e}",
+                         flips])  # fmt: skip
+    return rows
 
 
 def main() -> None:
@@ -1188,10 +1229,20 @@ EXPLAIN = {
     "iteration": [
         "One gap each, in one process with one FFT thread: the bundled sample pairs (64x64, "
         "nh 10, the default box) and a 4 mm gap of three phantoms (1 mm pixels, nh 4). "
+        "The first table is the library's settings (the paper's eps and scheme, float64). "
         "`--iteration anderson` mixes the last 5 steps of the same fixed-point map once the "
-        "plain update is below 1e-2 and stops on the residual (1e-10); `plain` is the "
-        "paper's iteration and test. The last column is the largest difference between the "
-        "two results (no cell changes side in any row).",
+        "plain update is below 1e-2 and its last three ratios of consecutive updates are "
+        "below 1 and within 0.1 of each other (a steady contraction), and stops on the "
+        "residual (1e-10); `plain` is the paper's iteration and test. The last column is "
+        "the largest difference between the two results.",
+        "",
+        "The second table is the same gaps with the command's defaults (the 0.75-cell "
+        "interface, signed-distance slice planes, the aligned start): the start is closer "
+        "to the steady state and a narrow interface contracts faster, so the plain iteration "
+        "needs fewer steps and mixing saves less. In float32, the default dtype, both stop "
+        "at the rounding floor (32 float32 epsilons) after a few dozen steps and mixing "
+        "saves next to nothing, so `plain` stays the default. Its differences there are "
+        "those of two float32 stops, not of two steady states.",
         "",
     ],
     "step": [

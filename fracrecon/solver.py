@@ -94,6 +94,15 @@ ITERATIONS = ("plain", "anderson")
 #: states of a sharp interface instead of the plain iteration's.
 ANDERSON_START = 1e-2
 
+#: ... and once the plain iteration contracts steadily: each of the last
+#: :data:`ANDERSON_SETTLE` ratios of consecutive updates below 1, and within
+#: :data:`ANDERSON_STEADY` of each other. A dip of the update below ANDERSON_START while an
+#: interface cell is still on its way (the update grows again afterwards) is not that
+#: regime: mixed from there, the sample pair fig6d at the defaults converged to a fixed
+#: point the plain iteration leaves (0.47 from the plain steady state).
+ANDERSON_SETTLE = 3
+ANDERSON_STEADY = 0.1
+
 #: Steps without a new smallest residual after which Anderson mixing gives up on a gap
 #: and the plain iteration (with the paper's test) finishes it.
 ANDERSON_PATIENCE = 30
@@ -838,11 +847,15 @@ class _PaperTest:
 
 class _AndersonTest:
     """Anderson's rule: stop when the residual (the plain step's update) is below the
-    tolerance, else mix ``new`` in place once the update is below :data:`ANDERSON_START`.
+    tolerance, else mix ``new`` in place once the plain iteration has settled: the update
+    below :data:`ANDERSON_START` and contracting steadily (:data:`ANDERSON_SETTLE`,
+    :data:`ANDERSON_STEADY`).
 
-    Where mixing stalls (no new smallest residual for :data:`ANDERSON_PATIENCE` steps,
-    as on a sharp interface pinned to the grid, where the map is nearly non-smooth), the
-    gap goes on with plain steps and the paper's test, as ``iteration='plain'`` would.
+    Until mixing starts the steps are the plain iteration's, and the paper's test stops
+    them where it would stop ``iteration='plain'`` (the same result). Where mixing stalls
+    (no new smallest residual for :data:`ANDERSON_PATIENCE` steps, as on a sharp
+    interface pinned to the grid, where the map is nearly non-smooth), the gap goes on
+    with plain steps and the paper's test.
     """
 
     def __init__(self, params: SolverParameters, floor: float | None, shape, dtype) -> None:
@@ -852,24 +865,36 @@ class _AndersonTest:
         self.best = math.inf
         self.since_best = 0
         self.stalled = False
+        self.mixing = False
+        self.updates: list[float] = []  # the last ANDERSON_SETTLE + 1 plain updates
         self.change = math.nan
+
+    def settled(self, update: float) -> bool:
+        """Whether mixing may start (it goes on once started)."""
+        self.updates = [*self.updates[-ANDERSON_SETTLE:], update]
+        if update >= ANDERSON_START or len(self.updates) <= ANDERSON_SETTLE:
+            return False
+        u = self.updates
+        ratios = [b / a if a > 0 else math.inf for a, b in zip(u[:-1], u[1:], strict=True)]
+        return max(ratios) < 1.0 and max(ratios) - min(ratios) < ANDERSON_STEADY
 
     def __call__(self, n: int, update: float, new: np.ndarray, residual: np.ndarray):
         if update < self.tol:
             return "residual"
-        if self.stalled:
+        self.mixing = self.mixing or self.settled(update)
+        if self.stalled or not self.mixing:  # plain steps: the paper's test stops them
             stop = self.plain(n, update, new, residual)
             self.change = self.plain.change
             return stop
-        if update < ANDERSON_START:  # plain steps until the interface has settled
-            if update < self.best:
-                self.best, self.since_best = update, 0
-            else:
-                self.since_best += 1
-            if self.since_best >= ANDERSON_PATIENCE:
-                self.stalled = True  # this step is taken as it is: a plain step
-                return None
-            self.mixer.mix(new, residual)
+        if update < self.best:
+            self.best, self.since_best = update, 0
+        else:
+            self.since_best += 1
+        if self.since_best >= ANDERSON_PATIENCE:
+            self.stalled = True  # this step is taken as it is: a plain step
+            self.plain.previous = update  # the paper's test compares plain steps only
+            return None
+        self.mixer.mix(new, residual)
         return None
 
 

@@ -20,17 +20,36 @@ def _pair(name):
     return np.where(mask[0], 1.0, -1.0), np.where(mask[1], 1.0, -1.0)
 
 
-@pytest.mark.parametrize("name", ["oblique", "two_cylinders", "fig6b"])
+SAMPLE_PAIRS = sorted({p.name.rsplit("_", 1)[0] for p in SAMPLES.glob("*_top.png")})
+
+
+def _defaults(**given) -> SolverParameters:
+    """The command's defaults on a bundled pair (nh 10: its slices are 10 pixels apart), in
+    float64, where the plain iteration runs to the paper's test (float32 stops at its
+    rounding floor, 1e-5 short of the steady state)."""
+    from fracrecon.presets import DEFAULTS, solver_values
+
+    return SolverParameters(**{**solver_values(DEFAULTS, 10), "dtype": "float64", **given})
+
+
+def test_every_sample_pair_is_compared():
+    assert len(SAMPLE_PAIRS) == 8 and "fig6d" in SAMPLE_PAIRS
+
+
+@pytest.mark.parametrize("settings", ["paper", "defaults"])
+@pytest.mark.parametrize("name", SAMPLE_PAIRS)
 @pytest.mark.parametrize("s", [0.25, 0.5, 1.0])
-def test_anderson_reaches_the_plain_steady_state(name, s):
+def test_anderson_reaches_the_plain_steady_state(name, s, settings):
     bottom, top = _pair(name)
-    plain = solve_gap(bottom, top, SolverParameters(s=s))
-    mixed = solve_gap(bottom, top, SolverParameters(s=s, iteration="anderson"))
+    make = SolverParameters if settings == "paper" else _defaults
+    plain = solve_gap(bottom, top, make(s=s))
+    mixed = solve_gap(bottom, top, make(s=s, iteration="anderson"))
     assert plain.report.stopped_by == "tol" and mixed.report.stopped_by == "residual"
     assert np.abs(mixed.phase - plain.phase).max() <= 1e-6
     assert np.array_equal(mixed.phase > 0, plain.phase > 0)  # identical inside cells
-    if s == 1.0:  # where the plain iteration is slow, mixing pays
-        assert mixed.report.iterations * 5 <= plain.report.iterations
+    assert mixed.report.iterations < plain.report.iterations
+    if s == 1.0 and settings == "paper":  # where the plain iteration is slow, mixing pays
+        assert mixed.report.iterations * 4 <= plain.report.iterations
 
 
 def test_anderson_is_deterministic():
@@ -106,17 +125,51 @@ def test_the_memory_model_counts_the_mixing_history():
     assert extra - solve_memory((96, 96), SolverParameters(nh=6, nz=64)) == 12 * 7 * 96 * 96 * 8
 
 
-def test_a_stalled_mixing_hands_the_gap_to_the_plain_iteration():
-    from fracrecon.solver import ANDERSON_PATIENCE, _AndersonTest
+def _rule():
+    from fracrecon.solver import _AndersonTest
 
-    rule = _AndersonTest(SolverParameters(iteration="anderson"), None, (4,), np.float64)
-    new, residual = np.zeros(4), np.full(4, 4e-3)
-    # a residual that no longer shrinks (a sharp interface pinned to the grid)
-    for n in range(1, ANDERSON_PATIENCE + 2):
-        assert rule(n, 4e-3, new, residual) is None
+    return _AndersonTest(SolverParameters(iteration="anderson"), None, (4,), np.float64)
+
+
+def test_mixing_waits_for_a_steady_contraction():
+    # the update dips below ANDERSON_START while a cell is still on its way (fig6d at the
+    # defaults, steps 35-45 of its plain iteration): no mixing there, the plain steps go on
+    rule, residual = _rule(), np.full(4, 1e-3)
+    dip = [0.13, 0.1, 6.5e-2, 3.0e-2, 1.1e-2, 7.9e-3, 9.6e-3, 8.4e-3, 1.4e-2, 3.4e-2, 2.4e-2]
+    for n, update in enumerate(dip, 1):
+        new = np.zeros(4)
+        assert rule(n, update, new, residual) is None
+        assert not rule.mixing and not new.any()
+    # a steady contraction (ratios 0.5, 0.52, 0.55): mixing from the third such ratio on
+    for n, update in enumerate([8e-3, 4e-3, 2.08e-3, 1.144e-3], 12):
+        rule(n, update, np.zeros(4), residual)
+    assert rule.mixing
+    # the next step is mixed: its iterate moves off the plain map's value
+    rule(16, 6e-4, new := np.ones(4), np.full(4, 5e-4))
+    assert not np.array_equal(new, np.ones(4))
+
+
+def test_before_mixing_the_papers_test_stops_the_gap_as_plain_would():
+    rule = _rule()  # a pinned interface: equal updates that never contract
+    assert rule(1, 4e-3, np.zeros(4), np.full(4, 4e-3)) is None
+    assert rule(2, 4e-3, np.zeros(4), np.full(4, 4e-3)) == "tol"
+    assert not rule.mixing
+
+
+def test_a_stalled_mixing_hands_the_gap_to_the_plain_iteration():
+    from fracrecon.solver import ANDERSON_PATIENCE
+
+    rule, new = _rule(), np.zeros(4)
+    for n, update in enumerate([8e-3, 4e-3, 2e-3, 1e-3], 1):  # steady: mixing starts
+        rule(n, update, new, np.full(4, update))
+    assert rule.mixing
+    # then a residual that no longer shrinks (a sharp interface pinned to the grid)
+    residual = np.full(4, 2e-3)
+    for n in range(5, ANDERSON_PATIENCE + 5):
+        assert rule(n, 2e-3, new, residual) is None
     assert rule.stalled
     before = new.copy()
-    assert rule(100, 4e-3, new, residual) is None  # plain from here: the paper's test ...
-    assert rule(101, 4e-3, new, residual) == "tol"  # ... stops on equal updates
+    assert rule(100, 1.5e-3, new, residual) is None  # plain from here: the paper's test ...
+    assert rule(101, 1.5e-3, new, residual) == "tol"  # ... stops on equal updates
     np.testing.assert_array_equal(new, before)  # and nothing is mixed any more
     assert rule(102, 1e-11, new, residual) == "residual"
