@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,10 +67,14 @@ def table(headers: list[str], rows: list[list]) -> str:
 def bench_step(quick: bool) -> dict:
     """Solver time per step / time of the three real FFTs of the same box."""
     records = []
-    cases = [("paper 64^3 box", 64, 64), ("512x512 gap", 512, box_planes(10))]
-    for label, n, nz in cases:
+    cases = [
+        ("paper 64^3 box", 64, 64, 10),
+        ("512x512 gap", 512, box_planes(10), 10),
+        ("128x128 gap, nh 4 (a cropped CT gap)", 128, box_planes(4), 4),
+    ]
+    for label, n, nz, nh in cases:
         for dtype in ("float64", "float32"):
-            steps = 200 if n == 64 else (10 if quick else 25)
+            steps = 200 if n <= 128 else (10 if quick else 25)
             repeats = 3 if quick else 9
             shape = (nz, n, n)
             rng = np.random.default_rng(0)
@@ -86,8 +91,8 @@ def bench_step(quick: bool) -> dict:
             # per step: the difference of a long and a short solve, so the set-up (symbols,
             # start, allocation) cancels
             # (s = 1 evolves slowly enough that no stopping test ends either solve early)
-            short = SolverParameters(s=1.0, nz=nz, dtype=dtype, tol=0.0, max_iter=steps)
-            long = SolverParameters(s=1.0, nz=nz, dtype=dtype, tol=0.0, max_iter=2 * steps)
+            short = SolverParameters(s=1.0, nh=nh, nz=nz, dtype=dtype, tol=0.0, max_iter=steps)
+            long = replace(short, max_iter=2 * steps)
             per_step = []
             floors = []
             for _ in range(repeats):  # interleave, so load changes hit both alike
@@ -346,7 +351,8 @@ def bench_series(quick: bool) -> dict:
             )
             print(f"  series {label} {extra}: {result['wall_s']:.1f} s", file=sys.stderr)
         has_mci = any(r[0] == "ITK mci" for r in runs)
-        mci_warm = _mci_warm_seconds(folder, records[0]["nh"]) if has_mci else None
+        warm = _warm_seconds(folder, records[0]["nh"], has_mci)
+        mci_warm = warm.get("mci")
         float32 = _mesh_difference(meshes[1], meshes[2])  # jobs 2: float32 (default) vs float64
         print(f"  float32 vs float64: {float32}", file=sys.stderr)
         # uncropped, jobs 1: too slow for the whole series; solve the first gaps
@@ -432,10 +438,14 @@ def bench_series(quick: bool) -> dict:
             f"\n\nITK mci warm (its second call in one process, so the one-off import of ITK "
             f"is excluded; interpolation and stitching on the same output grid, no reading or "
             f"meshing): {mci_warm:.2f} s, against {full['wall_s']:.1f} s for the whole fch run "
-            f"with `--jobs 1` and {records[1]['wall_s']:.1f} s with `--jobs 2`."
+            f"with `--jobs 1` and {records[1]['wall_s']:.1f} s with `--jobs 2`. The same call "
+            f"for fch, warm, with the default settings: {warm['fch']:.2f} s in this process "
+            f"(`jobs=1`, {warm['fch'] / mci_warm:.0f}x ITK's) and {warm['fch_jobs2']:.2f} s "
+            f"with 2 worker processes ({warm['fch_jobs2'] / mci_warm:.0f}x)."
         )
     return {
         "mci_warm_s": mci_warm,
+        "warm_s": warm,
         "float32_vs_float64": float32,
         "slices": slices,
         "size": n,
@@ -446,21 +456,34 @@ def bench_series(quick: bool) -> dict:
     }
 
 
-def _mci_warm_seconds(folder: Path, nh: int) -> float:
-    """Seconds of ITK's contour interpolation of the series, warm: the second of two
-    calls in this process (the first loads ITK), on the grid the default fch run used
-    (``nh``)."""
+def _warm_seconds(folder: Path, nh: int, with_mci: bool) -> dict:
+    """Seconds of the interpolation and stitching of the series alone (``reconstruct``),
+    warm: the second of two calls in this process (the first loads ITK), on the grid the
+    default fch run used (``nh``): ITK's contour interpolation (``mci``, when ITK is
+    here), and fch with the command's default settings, in this process and with two
+    worker processes (the pool started inside the call, as the command does)."""
     from fracrecon.io import read_stack
     from fracrecon.pipeline import reconstruct
+    from fracrecon.presets import DEFAULTS, solver_values
     from fracrecon.segment import Segmentation, segment_to_mask_stack
 
     masks, _ = segment_to_mask_stack(read_stack([folder]), Segmentation(threshold=110))
-    seconds = []
-    for _ in range(2):
-        started = time.perf_counter()
-        reconstruct(masks, SolverParameters(nh=nh), method="mci", jobs=1)
-        seconds.append(time.perf_counter() - started)
-    return seconds[-1]
+    fch = SolverParameters(**solver_values(DEFAULTS, nh))
+    calls = {
+        "fch": lambda: reconstruct(masks, fch, jobs=1),
+        "fch_jobs2": lambda: reconstruct(masks, fch, jobs=2),
+    }
+    if with_mci:
+        calls["mci"] = lambda: reconstruct(masks, SolverParameters(nh=nh), method="mci", jobs=1)
+    seconds = {}
+    for name, call in calls.items():
+        times = []
+        for _ in range(2):
+            started = time.perf_counter()
+            call()
+            times.append(time.perf_counter() - started)
+        seconds[name] = times[-1]
+    return seconds
 
 
 # ------------------------------------------------ 2c. where the 40-slice run's time goes
@@ -1246,9 +1269,16 @@ EXPLAIN = {
         "",
     ],
     "step": [
-        "Every step of the scheme needs two forward real FFTs (phi and the cubic term) and one "
-        "inverse; the floor is those three transforms of the same box and dtype, timed in the "
-        "same process with one thread, each returning a fresh array as scipy.fft does. The "
+        "The scheme as written needs two forward real FFTs per step (phi and the cubic term) "
+        "and one inverse; the floor is those three transforms of the same box and dtype, "
+        "timed in the same process with one thread, each returning a fresh array as "
+        "scipy.fft does. The solver transforms phi only on its first step (and after an "
+        "Anderson mixing step): the step ends with the spectra of its result, and the slice "
+        "reset is linear, so the next iterate's spectra are those with the reset done on "
+        "them (the data planes' spectra computed once). That took a third of the in-plane "
+        "transforms out of every step (the 40-slice series' solve 2.58 to 2.36 s in float32 "
+        "and 7.09 to 6.09 s in float64, measured once on this machine before and after, the "
+        "same iterations and inside cells). The "
         "step uses the structure of the box: the dummy planes are copies of the slice planes, "
         "so only the slab's planes are transformed in-plane (their spectra are copied to the "
         "dummy planes before the z transform) and only the planes the slice reset reads are "

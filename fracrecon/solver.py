@@ -488,6 +488,7 @@ class SpectralCH:
         *,
         slab: tuple[int, int] | None = None,
         out: np.ndarray | None = None,
+        slab_spectra: np.ndarray | None = None,
     ) -> np.ndarray:
         """One step of the scheme on the periodic box.
 
@@ -505,6 +506,12 @@ class SpectralCH:
         ``out`` (a new array if None; it must not be ``phi``), whose other planes are
         left as they were. The spectra live in buffers kept by this object, so no
         box-sized array is allocated per step.
+
+        ``slab_spectra``, with ``slab``: the in-plane spectra (``rfft2``) of the slab's
+        ``nh + 1`` planes of ``phi``, known already (carried from the last step by
+        :func:`solve_gap`): they are used instead of transforming ``phi`` again, which
+        saves a third of the step's transforms. After a structured step,
+        :attr:`spectra` holds the in-plane spectra of the step's result on every plane.
         """
         if slab is None:
             if self._nonlinear is None:
@@ -526,10 +533,13 @@ class SpectralCH:
             raise ParameterError(f"out must be a separate array of shape {self.shape}")
         phi_hat, nl_hat = self._phi_hat, self._nl_hat
         workers, chunk = self.workers, self._chunk
+        if slab_spectra is not None:
+            phi_hat[kb : kt + 1] = slab_spectra
         for k in range(kb, kt + 1, chunk):
             end = min(k + chunk, kt + 1)
             src, cubic = phi[k:end], self._planes[: end - k]
-            phi_hat[k:end] = scipy.fft.rfft2(src, workers=workers)
+            if slab_spectra is None:
+                phi_hat[k:end] = scipy.fft.rfft2(src, workers=workers)
             np.multiply(src, src, out=cubic)
             np.subtract(cubic, 3.0, out=cubic)
             np.multiply(cubic, src, out=cubic)  # phi^3 - 3 phi
@@ -548,10 +558,14 @@ class SpectralCH:
         shape2 = self.shape[1:]
         for k in range(lo, kt, chunk):
             end = min(k + chunk, kt)
-            out[k:end] = scipy.fft.irfft2(
-                phi_hat[k:end], s=shape2, workers=workers, overwrite_x=True
-            )
+            out[k:end] = scipy.fft.irfft2(phi_hat[k:end], s=shape2, workers=workers)
         return out
+
+    @property
+    def spectra(self) -> np.ndarray:
+        """``(nz, Y, X // 2 + 1)``: after a structured :meth:`step`, the in-plane spectra
+        of its result on every plane (before the slice reset); overwritten by the next."""
+        return self._phi_hat
 
 
 def _inplace(result: np.ndarray, buffer: np.ndarray) -> None:
@@ -614,6 +628,9 @@ SOLVE_BOXES = 3
 SOLVE_HALF_SPECTRA = 2
 #: float64 ``(nh + 1, Y, X)`` slabs: the start and the returned phase.
 SOLVE_SLABS = 2
+#: Complex ``(nh + 1, Y, X // 2 + 1)`` half spectra of the slab in the solve dtype: the
+#: spectra carried from step to step (:class:`_CarriedSpectra`).
+SOLVE_SLAB_SPECTRA = 1
 
 
 def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
@@ -630,8 +647,9 @@ def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
     -------
     int
         :data:`SOLVE_BOXES` boxes and :data:`SOLVE_HALF_SPECTRA` half spectra of the
-        ``(nz, Y, X)`` box in the solve dtype, plus :data:`SOLVE_SLABS` float64 slabs;
-        with Anderson mixing also its ``2 depth + 2`` slabs in the solve dtype.
+        ``(nz, Y, X)`` box in the solve dtype, plus :data:`SOLVE_SLABS` float64 slabs
+        and :data:`SOLVE_SLAB_SPECTRA` half spectra of the slab; with Anderson mixing
+        also its ``2 depth + 2`` slabs in the solve dtype.
     """
     y, x = (int(n) for n in plane_shape)
     item = np.dtype(params.dtype).itemsize
@@ -639,10 +657,17 @@ def solve_memory(plane_shape: tuple[int, int], params: SolverParameters) -> int:
     box = nz * y * x * item
     half_spectrum = nz * y * (x // 2 + 1) * 2 * item
     slab = (params.nh + 1) * y * x * 8
+    slab_spectrum = (params.nh + 1) * y * (x // 2 + 1) * 2 * item
     mixing = 0
     if params.iteration == "anderson":  # depth residual and value differences, and the last pair
         mixing = (2 * params.depth + 2) * (params.nh + 1) * y * x * item
-    return SOLVE_BOXES * box + SOLVE_HALF_SPECTRA * half_spectrum + SOLVE_SLABS * slab + mixing
+    return (
+        SOLVE_BOXES * box
+        + SOLVE_HALF_SPECTRA * half_spectrum
+        + SOLVE_SLABS * slab
+        + SOLVE_SLAB_SPECTRA * slab_spectrum
+        + mixing
+    )
 
 
 class AndersonMixer:
@@ -792,15 +817,17 @@ def solve_gap(
     diff = np.empty((nh + 1, *bottom.shape), dtype=dtype)
 
     stopping = _stopping_rule(params, dtype, diff.shape)
+    carry = _CarriedSpectra(nh, bottom.shape, dtype, data_bottom, data_top, beta)
     update = math.nan
     stopped_by = "max_iter" if params.max_iter else "start"
     iterations = 0
     spare = np.empty_like(phi)  # the step writes into it; the two arrays swap every step
     for n in range(1, params.max_iter + 1):
-        new = ch.step(phi, slab=(kb, kt), out=spare)
+        new = ch.step(phi, slab=(kb, kt), out=spare, slab_spectra=carry.spectra)
         # slice planes: weighted average of the data and the linear extrapolation
         new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
         new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom
+        carry.reset(ch.spectra[kb : kt + 1])
         # dummy space: copies of the slice planes. The structured step reads only the
         # slab and transforms as if the planes beyond it repeated the slice planes, so the
         # copies are implied and not written.
@@ -808,6 +835,8 @@ def solve_gap(
         update = float(max(diff.max(), -diff.min()))
         iterations = n
         stop = stopping(n, update, new[kb : kt + 1], diff)
+        if stopping.mixed:  # new changed outside the step: transform it next time
+            carry.spectra = None
         phi, spare = new, phi
         if stop is not None:
             stopped_by = stop
@@ -824,10 +853,46 @@ def solve_gap(
     return GapSolution(phase=slab, report=report)
 
 
+class _CarriedSpectra:
+    """The in-plane spectra of the slab's planes from one step to the next.
+
+    The step leaves the spectra of its result (:attr:`SpectralCH.spectra`), and the slice
+    reset is linear, so the spectra of the next iterate are those spectra with the reset
+    done on them too (the data planes' spectra computed once): the step need not
+    transform ``phi`` again. :attr:`spectra` is None before the first step and after
+    ``phi`` changed outside the step (Anderson mixing): the step transforms it then.
+    """
+
+    def __init__(self, nh, plane_shape, dtype, data_bottom, data_top, beta) -> None:
+        self.nh, self.beta = nh, beta
+        self.data_bottom = scipy.fft.rfft2(data_bottom)
+        self.data_top = scipy.fft.rfft2(data_top)
+        self._buffer = np.empty((nh + 1, *self.data_top.shape), dtype=self.data_top.dtype)
+        self.spectra: np.ndarray | None = None
+
+    def reset(self, result: np.ndarray) -> None:
+        """The spectra of the new iterate from those of the step's ``result`` on the slab
+        (``nh + 1`` planes, before the reset), as the reset makes it in real space."""
+        nh, beta, ours = self.nh, self.beta, self._buffer
+        ours[1:nh] = result[1:nh]
+        np.multiply(result[nh - 1], 2.0, out=ours[nh])
+        ours[nh] -= result[nh - 2]
+        ours[nh] *= beta
+        ours[nh] += self.data_top
+        # as in real space, the bottom reads the top plane after its reset when nh == 2
+        np.multiply(ours[1], 2.0, out=ours[0])
+        ours[0] -= ours[2]
+        ours[0] *= beta
+        ours[0] += self.data_bottom
+        self.spectra = ours
+
+
 class _PaperTest:
     """The paper's test on consecutive updates ``|u_n - u_(n-1)| < tol``; in float32 the
     update against the rounding floor instead (the update is quantised there: 6e-8 near
     1, so consecutive updates are often equal long before a steady state)."""
+
+    mixed = False  # the plain iteration never changes the step's result
 
     def __init__(self, tol: float, floor: float | None) -> None:
         self.tol, self.floor = tol, floor
@@ -866,6 +931,7 @@ class _AndersonTest:
         self.since_best = 0
         self.stalled = False
         self.mixing = False
+        self.mixed = False  # whether the last call changed ``new``
         self.updates: list[float] = []  # the last ANDERSON_SETTLE + 1 plain updates
         self.change = math.nan
 
@@ -879,6 +945,7 @@ class _AndersonTest:
         return max(ratios) < 1.0 and max(ratios) - min(ratios) < ANDERSON_STEADY
 
     def __call__(self, n: int, update: float, new: np.ndarray, residual: np.ndarray):
+        self.mixed = False
         if update < self.tol:
             return "residual"
         self.mixing = self.mixing or self.settled(update)
@@ -895,6 +962,7 @@ class _AndersonTest:
             self.plain.previous = update  # the paper's test compares plain steps only
             return None
         self.mixer.mix(new, residual)
+        self.mixed = True
         return None
 
 

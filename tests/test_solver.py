@@ -311,3 +311,38 @@ def test_zero_steps_give_the_start():
         solution = solve_gap(bottom, top, params)
         assert solution.report.iterations == 0 and solution.report.stopped_by == "start"
         np.testing.assert_array_equal(solution.phase, initial_phase(bottom, top, 4, params))
+
+
+@pytest.mark.parametrize("nh", [2, 3, 5])
+def test_carried_spectra_are_the_transforms_of_the_reset_planes(nh):
+    # the reset done on the step's spectra gives the spectra of the planes it makes in
+    # real space, nh = 2 included (there the bottom plane reads the reset top plane)
+    from fracrecon.solver import _CarriedSpectra
+
+    rng = np.random.default_rng(nh)
+    result = rng.uniform(-1, 1, (nh + 1, 12, 10))  # a step's result on the slab
+    (data_bottom, data_top), beta = rng.uniform(-0.5, 0.5, (2, 12, 10)), 0.5
+    carry = _CarriedSpectra(nh, (12, 10), np.float64, data_bottom, data_top, beta)
+    assert carry.spectra is None  # nothing carried before the first step
+    carry.reset(scipy.fft.rfft2(result))
+    new = result.copy()  # the reset as solve_gap makes it, in real space
+    new[nh] = beta * (2.0 * new[nh - 1] - new[nh - 2]) + data_top
+    new[0] = beta * (2.0 * new[1] - new[2]) + data_bottom
+    np.testing.assert_allclose(carry.spectra, scipy.fft.rfft2(new), atol=1e-12)
+
+
+@pytest.mark.parametrize("iteration", ["plain", "anderson"])
+def test_carrying_the_spectra_gives_the_solve_that_transforms_every_step(iteration, monkeypatch):
+    # the same iterates as a solve that transforms phi afresh every step (the carry off),
+    # also where Anderson mixing changes the iterate outside the step
+    from fracrecon import solver
+
+    y, x = np.mgrid[:48, :48]
+    bottom = np.where((y - 24) ** 2 + (x - 21) ** 2 < 120, 1.0, -1.0)
+    top = np.where((y - 24) ** 2 + (x - 27) ** 2 < 180, 1.0, -1.0)
+    params = SolverParameters(s=1.0, nh=4, iteration=iteration)
+    carried = solve_gap(bottom, top, params)
+    monkeypatch.setattr(solver._CarriedSpectra, "reset", lambda self, result: None)
+    fresh = solve_gap(bottom, top, params)
+    assert carried.report.iterations == fresh.report.iterations > 50
+    np.testing.assert_allclose(carried.phase, fresh.phase, atol=1e-9)
