@@ -24,6 +24,7 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import scipy.fft
@@ -33,6 +34,7 @@ import scipy.fft
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fracrecon import solver  # noqa: E402
 from fracrecon.solver import SolverParameters, box_planes, solve_gap  # noqa: E402
 
 # ----------------------------------------------------------------------------- helpers
@@ -97,8 +99,10 @@ def bench_step(quick: bool) -> dict:
             floors = []
             for _ in range(repeats):  # interleave, so load changes hit both alike
                 floors.append(median_time(floor, 3))
-                r_short = solve_gap(bottom, top, short, workers=1).report
-                r_long = solve_gap(bottom, top, long, workers=1).report
+                # no float32 rounding floor either: every solve runs its max_iter steps
+                with mock.patch.object(solver, "FLOAT32_FLOOR", 0.0):
+                    r_short = solve_gap(bottom, top, short, workers=1).report
+                    r_long = solve_gap(bottom, top, long, workers=1).report
                 assert (r_short.iterations, r_long.iterations) == (steps, 2 * steps)
                 t_short, t_long = r_short.wall_time, r_long.wall_time
                 per_step.append((t_long - t_short) / steps)
