@@ -817,7 +817,7 @@ def solve_gap(
     diff = np.empty((nh + 1, *bottom.shape), dtype=dtype)
 
     stopping = _stopping_rule(params, dtype, diff.shape)
-    carry = _CarriedSpectra(nh, bottom.shape, dtype, data_bottom, data_top, beta)
+    carry = _CarriedSpectra(nh, data_bottom, data_top, beta)
     update = math.nan
     stopped_by = "max_iter" if params.max_iter else "start"
     iterations = 0
@@ -863,7 +863,7 @@ class _CarriedSpectra:
     ``phi`` changed outside the step (Anderson mixing): the step transforms it then.
     """
 
-    def __init__(self, nh, plane_shape, dtype, data_bottom, data_top, beta) -> None:
+    def __init__(self, nh: int, data_bottom: np.ndarray, data_top: np.ndarray, beta) -> None:
         self.nh, self.beta = nh, beta
         self.data_bottom = scipy.fft.rfft2(data_bottom)
         self.data_top = scipy.fft.rfft2(data_top)

@@ -322,7 +322,7 @@ def test_carried_spectra_are_the_transforms_of_the_reset_planes(nh):
     rng = np.random.default_rng(nh)
     result = rng.uniform(-1, 1, (nh + 1, 12, 10))  # a step's result on the slab
     (data_bottom, data_top), beta = rng.uniform(-0.5, 0.5, (2, 12, 10)), 0.5
-    carry = _CarriedSpectra(nh, (12, 10), np.float64, data_bottom, data_top, beta)
+    carry = _CarriedSpectra(nh, data_bottom, data_top, beta)
     assert carry.spectra is None  # nothing carried before the first step
     carry.reset(scipy.fft.rfft2(result))
     new = result.copy()  # the reset as solve_gap makes it, in real space
