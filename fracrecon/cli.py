@@ -8,6 +8,7 @@ on stderr and exit code 1.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import traceback
@@ -57,7 +58,7 @@ from .job import (
     write_json,
 )
 from .mesh import MESH_FORMAT_NAMES, is_mesh_path, load_mesh, summarize
-from .pool import scheduler_executor
+from .pool import scheduler_executor, started_pool
 from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh, space_title
 from .runtime import guarded
 from .segment import Segmentation, label_values
@@ -75,6 +76,12 @@ def _emit_json(report: dict, json_path: str | None) -> None:
         click.echo(json.dumps(report, indent=2))
     elif json_path is not None:
         write_json(report, json_path)
+
+
+def _gap_workers(inputs, opts: dict) -> int:
+    """Worker processes to start while the input is read: ``--jobs``, or 1 for two image
+    files (one gap, solved in this process with every FFT thread)."""
+    return 1 if len(inputs) == 2 else opts["n_jobs"]
 
 
 def _read(inputs, opts: dict):
@@ -190,21 +197,27 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
         # a missing or read-only output folder stops the run before reading the input
         force = opts["force"]
         check_job_outputs([wanted], json_path=json_path, inputs=inputs, force=force or each)
-        stack = _read(inputs, opts)
-        labels = [None]
-        if each:
-            labels = label_values(stack.images, ignore_nonfinite=opts["nan_as_background"])
-        outputs = [wanted.for_label(label) for label in labels]
-        check_job_outputs(outputs, json_path=json_path, inputs=inputs, force=force)
-        jobs = [settings.job(stack, out, label) for out, label in zip(outputs, labels, strict=True)]
-        del stack  # the jobs hold it; each lets the pixels go once its masks are made
-        records = []
-        for job in jobs:
-            prefix = "" if job.label is None else f"label {job.label}: "
-            with _progress(opts["quiet"], prefix) as progress:
-                finished = run_job(job, jobs=opts["n_jobs"], progress=progress)
-            records.append(finished.record)
-            del finished  # one label's volume and mesh at a time
+        with contextlib.ExitStack() as workers:
+            pool = workers.enter_context(started_pool(_gap_workers(inputs, opts)))
+            stack = _read(inputs, opts)
+            labels = [None]
+            if each:
+                labels = label_values(stack.images, ignore_nonfinite=opts["nan_as_background"])
+            outputs = [wanted.for_label(label) for label in labels]
+            check_job_outputs(outputs, json_path=json_path, inputs=inputs, force=force)
+            jobs = [settings.job(stack, out, lab) for out, lab in zip(outputs, labels, strict=True)]
+            pool = pool if len(stack) > 2 else None
+            del stack  # the jobs hold it; each lets the pixels go once its masks are made
+            records = []
+            for i, job in enumerate(jobs):
+                prefix = "" if job.label is None else f"label {job.label}: "
+                last = workers.close if i == len(jobs) - 1 else None  # they go before meshing
+                with _progress(opts["quiet"], prefix) as progress:
+                    finished = run_job(
+                        job, jobs=opts["n_jobs"], progress=progress, executor=pool, after_solve=last
+                    )
+                records.append(finished.record)
+                del finished  # one label's volume and mesh at a time
         if not opts["quiet"]:
             for r in records:
                 for record in r["gaps"]:
@@ -505,9 +518,21 @@ def preview(
             render_mesh(mesh, output, title=space_title(mesh), **view.render_options())
             summary = summarize(mesh)
         else:
-            job = settings.job(_read(inputs, opts), wanted)
-            with _progress(opts["quiet"]) as progress:
-                summary = run_job(job, jobs=opts["n_jobs"], progress=progress).summary
+            with contextlib.ExitStack() as workers:
+                pool = workers.enter_context(started_pool(_gap_workers(inputs, opts)))
+                stack = _read(inputs, opts)
+                job = settings.job(stack, wanted)
+                pool = pool if len(stack) > 2 else None
+                del stack
+                with _progress(opts["quiet"]) as progress:
+                    finished = run_job(
+                        job,
+                        jobs=opts["n_jobs"],
+                        progress=progress,
+                        executor=pool,
+                        after_solve=workers.close,  # the workers go before the meshing
+                    )
+            summary = finished.summary
         if not opts["quiet"]:
             click.echo(preview_line(output, view, summary))
 

@@ -26,7 +26,7 @@ import json
 import os
 import stat
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -473,10 +473,20 @@ def finish_job(solved: Solved) -> Finished:
 
 
 def run_job(
-    job: Job, *, jobs: int = 1, executor=None, progress: Progress | None = None
+    job: Job,
+    *,
+    jobs: int = 1,
+    executor=None,
+    progress: Progress | None = None,
+    after_solve: Callable[[], None] | None = None,
 ) -> Finished:
-    """Do one whole job: :func:`finish_job` of :func:`solve_job`."""
-    return finish_job(solve_job(job, jobs=jobs, executor=executor, progress=progress))
+    """Do one whole job: :func:`finish_job` of :func:`solve_job`; ``after_solve()``, when
+    given, is called between the two (the command lets its gap workers go there, before
+    the meshing)."""
+    solved = solve_job(job, jobs=jobs, executor=executor, progress=progress)
+    if after_solve is not None:
+        after_solve()
+    return finish_job(solved)
 
 
 # ---- reports ------------------------------------------------------------------------

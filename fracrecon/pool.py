@@ -48,7 +48,7 @@ from multiprocessing.connection import Connection
 
 from .errors import FracreconError
 
-__all__ = ["gap_pool", "run_tasks", "scheduler_executor"]
+__all__ = ["gap_pool", "run_tasks", "scheduler_executor", "started_pool"]
 
 
 def _pool_context():
@@ -120,6 +120,33 @@ def gap_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
     finally:
         keep_alive.close()
         lifeline.close()
+
+
+#: What a gap task imports in a worker (so :func:`started_pool` has it imported there).
+_TASK_MODULE = "fracrecon.pipeline"
+
+
+def _warm_up() -> None:
+    """A worker's first task: the imports every gap task needs."""
+    importlib.import_module(_TASK_MODULE)
+
+
+@contextlib.contextmanager
+def started_pool(jobs: int) -> Iterator[ProcessPoolExecutor | None]:
+    """:func:`gap_pool` with its ``jobs`` workers started now, or None when ``jobs`` is 1.
+
+    The workers start and import the solver while the caller goes on (reading the input),
+    instead of when the first gaps are handed to them; one pool serves every
+    :func:`fracrecon.pipeline.reconstruct` of the block (``executor``), so a run with
+    several labels starts its workers once.
+    """
+    if jobs <= 1:
+        yield None
+        return
+    with gap_pool(jobs) as pool:
+        for _ in range(jobs):  # a pool starts one worker per task submitted
+            pool.submit(_warm_up)
+        yield pool
 
 
 #: A message of a task: ("warning", (text, category module, category name, file, line))

@@ -383,3 +383,77 @@ def test_eps_alone_replaces_the_default_interface(cli, sample_pair, tmp_path):
     assert got["eps"] == 0.02 and got["interface"] is None
     both = cli("run", *pair, "--eps", "0.02", "--interface", "2", "-o", tmp_path / "b.stl")
     assert both.exit_code == 2 and "give one" in both.output
+
+
+def test_run_starts_its_gap_workers_once_for_every_label(cli, tmp_path, monkeypatch):
+    # --jobs 2 with --label each: one pool, started before the input is read and shared by
+    # the labels' solves, with the meshes of --jobs 1
+    from fracrecon import pool
+
+    labels = np.zeros((24, 24, 5), dtype=np.uint8)
+    labels[4:12, 5:13, :] = 1
+    labels[14:21, 12:20, 1:4] = 2
+    path = tmp_path / "labels.nii.gz"
+    nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
+    started = []
+    real = pool.gap_pool
+
+    def counted(jobs):
+        started.append(jobs)
+        return real(jobs)
+
+    monkeypatch.setattr(pool, "gap_pool", counted)
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}.stl"
+        result = cli("run", path, "--label", "each", "--jobs", jobs, "--nh", "3", "-o", out, "-q")
+        assert result.exit_code == 0, result.output
+    assert started == [2]  # --jobs 1: no pool; --jobs 2: one for both labels
+    for value in (1, 2):
+        one, two = (tmp_path / f"jobs{j}_label-{value}.stl" for j in (1, 2))
+        assert one.read_bytes() == two.read_bytes()
+
+
+def test_started_pool_has_its_workers_running_before_any_gap(tmp_path):
+    import os
+
+    from fracrecon.pool import started_pool
+
+    with started_pool(1) as none:
+        assert none is None  # one job: the gaps run in this process
+    with started_pool(2) as executor:
+        assert len(executor._processes) == 2  # both started on entry, before any gap
+        pids = {executor.submit(os.getpid).result() for _ in range(8)}
+        assert pids <= set(executor._processes)
+
+
+def test_run_lets_its_gap_workers_go_before_the_last_meshing(cli, tmp_path, monkeypatch):
+    # idle workers hold memory: the pool is shut down once the last label is solved
+    import contextlib
+
+    from fracrecon import cli as command
+    from fracrecon import job as jobs
+
+    labels = np.zeros((24, 24, 5), dtype=np.uint8)
+    labels[4:12, 5:13, :] = 1
+    labels[14:21, 12:20, 1:4] = 2
+    path = tmp_path / "labels.nii.gz"
+    nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
+    pools, open_at_meshing = [], []
+    real_pool, real_finish = command.started_pool, jobs.finish_job
+
+    @contextlib.contextmanager
+    def kept(workers):
+        with real_pool(workers) as pool:
+            pools.append(pool)
+            yield pool
+
+    def finish(solved):
+        open_at_meshing.append(not pools[0]._shutdown_thread)
+        return real_finish(solved)
+
+    monkeypatch.setattr(command, "started_pool", kept)
+    monkeypatch.setattr(jobs, "finish_job", finish)
+    out = tmp_path / "organ.stl"
+    result = cli("run", path, "--label", "each", "--jobs", "2", "--nh", "3", "-o", out, "-q")
+    assert result.exit_code == 0, result.output
+    assert open_at_meshing == [True, False]  # label 1 meshed with the pool up, label 2 not
