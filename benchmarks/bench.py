@@ -1158,6 +1158,9 @@ def main() -> None:
         action="append",
     )
     parser.add_argument("--docs", type=Path, help="write the tables as this markdown file")
+    parser.add_argument(
+        "--render", type=Path, help="run nothing: write --docs from the numbers of a --json file"
+    )
     args = parser.parse_args()
     every = ["step", "series", "memory", "stages", "scaling", "iteration", "cases"]
     only = set(args.only or every)
@@ -1191,6 +1194,11 @@ def main() -> None:
         "iteration": bench_iteration,
         "cases": bench_cases,
     }
+    if args.render is not None:
+        if args.docs is None:
+            parser.error("--render needs --docs")
+        args.docs.write_text(render_docs(json.loads(args.render.read_text()), titles))
+        return
     if "step" in only:
         only.add("fft")
     for key in ("step", "fft", "series", "memory", "stages", "scaling", "iteration", "cases"):
@@ -1312,7 +1320,14 @@ EXPLAIN = {
         "stitched volume is kept on the window holding every slice's foreground. `--volume` "
         "writes the full-size NIfTI plane by plane from that window (before, a full-size "
         "float32 copy and its transpose were built first: 969 MiB RSS and 15.3 s for this "
-        "series with `--jobs 1`, measured once on this machine before the change).",
+        "series with `--jobs 1`, measured once on this machine before the change). With "
+        "`--jobs N` > 1 the workers start with the first gap (after the input is read and "
+        "segmented, so they never hold memory next to the pixels) and go after the last "
+        "solve, before the meshing; a run with several labels (`--label each`) shares one "
+        "pool instead of starting one per label (the docs' two-label NIfTI with `--jobs 2`: "
+        "2.15 to 1.77 s, medians of 5 interleaved runs). Starting the workers before the "
+        "read instead saved 0.15 s on this series but put them next to the read's pixels: "
+        "+37 MiB RSS and +40 MiB PSS at the peak of the 80-slice run, so it was not kept.",
         "",
     ],
     "memory": [

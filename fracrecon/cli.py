@@ -8,7 +8,6 @@ on stderr and exit code 1.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 import traceback
@@ -58,7 +57,7 @@ from .job import (
     write_json,
 )
 from .mesh import MESH_FORMAT_NAMES, is_mesh_path, load_mesh, summarize
-from .pool import scheduler_executor, started_pool
+from .pool import scheduler_executor, shared_pool
 from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh, space_title
 from .runtime import guarded
 from .segment import Segmentation, label_values
@@ -78,10 +77,10 @@ def _emit_json(report: dict, json_path: str | None) -> None:
         write_json(report, json_path)
 
 
-def _gap_workers(inputs, opts: dict) -> int:
-    """Worker processes to start while the input is read: ``--jobs``, or 1 for two image
-    files (one gap, solved in this process with every FFT thread)."""
-    return 1 if len(inputs) == 2 else opts["n_jobs"]
+def _gap_workers(stack, opts: dict) -> int:
+    """Worker processes for the gaps of ``stack``: ``--jobs``, or 1 for two slices (one
+    gap, solved in this process with every FFT thread)."""
+    return opts["n_jobs"] if len(stack) > 2 else 1
 
 
 def _read(inputs, opts: dict):
@@ -197,21 +196,19 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
         # a missing or read-only output folder stops the run before reading the input
         force = opts["force"]
         check_job_outputs([wanted], json_path=json_path, inputs=inputs, force=force or each)
-        with contextlib.ExitStack() as workers:
-            pool = workers.enter_context(started_pool(_gap_workers(inputs, opts)))
-            stack = _read(inputs, opts)
+        stack = _read(inputs, opts)
+        with shared_pool(_gap_workers(stack, opts)) as pool:
             labels = [None]
             if each:
                 labels = label_values(stack.images, ignore_nonfinite=opts["nan_as_background"])
             outputs = [wanted.for_label(label) for label in labels]
             check_job_outputs(outputs, json_path=json_path, inputs=inputs, force=force)
             jobs = [settings.job(stack, out, lab) for out, lab in zip(outputs, labels, strict=True)]
-            pool = pool if len(stack) > 2 else None
             del stack  # the jobs hold it; each lets the pixels go once its masks are made
             records = []
             for i, job in enumerate(jobs):
                 prefix = "" if job.label is None else f"label {job.label}: "
-                last = workers.close if i == len(jobs) - 1 else None  # they go before meshing
+                last = pool.shutdown if pool and i == len(jobs) - 1 else None  # before meshing
                 with _progress(opts["quiet"], prefix) as progress:
                     finished = run_job(
                         job, jobs=opts["n_jobs"], progress=progress, executor=pool, after_solve=last
@@ -518,11 +515,9 @@ def preview(
             render_mesh(mesh, output, title=space_title(mesh), **view.render_options())
             summary = summarize(mesh)
         else:
-            with contextlib.ExitStack() as workers:
-                pool = workers.enter_context(started_pool(_gap_workers(inputs, opts)))
-                stack = _read(inputs, opts)
+            stack = _read(inputs, opts)
+            with shared_pool(_gap_workers(stack, opts)) as pool:
                 job = settings.job(stack, wanted)
-                pool = pool if len(stack) > 2 else None
                 del stack
                 with _progress(opts["quiet"]) as progress:
                     finished = run_job(
@@ -530,7 +525,7 @@ def preview(
                         jobs=opts["n_jobs"],
                         progress=progress,
                         executor=pool,
-                        after_solve=workers.close,  # the workers go before the meshing
+                        after_solve=pool.shutdown if pool else None,  # before the meshing
                     )
             summary = finished.summary
         if not opts["quiet"]:

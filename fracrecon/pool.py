@@ -48,7 +48,7 @@ from multiprocessing.connection import Connection
 
 from .errors import FracreconError
 
-__all__ = ["gap_pool", "run_tasks", "scheduler_executor", "started_pool"]
+__all__ = ["gap_pool", "run_tasks", "scheduler_executor", "shared_pool"]
 
 
 def _pool_context():
@@ -122,31 +122,49 @@ def gap_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
         lifeline.close()
 
 
-#: What a gap task imports in a worker (so :func:`started_pool` has it imported there).
-_TASK_MODULE = "fracrecon.pipeline"
+class _SharedPool(Executor):
+    """A :func:`gap_pool` of ``jobs`` workers, started on its first task (so after the
+    caller's input is segmented and its pixels let go, as a pool of one
+    :func:`fracrecon.pipeline.reconstruct` is) and kept for the next; :meth:`shutdown`
+    lets the workers go."""
 
+    def __init__(self, jobs: int) -> None:
+        self._jobs = jobs
+        self._workers = contextlib.ExitStack()
+        self._pool: ProcessPoolExecutor | None = None
+        self._closed = False
 
-def _warm_up() -> None:
-    """A worker's first task: the imports every gap task needs."""
-    importlib.import_module(_TASK_MODULE)
+    @property
+    def running(self) -> bool:
+        """Whether the workers are up."""
+        return self._pool is not None and not self._closed
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        if self._closed:
+            raise RuntimeError("cannot submit to a pool that was shut down")
+        if self._pool is None:
+            self._pool = self._workers.enter_context(gap_pool(self._jobs))
+        return self._pool.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._closed = True
+        self._workers.close()
 
 
 @contextlib.contextmanager
-def started_pool(jobs: int) -> Iterator[ProcessPoolExecutor | None]:
-    """:func:`gap_pool` with its ``jobs`` workers started now, or None when ``jobs`` is 1.
-
-    The workers start and import the solver while the caller goes on (reading the input),
-    instead of when the first gaps are handed to them; one pool serves every
-    :func:`fracrecon.pipeline.reconstruct` of the block (``executor``), so a run with
-    several labels starts its workers once.
-    """
+def shared_pool(jobs: int) -> Iterator[_SharedPool | None]:
+    """One local pool for several :func:`fracrecon.pipeline.reconstruct` calls (their
+    ``executor``), or None when ``jobs`` is 1: a run with several labels starts its
+    workers once. They start with the first gap; ``shutdown()`` lets them go before the
+    block ends (before the last meshing). On an interrupt or an error they are stopped,
+    as :func:`gap_pool` stops them."""
     if jobs <= 1:
         yield None
         return
-    with gap_pool(jobs) as pool:
-        for _ in range(jobs):  # a pool starts one worker per task submitted
-            pool.submit(_warm_up)
+    pool = _SharedPool(jobs)
+    with pool._workers:
         yield pool
+    pool._closed = True
 
 
 #: A message of a task: ("warning", (text, category module, category name, file, line))

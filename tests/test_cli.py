@@ -386,8 +386,8 @@ def test_eps_alone_replaces_the_default_interface(cli, sample_pair, tmp_path):
 
 
 def test_run_starts_its_gap_workers_once_for_every_label(cli, tmp_path, monkeypatch):
-    # --jobs 2 with --label each: one pool, started before the input is read and shared by
-    # the labels' solves, with the meshes of --jobs 1
+    # --jobs 2 with --label each: one pool, shared by the labels' solves, with the meshes
+    # of --jobs 1
     from fracrecon import pool
 
     labels = np.zeros((24, 24, 5), dtype=np.uint8)
@@ -413,17 +413,23 @@ def test_run_starts_its_gap_workers_once_for_every_label(cli, tmp_path, monkeypa
         assert one.read_bytes() == two.read_bytes()
 
 
-def test_started_pool_has_its_workers_running_before_any_gap(tmp_path):
+def test_a_shared_pool_starts_with_its_first_task_and_serves_the_next():
     import os
 
-    from fracrecon.pool import started_pool
+    from fracrecon.pool import shared_pool
 
-    with started_pool(1) as none:
+    with shared_pool(1) as none:
         assert none is None  # one job: the gaps run in this process
-    with started_pool(2) as executor:
-        assert len(executor._processes) == 2  # both started on entry, before any gap
-        pids = {executor.submit(os.getpid).result() for _ in range(8)}
-        assert pids <= set(executor._processes)
+    with shared_pool(2) as pool:
+        assert not pool.running  # nothing started before the first gap
+        first = {pool.submit(os.getpid).result() for _ in range(6)}
+        assert pool.running and os.getpid() not in first
+        later = {pool.submit(os.getpid).result() for _ in range(6)}
+        assert len(first | later) <= 2  # the same two workers, not a new pool
+        pool.shutdown()
+        assert not pool.running
+        with pytest.raises(RuntimeError):
+            pool.submit(os.getpid)
 
 
 def test_run_lets_its_gap_workers_go_before_the_last_meshing(cli, tmp_path, monkeypatch):
@@ -439,7 +445,7 @@ def test_run_lets_its_gap_workers_go_before_the_last_meshing(cli, tmp_path, monk
     path = tmp_path / "labels.nii.gz"
     nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
     pools, open_at_meshing = [], []
-    real_pool, real_finish = command.started_pool, jobs.finish_job
+    real_pool, real_finish = command.shared_pool, jobs.finish_job
 
     @contextlib.contextmanager
     def kept(workers):
@@ -448,10 +454,10 @@ def test_run_lets_its_gap_workers_go_before_the_last_meshing(cli, tmp_path, monk
             yield pool
 
     def finish(solved):
-        open_at_meshing.append(not pools[0]._shutdown_thread)
+        open_at_meshing.append(pools[0].running)
         return real_finish(solved)
 
-    monkeypatch.setattr(command, "started_pool", kept)
+    monkeypatch.setattr(command, "shared_pool", kept)
     monkeypatch.setattr(jobs, "finish_job", finish)
     out = tmp_path / "organ.stl"
     result = cli("run", path, "--label", "each", "--jobs", "2", "--nh", "3", "-o", out, "-q")
