@@ -385,16 +385,22 @@ def test_eps_alone_replaces_the_default_interface(cli, sample_pair, tmp_path):
     assert both.exit_code == 2 and "give one" in both.output
 
 
-def test_run_starts_its_gap_workers_once_for_every_label(cli, tmp_path, monkeypatch):
-    # --jobs 2 with --label each: one pool, shared by the labels' solves, with the meshes
-    # of --jobs 1
-    from fracrecon import pool
-
+def _two_label_nifti(tmp_path):
+    """A 24x24x5 label map: a box of label 1 through every slice, one of 2 in three."""
     labels = np.zeros((24, 24, 5), dtype=np.uint8)
     labels[4:12, 5:13, :] = 1
     labels[14:21, 12:20, 1:4] = 2
     path = tmp_path / "labels.nii.gz"
     nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
+    return path
+
+
+def test_run_starts_its_gap_workers_once_for_every_label(cli, tmp_path, monkeypatch):
+    # --jobs 2 with --label each: one pool, shared by the labels' solves, with the meshes
+    # of --jobs 1
+    from fracrecon import pool
+
+    path = _two_label_nifti(tmp_path)
     started = []
     real = pool.gap_pool
 
@@ -439,11 +445,7 @@ def test_run_lets_its_gap_workers_go_before_the_last_meshing(cli, tmp_path, monk
     from fracrecon import cli as command
     from fracrecon import job as jobs
 
-    labels = np.zeros((24, 24, 5), dtype=np.uint8)
-    labels[4:12, 5:13, :] = 1
-    labels[14:21, 12:20, 1:4] = 2
-    path = tmp_path / "labels.nii.gz"
-    nib.save(nib.Nifti1Image(labels, np.eye(4)), path)
+    path = _two_label_nifti(tmp_path)
     pools, open_at_meshing = [], []
     real_pool, real_finish = command.shared_pool, jobs.finish_job
 
