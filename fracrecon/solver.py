@@ -827,7 +827,6 @@ def solve_gap(
         # slice planes: weighted average of the data and the linear extrapolation
         new[kt] = beta * (2.0 * new[kt - 1] - new[kt - 2]) + data_top
         new[kb] = beta * (2.0 * new[kb + 1] - new[kb + 2]) + data_bottom
-        carry.reset(ch.spectra[kb : kt + 1])
         # dummy space: copies of the slice planes. The structured step reads only the
         # slab and transforms as if the planes beyond it repeated the slice planes, so the
         # copies are implied and not written.
@@ -837,6 +836,8 @@ def solve_gap(
         stop = stopping(n, update, new[kb : kt + 1], diff)
         if stopping.mixed:  # new changed outside the step: transform it next time
             carry.spectra = None
+        else:
+            carry.reset(ch.spectra[kb : kt + 1])
         phi, spare = new, phi
         if stop is not None:
             stopped_by = stop
