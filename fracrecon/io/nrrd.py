@@ -1,7 +1,18 @@
 """NRRD volumes and 3D Slicer segmentations -> SliceStack; the reconstructed volume -> NRRD.
 
 Reading (``.nrrd``, ``.nhdr`` with a detached data file, Slicer's ``.seg.nrrd``) needs
-pynrrd (``pip install 'fracrecon[nrrd]'``); writing needs nothing beyond numpy.
+pynrrd (``pip install 'fracrecon[nrrd]'``), which parses the header; writing needs
+nothing beyond numpy.
+
+Reading no more than declared
+-----------------------------
+The data is read here, not by pynrrd, and never past what the header declares: raw data
+up to its ``sizes x type`` bytes (a longer file is read that far, with a warning), gzip
+and bzip2 data decoded a bounded piece at a time until those bytes are out (one more is
+an error: a decompression bomb costs what its header declares, which the memory limit
+bounds before any byte is decoded). A data file must be a regular file (it is opened
+without blocking, so a FIFO is refused, not waited on); one outside the header's folder
+is read, and logged.
 
 Geometry
 --------
@@ -40,11 +51,15 @@ Both write one plane at a time, atomically.
 
 from __future__ import annotations
 
+import bz2
+import dataclasses
 import gzip
 import logging
 import math
 import os
 import re
+import stat
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -91,20 +106,40 @@ _LPS_FROM_RAS = np.diag([-1.0, -1.0, 1.0])
 _SEGMENT_COLOR = "0.501961 0.682353 0.501961"
 _LABELMAP = "Binary labelmap"
 
-#: bytes per value of each NRRD ``type`` (the spec's names; ``block`` is not read)
-_TYPE_SIZES = {
-    **dict.fromkeys(("signed char", "int8", "int8_t", "uchar", "unsigned char"), 1),
-    **dict.fromkeys(("uint8", "uint8_t"), 1),
-    **dict.fromkeys(("short", "short int", "signed short", "signed short int"), 2),
-    **dict.fromkeys(("int16", "int16_t", "ushort", "unsigned short"), 2),
-    **dict.fromkeys(("unsigned short int", "uint16", "uint16_t"), 2),
-    **dict.fromkeys(("int", "signed int", "int32", "int32_t", "uint", "unsigned int"), 4),
-    **dict.fromkeys(("uint32", "uint32_t", "float"), 4),
-    **dict.fromkeys(("longlong", "long long", "long long int", "signed long long"), 8),
-    **dict.fromkeys(("signed long long int", "int64", "int64_t", "ulonglong"), 8),
-    **dict.fromkeys(("unsigned long long", "unsigned long long int", "uint64"), 8),
-    **dict.fromkeys(("uint64_t", "double"), 8),
+#: numpy's code of each NRRD ``type`` (the spec's names; ``block`` is not read)
+_TYPES = {
+    **dict.fromkeys(("signed char", "int8", "int8_t"), "i1"),
+    **dict.fromkeys(("uchar", "unsigned char", "uint8", "uint8_t"), "u1"),
+    **dict.fromkeys(("short", "short int", "signed short", "signed short int"), "i2"),
+    **dict.fromkeys(("int16", "int16_t"), "i2"),
+    **dict.fromkeys(("ushort", "unsigned short", "unsigned short int", "uint16"), "u2"),
+    "uint16_t": "u2",
+    **dict.fromkeys(("int", "signed int", "int32", "int32_t"), "i4"),
+    **dict.fromkeys(("uint", "unsigned int", "uint32", "uint32_t"), "u4"),
+    **dict.fromkeys(("longlong", "long long", "long long int", "signed long long"), "i8"),
+    **dict.fromkeys(("signed long long int", "int64", "int64_t"), "i8"),
+    **dict.fromkeys(("ulonglong", "unsigned long long", "unsigned long long int"), "u8"),
+    **dict.fromkeys(("uint64", "uint64_t"), "u8"),
+    "float": "f4",
+    "double": "f8",
 }
+
+#: the encodings read, by their NRRD names (any case)
+_ENCODINGS = {
+    **dict.fromkeys(("raw",), "raw"),
+    **dict.fromkeys(("ascii", "text", "txt"), "ascii"),
+    **dict.fromkeys(("gzip", "gz"), "gzip"),
+    **dict.fromkeys(("bzip2", "bz2"), "bzip2"),
+}
+
+#: ``data file: <format> <min> <max> <step> [<subdim>]``: numbered data files
+_NUMBERED = re.compile(r"^(\S*%\S*)\s+([-+]?\d+)\s+([-+]?\d+)\s+([-+]?\d+)(\s+\d+)?$")
+
+#: the most header bytes read in search of the blank line that ends a header
+_HEADER_BYTES = 64 * 2**20
+#: bytes read from a file, and decoded bytes taken from a decompressor, at a time
+_READ_CHUNK = 2**20
+_DECODE_CHUNK = 16 * 2**20
 
 _SEGMENT_KEY = re.compile(r"^Segment(\d+)_(ID|Name|LabelValue|Layer)$")
 
@@ -210,65 +245,467 @@ def _segments(header: dict) -> list[dict]:
     return segments
 
 
-def _shown(segments: list[dict]) -> str:
-    return "; ".join(f"{s['name']}: layer {s['layer']}, label {s['label']}" for s in segments)
-
-
-def _check_data_size(path: Path, header: dict, offset: int, limit) -> None:
-    """The decoded data fits the memory limit, and a raw attached file holds it all."""
-    kind = str(header["type"]).strip()
-    if kind not in _TYPE_SIZES:
-        raise InputError(
-            f"NRRD file {str(path)!r} has 'type: {kind}', which fracrecon does not read; "
-            "use an integer, float or double type"
-        )
-    sizes = [int(n) for n in np.atleast_1d(header["sizes"])]
-    if not sizes or min(sizes) < 1:
-        raise InputError(
-            f"NRRD file {str(path)!r} declares sizes {sizes}: every axis needs a voxel "
-            "(damaged header?)"
-        )
-    needed = math.prod(sizes) * _TYPE_SIZES[kind]
-    shown = "x".join(str(n) for n in sizes)
-    check_decoded_size(str(path), needed, f"{shown} voxels of {kind}", limit)
-    detached = header.get("data file", header.get("datafile"))
-    encoding = str(header.get("encoding", "")).lower()
-    skips = any(
-        int(header.get(k, 0) or 0) for k in ("byte skip", "byteskip", "line skip", "lineskip")
+def _shown(segments: list[dict], most: int = 4) -> str:
+    """The first ``most`` segments (name, layer, label), and how many more there are."""
+    listed = "; ".join(
+        f"{s['name']}: layer {s['layer']}, label {s['label']}" for s in segments[:most]
     )
-    if detached is None and encoding == "raw" and not skips:
-        size = path.stat().st_size
-        if offset + needed > size:
+    if len(segments) <= most:
+        return listed
+    return f"{len(segments)} segments: {listed}; and {len(segments) - most} more"
+
+
+def _clipped(text: str, most: int = 60) -> str:
+    return text if len(text) <= most else text[: most - 3] + "..."
+
+
+# ---- reading the header and the data ------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """Where an NRRD file's data lies and how it is stored, as its header declares it."""
+
+    path: Path
+    kind: str  # the NRRD ``type``
+    dtype: np.dtype
+    sizes: tuple[int, ...]  # file order, fastest first
+    encoding: str  # 'raw', 'ascii', 'gzip' or 'bzip2'
+    byte_skip: int
+    line_skip: int
+    data_file: Path | None  # None: the data follows the header in ``path``
+
+    @property
+    def nbytes(self) -> int:
+        return math.prod(self.sizes) * self.dtype.itemsize
+
+    @property
+    def voxels(self) -> str:
+        return "x".join(str(n) for n in self.sizes) + f" voxels of {self.kind}"
+
+    @property
+    def where(self) -> str:
+        what = "NRRD file" if self.data_file is None else "NRRD header"
+        return f"{what} {str(self.path)!r}"
+
+    @property
+    def source(self) -> str:
+        return "the file" if self.data_file is None else f"its data file {str(self.data_file)!r}"
+
+    @property
+    def stream(self) -> str:
+        """What a compressed stream is called in a message: its gzip data, or its data
+        file's."""
+        if self.data_file is None:
+            return f"its {self.encoding} data"
+        return f"the {self.encoding} data of its data file {str(self.data_file)!r}"
+
+
+def _header_text(fh, path: Path) -> tuple[list[bytes], dict[str, str]]:
+    """The header's lines (magic first, up to the blank line that ends it, or the end of
+    the file) and its fields as written (not its ``key:=value`` pairs).
+
+    At most :data:`_HEADER_BYTES` bytes are read; the fields that say where the data is
+    are checked here, before pynrrd parses the lines.
+    """
+    magic = fh.readline(64)
+    if not magic.startswith(b"NRRD"):
+        raise InputError(
+            f"cannot read {str(path)!r} as NRRD: it does not start with an NRRD magic line "
+            "(NRRD0001 to NRRD0005)"
+        )
+    lines, size, fields = [magic], len(magic), {}
+    while True:
+        line = fh.readline(_HEADER_BYTES + 1 - size)
+        size += len(line)
+        if size > _HEADER_BYTES:
             raise InputError(
-                f"NRRD file {str(path)!r} is truncated: its header declares {shown} voxels of "
-                f"{kind} ({needed} bytes after the {offset}-byte header), but the file holds "
-                f"{size} bytes"
+                f"cannot read {str(path)!r} as NRRD: its header runs past "
+                f"{_HEADER_BYTES // 2**20} MiB without the blank line that ends it"
+            )
+        if not line:
+            return lines, fields
+        lines.append(line)
+        text = line.decode("ascii", "ignore").strip()  # as pynrrd reads it
+        if not text:
+            return lines, fields
+        if text.startswith("#"):
+            continue
+        field, colon, value = text.partition(":")
+        if not colon:
+            raise InputError(
+                f"cannot read {str(path)!r} as NRRD: header line {len(lines)} "
+                f"({_clipped(text)!r}) is not a 'field: value' line"
+            )
+        if value.startswith("="):
+            continue  # a key/value pair, free text
+        field, value = field.strip(), value.strip()
+        fields[field] = value
+        if field in ("data file", "datafile") and value.split()[:1] == ["LIST"]:
+            raise InputError(
+                f"NRRD header {str(path)!r} has 'data file: LIST' (its data files listed "
+                "after the header): LIST data files are not supported; join the data into "
+                "one file and name it in 'data file:'"
             )
 
 
+def _field(fields: dict[str, str], *names: str) -> tuple[str, str | None]:
+    """The name the header uses (of the spellings ``names``) and its value, or None."""
+    for name in names:
+        if name in fields:
+            return name, fields[name]
+    return names[0], None
+
+
+def _whole_number(path: Path, fields: dict, names: tuple, low: int, meaning: str) -> int:
+    name, raw = _field(fields, *names)
+    if raw is None:
+        return 0
+    if re.fullmatch(r"[-+]?[0-9]+", raw) and int(raw) >= low:
+        return int(raw)
+    raise InputError(f"NRRD file {str(path)!r} has '{name}: {_clipped(raw)}'; {meaning}")
+
+
+def _layout(path: Path, fields: dict[str, str]) -> _Layout:
+    """The data's type, sizes, encoding, skips and file, checked, from the raw fields."""
+    for field in ("dimension", "type", "encoding", "sizes"):
+        if field not in fields:
+            raise InputError(
+                f"cannot read {str(path)!r} as NRRD: its header has no {field!r} field "
+                "(damaged or truncated?)"
+            )
+    kind = fields["type"]
+    if kind not in _TYPES:
+        raise InputError(
+            f"NRRD file {str(path)!r} has 'type: {_clipped(kind)}', which fracrecon does not "
+            "read; use an integer, float or double type"
+        )
+    encoding = _ENCODINGS.get(fields["encoding"].lower())
+    if encoding is None:
+        raise InputError(
+            f"NRRD file {str(path)!r} has 'encoding: {_clipped(fields['encoding'])}', which "
+            "fracrecon does not read; use raw, gzip, bzip2 or ascii"
+        )
+    raw_sizes = fields["sizes"]
+    tokens = raw_sizes.split()
+    if not tokens or not all(re.fullmatch(r"[0-9]+", t) and int(t) >= 1 for t in tokens):
+        raise InputError(
+            f"NRRD file {str(path)!r} declares 'sizes: {_clipped(raw_sizes)}': every axis "
+            "needs a whole number of voxels, 1 or more (damaged header?)"
+        )
+    sizes = tuple(int(t) for t in tokens)
+    dimension = fields["dimension"]
+    if not re.fullmatch(r"[0-9]+", dimension) or int(dimension) != len(sizes):
+        raise InputError(
+            f"NRRD file {str(path)!r} declares 'dimension: {_clipped(dimension)}', but its "
+            f"'sizes: {_clipped(raw_sizes)}' lists {len(sizes)} axes (damaged header?)"
+        )
+    byte_skip = _whole_number(
+        path, fields, ("byte skip", "byteskip"), -1,
+        "it must be -1 (the data ends the file) or a number of bytes, 0 or more",
+    )  # fmt: skip
+    line_skip = _whole_number(
+        path, fields, ("line skip", "lineskip"), 0, "it must be a number of lines, 0 or more"
+    )
+    if byte_skip == -1 and encoding == "ascii":
+        raise InputError(
+            f"NRRD file {str(path)!r} has 'byte skip: -1' with ascii data; -1 (the data ends "
+            "the file) is for raw or compressed data: give the bytes to skip"
+        )
+    return _Layout(
+        path, kind, np.dtype(_TYPES[kind]), sizes, encoding, byte_skip, line_skip,
+        _data_file(path, fields),
+    )  # fmt: skip
+
+
+def _byte_order(layout: _Layout, fields: dict[str, str]) -> _Layout:
+    """``layout`` with the byte order of its type from ``endian`` (bytes and ascii: none)."""
+    if layout.dtype.itemsize == 1 or layout.encoding == "ascii":
+        return layout
+    endian = fields.get("endian", "").lower()
+    if endian not in ("little", "big"):
+        given = f"'endian: {_clipped(fields['endian'])}'" if "endian" in fields else "no 'endian'"
+        raise InputError(
+            f"NRRD file {str(layout.path)!r} has {given}; its 'type: {layout.kind}' data "
+            "needs 'endian: little' or 'endian: big'"
+        )
+    order = "<" if endian == "little" else ">"
+    return dataclasses.replace(layout, dtype=layout.dtype.newbyteorder(order))
+
+
+def _data_file(path: Path, fields: dict[str, str]) -> Path | None:
+    """The detached data file a header names (relative to its folder), or None."""
+    name, value = _field(fields, "data file", "datafile")
+    if value is None:
+        return None
+    numbered = _NUMBERED.match(value)
+    if numbered:
+        pattern, first, last, step = numbered.group(1, 2, 3, 4)
+        raise InputError(
+            f"NRRD header {str(path)!r} names numbered data files ('{name}: "
+            f"{_clipped(value)}': {pattern} for {first} to {last} in steps of {step}), which "
+            "fracrecon does not read; join them into one data file and name it in "
+            "'data file:'"
+        )
+    data = Path(value)
+    if not data.is_absolute():
+        data = path.parent / data
+    folder, real = os.path.realpath(path.parent), os.path.realpath(data)
+    try:
+        inside = os.path.commonpath([folder, real]) == folder
+    except ValueError:  # another drive
+        inside = False
+    if not inside:
+        logger.info(
+            "%s: its data file %s is outside the header's folder (%s)", path.name, value, real
+        )
+    return data
+
+
+def _open_data_file(layout: _Layout):
+    """The detached data file, open for reading; a missing, special or unreadable file is
+    an InputError (a FIFO is opened without waiting for a writer, then refused)."""
+    data = layout.data_file
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(data, flags)
+    except FileNotFoundError as exc:
+        raise InputError(
+            f"NRRD header {str(layout.path)!r} names a data file that does not exist "
+            f"({exc.filename!r}); keep the data file beside the header"
+        ) from exc
+    except OSError as exc:
+        raise InputError(
+            f"NRRD header {str(layout.path)!r} names data file {str(data)!r}, which cannot "
+            f"be opened: {exc.strerror or exc}"
+        ) from exc
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise InputError(
+            f"NRRD header {str(layout.path)!r} names data file {str(data)!r}, which is not a "
+            "regular file (a device, pipe or folder); name the file on disk that holds the data"
+        )
+    return os.fdopen(fd, "rb")
+
+
+def _skip_lines(fh, layout: _Layout) -> None:
+    """Move ``fh`` past ``line skip`` lines, a block at a time."""
+    left = layout.line_skip
+    while left:
+        block = fh.read(_READ_CHUNK)
+        if not block:
+            raise InputError(
+                f"{layout.where} has 'line skip: {layout.line_skip}', but {layout.source} "
+                f"ends after {layout.line_skip - left} lines"
+            )
+        if block.count(b"\n") < left:
+            left -= block.count(b"\n")
+            continue
+        at = 0
+        while left:
+            at, left = block.index(b"\n", at) + 1, left - 1
+        fh.seek(at - len(block), os.SEEK_CUR)
+
+
+def _read_exactly(fh, nbytes: int, layout: _Layout, start: int) -> np.ndarray:
+    out = np.empty(nbytes, np.uint8)
+    view, got = memoryview(out), 0
+    while got < nbytes:
+        n = fh.readinto(view[got : got + _DECODE_CHUNK])
+        if not n:
+            raise _truncated(layout, start, start + got)
+        got += n
+    return out
+
+
+def _truncated(layout: _Layout, start: int, size: int) -> InputError:
+    return InputError(
+        f"{layout.where} is truncated: its header declares {layout.voxels} "
+        f"({layout.nbytes} bytes from byte {start}), but {layout.source} holds {size} bytes"
+    )
+
+
+def _raw(fh, layout: _Layout) -> np.ndarray:
+    """The declared bytes of raw data, and no more: a longer file is read only that far."""
+    size, here = os.fstat(fh.fileno()).st_size, fh.tell()
+    needed, skip = layout.nbytes, layout.byte_skip
+    start = size - needed if skip == -1 else here + skip
+    if skip > 0 and start > size:
+        raise InputError(
+            f"{layout.where} has 'byte skip: {skip}', past the end of {layout.source} "
+            f"({size} bytes); fix the header"
+        )
+    if start < here or start + needed > size:
+        raise _truncated(layout, start, size)
+    if skip != -1 and start + needed < size:
+        logger.warning(
+            "%s: %s holds %d bytes past the %d its header declares; they are not read",
+            layout.path.name,
+            layout.source,
+            size - start - needed,
+            needed,
+        )
+    fh.seek(start)
+    return _read_exactly(fh, needed, layout, start).view(layout.dtype)
+
+
+def _ascii(fh, layout: _Layout) -> np.ndarray:
+    """The declared number of values of ascii data, and no more."""
+    count = math.prod(layout.sizes)
+    if layout.byte_skip:
+        fh.seek(layout.byte_skip, os.SEEK_CUR)
+    values = np.fromfile(fh, dtype=layout.dtype, count=count, sep=" ")
+    if values.size < count:
+        raise InputError(
+            f"{layout.where} is truncated: its header declares {layout.voxels} ({count} "
+            f"values), but {layout.source} holds {values.size} that read as numbers"
+        )
+    return values
+
+
+class _Inflater:
+    """The decoded bytes of a gzip or bzip2 stream, taken a bounded piece at a time."""
+
+    def __init__(self, fh, layout: _Layout) -> None:
+        self._fh = fh
+        self._layout = layout
+        self._gzip = layout.encoding == "gzip"
+        # gzip (or a zlib stream: window bits + 32 take either), else bzip2
+        self._codec = (
+            zlib.decompressobj(zlib.MAX_WBITS | 32) if self._gzip else bz2.BZ2Decompressor()
+        )
+        self._input = b""
+        self._drained = False  # the file has no more bytes
+
+    def _needs_input(self) -> bool:
+        return not self._input if self._gzip else self._codec.needs_input
+
+    def read(self, most: int) -> bytes:
+        """At most ``most`` decoded bytes; ``b''`` once the stream or the file has ended."""
+        while not self._codec.eof:
+            if self._needs_input() and not self._drained:
+                self._input = self._fh.read(_READ_CHUNK)
+                self._drained = not self._input
+            try:
+                out = self._codec.decompress(self._input, most)
+            except (zlib.error, OSError, EOFError, ValueError) as exc:
+                raise InputError(
+                    f"cannot read {str(self._layout.path)!r} as NRRD: {self._layout.stream} "
+                    f"is damaged ({_reason(exc)})"
+                ) from exc
+            self._input = self._codec.unconsumed_tail if self._gzip else b""
+            if out:
+                return out
+            if self._drained:
+                return b""
+        return b""
+
+
+def _inflated(fh, layout: _Layout, limit: int | None) -> np.ndarray:
+    """The declared bytes of compressed data: decoding stops as soon as more comes out."""
+    inflater = _Inflater(fh, layout)
+    skip, needed = layout.byte_skip, layout.nbytes
+    if skip == -1:
+        return _last_bytes(inflater, layout, limit).view(layout.dtype)
+    if skip:  # skipped after decoding: those bytes are decoded too
+        check_decoded_size(
+            str(layout.path), skip + needed, f"'byte skip: {skip}', then {layout.voxels}", limit
+        )
+    left = skip
+    while left:
+        chunk = inflater.read(min(left, _DECODE_CHUNK))
+        if not chunk:
+            raise _ended(layout, skip - left, f"within its 'byte skip: {skip}'")
+        left -= len(chunk)
+    out, got = np.empty(needed, np.uint8), 0
+    while got < needed:
+        chunk = inflater.read(min(needed - got, _DECODE_CHUNK))
+        if not chunk:
+            raise _ended(layout, skip + got, f"of the {skip + needed} its header declares")
+        out[got : got + len(chunk)] = np.frombuffer(chunk, np.uint8)
+        got += len(chunk)
+    if inflater.read(1):
+        skipped = f" after 'byte skip: {skip}'" if skip else ""
+        raise InputError(
+            f"{layout.where}: {layout.stream} decodes to more than "
+            f"the {needed} bytes its header declares ({layout.voxels}{skipped}); the header "
+            "or the data is wrong"
+        )
+    return out.view(layout.dtype)
+
+
+def _ended(layout: _Layout, got: int, context: str) -> InputError:
+    return InputError(
+        f"cannot read {str(layout.path)!r} as NRRD: {layout.stream} ends after {got} "
+        f"decoded bytes, {context} ({layout.voxels}); it is truncated or damaged"
+    )
+
+
+def _last_bytes(inflater: _Inflater, layout: _Layout, limit: int | None) -> np.ndarray:
+    """The last declared bytes of the whole stream (``byte skip: -1``), held in a ring;
+    the stream counts against the memory limit as it is decoded."""
+    needed = layout.nbytes
+    ring, total = np.empty(needed, np.uint8), 0
+    while chunk := inflater.read(_DECODE_CHUNK):
+        total += len(chunk)
+        check_decoded_size(
+            str(layout.path),
+            total,
+            f"at least: 'byte skip: -1' decodes the whole {layout.encoding} stream to find its "
+            f"last {needed} bytes",
+            limit,
+        )
+        tail = np.frombuffer(chunk, np.uint8)[-needed:]
+        at = (total - tail.size) % needed
+        first = min(tail.size, needed - at)
+        ring[at : at + first] = tail[:first]
+        ring[: tail.size - first] = tail[first:]
+    if total < needed:
+        raise _ended(layout, total, f"fewer than the {needed} its header declares")
+    at = total % needed
+    return np.concatenate((ring[at:], ring[:at]))
+
+
+def _data(fh, layout: _Layout, limit: int | None) -> np.ndarray:
+    """The data of ``fh`` (at its start: after the header, or a data file's first byte) in
+    file axis order, fastest first."""
+    _skip_lines(fh, layout)
+    if layout.encoding == "raw":
+        flat = _raw(fh, layout)
+    elif layout.encoding == "ascii":
+        flat = _ascii(fh, layout)
+    else:
+        flat = _inflated(fh, layout, limit)
+    return flat.reshape(layout.sizes[::-1]).T
+
+
 def _load(path: Path, memory_limit: int | None) -> tuple[np.ndarray, dict]:
-    """The data (file axis order, fastest first) and the header; failures are InputErrors."""
+    """The data (file axis order, fastest first) and the header; failures are InputErrors.
+
+    pynrrd parses the header's lines; the data is read here, no further than the header
+    declares: raw data up to its declared bytes, compressed data decoded a bounded piece
+    at a time until the declared bytes are out (one more is an error), a data file only
+    if it is a regular file.
+    """
     nrrd = _pynrrd()
     try:
         with warnings_logged(path, logger), open(path, "rb") as fh:
-            header = nrrd.read_header(fh)
-            for field in ("dimension", "type", "encoding", "sizes"):
-                if field not in header:
-                    raise InputError(
-                        f"NRRD file {str(path)!r} has no {field!r} field (damaged header?)"
-                    )
-            _check_data_size(path, header, fh.tell(), memory_limit)
-            data = nrrd.read_data(header, fh, str(path), index_order="F")
+            lines, fields = _header_text(fh, path)
+            layout = _layout(path, fields)
+            check_decoded_size(str(path), layout.nbytes, layout.voxels, memory_limit)
+            layout = _byte_order(layout, fields)
+            header = nrrd.read_header(lines)
+            header["sizes"] = np.array(layout.sizes, dtype=np.int64)
+            if layout.data_file is None:
+                data = _data(fh, layout, memory_limit)
+            else:
+                with _open_data_file(layout) as data_fh:
+                    data = _data(data_fh, layout, memory_limit)
     except (InputError, ResourceError):
         raise
-    except FileNotFoundError as exc:  # a detached data file that is not there
-        raise InputError(
-            f"NRRD header {str(path)!r} names a data file that does not exist "
-            f"({exc.filename!r}); keep the data file beside the header"
-        ) from exc
     except Exception as exc:  # pynrrd, zlib, bz2 and numpy raise their own types
         raise InputError(f"cannot read {str(path)!r} as NRRD: {_reason(exc)}") from exc
-    return np.asarray(data), header
+    return data, header
 
 
 def _one_volume(path: Path, data: np.ndarray, header: dict, axis_of_list, volume_index):
@@ -298,10 +735,10 @@ def _one_volume(path: Path, data: np.ndarray, header: dict, axis_of_list, volume
             f"layers ({_shown(segments)}); choose a layer with --volume-index 0..{count - 1}, "
             "then its segment with --label"
         )
+    sizes = tuple(int(n) for n in header["sizes"])
     raise InputError(
-        f"{str(path)!r} holds {count} volumes along its axis {axis_of_list} (sizes "
-        f"{tuple(header['sizes'])}); choose one with --volume-index (volume_index in the "
-        f"library), 0..{count - 1}"
+        f"{str(path)!r} holds {count} volumes along its axis {axis_of_list} (sizes {sizes}); "
+        f"choose one with --volume-index (volume_index in the library), 0..{count - 1}"
     )
 
 
@@ -337,7 +774,8 @@ def read_nrrd(
         The volume (a segmentation's layer) along the file's list axis, if it has one.
     memory_limit : int, optional
         Bytes the decoded data may take, checked from the header before any is read;
-        default the memory available now.
+        default the memory available now. Whatever the limit, no more is read or decoded
+        than the header declares (bytes a compressed ``byte skip`` skips count as data).
 
     Returns
     -------
@@ -352,7 +790,10 @@ def read_nrrd(
     InputError
         The file is missing, damaged or truncated, pynrrd is not installed, its space is
         missing or not LPS/RAS, its geometry is degenerate, or a list axis needs
-        ``volume_index``.
+        ``volume_index``; its compressed data decodes to more than the header declares;
+        its data file is not a regular file (a device, FIFO, folder), is a ``LIST`` or
+        numbered data files; a header field (``sizes``, ``dimension``, ``byte skip``,
+        ``line skip``, ``type``, ``encoding``, ``endian``) cannot be read.
     ResourceError
         The header declares more data than ``memory_limit``.
     ParameterError
@@ -615,7 +1056,11 @@ def write_segmentation(
         path, volume, plane_positions, stack, offset, (".seg.nrrd",)
     )
     planes = _planes(volume, source, weights, window, stack.shape[1:], fill, label_map=True)
-    name = " ".join(path.name[: -len(".seg.nrrd")].split()) or "Segment_1"
+    # a file name that is not UTF-8 (undecodable bytes, held as surrogates) or holds
+    # control characters still names the segment: those characters become U+FFFD
+    stem = os.fsencode(path.name[: -len(".seg.nrrd")]).decode("utf-8", "replace")
+    stem = " ".join(stem.split())
+    name = "".join(c if c.isprintable() else "\ufffd" for c in stem) or "Segment_1"
     keys = {
         "Segment0_Color": _SEGMENT_COLOR,
         "Segment0_ColorAutoGenerated": "1",
