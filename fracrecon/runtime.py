@@ -1,4 +1,5 @@
-"""What a command runs inside: failures as one line and an exit code, SIGTERM, logging.
+"""What a command runs inside: failures as one line and an exit code, SIGTERM and SIGHUP,
+logging.
 
 The command line (:mod:`fracrecon.cli`) wraps every command body in :func:`guarded`; a
 script or a service embedding fracrecon can do the same. Nothing here depends on click:
@@ -6,9 +7,12 @@ the caller passes the function that writes a line to the user.
 
 - :func:`failure` maps an exception to its one-line message and exit code: 1 for a
   FracreconError, an OSError, a MemoryError and anything else (the last as an internal
-  error: a bug), 130 for Ctrl-C, 143 for SIGTERM.
-- :func:`sigterm_raises` turns SIGTERM into :class:`Terminated` (a KeyboardInterrupt),
-  so the cleanup of an interrupted run (temporary files, worker processes) runs alike.
+  error: a bug), 130 for Ctrl-C, 143 for SIGTERM, 129 for SIGHUP (128 + the signal's
+  number, as a shell reports a process that the signal ended).
+- :func:`sigterm_raises` turns SIGTERM into :class:`Terminated` (a KeyboardInterrupt)
+  and SIGHUP (a closed terminal, a dropped ssh connection) into :class:`HungUp`, so the
+  cleanup of an interrupted run (temporary files, worker processes) runs alike. A
+  SIGHUP that is ignored (``nohup``) stays ignored.
 - :func:`log_to` routes the library's log records to the user as ``level: message``.
 - :func:`library_messages` turns other libraries' warnings (Python warnings such as
   numpy's RuntimeWarning or Pillow's DecompressionBombWarning, and their log records)
@@ -31,6 +35,7 @@ from .errors import FracreconError
 
 __all__ = [
     "Failure",
+    "HungUp",
     "Terminated",
     "failure",
     "guarded",
@@ -47,23 +52,41 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread so that cleanup runs as for Ctrl-C."""
 
 
+class HungUp(Terminated):
+    """SIGHUP (the terminal closed, the ssh connection dropped), raised as SIGTERM is."""
+
+
+#: the signals :func:`sigterm_raises` turns into exceptions, and the exception of each
+_RAISED: dict[int, type[Terminated]] = {signal.SIGTERM: Terminated}
+if hasattr(signal, "SIGHUP"):  # POSIX
+    _RAISED[signal.SIGHUP] = HungUp
+
+
 @contextlib.contextmanager
 def sigterm_raises() -> Iterator[None]:
-    """For one block, SIGTERM raises :class:`Terminated`; the old handler is restored."""
+    """For one block, SIGTERM raises :class:`Terminated` and SIGHUP :class:`HungUp`; the
+    old handlers are restored. A SIGHUP ignored when the block starts (``nohup``) is left
+    ignored."""
 
     def handler(signum, frame) -> None:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the cleanup
-        raise Terminated()
+        for other in _RAISED:  # a second signal must not cut the cleanup
+            signal.signal(other, signal.SIG_IGN)
+        raise _RAISED[signum]()
 
+    previous: dict[int, object] = {}
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
+        for signum in _RAISED:
+            if signum != signal.SIGTERM and signal.getsignal(signum) is signal.SIG_IGN:
+                continue
+            previous[signum] = signal.signal(signum, handler)
     except ValueError:  # not the main thread (an embedding application): leave signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 class _LineHandler(logging.Handler):
@@ -155,6 +178,8 @@ def failure(exc: BaseException, *, kept: str, newline: str = "") -> tuple[str, i
     """
     if isinstance(exc, FracreconError):
         return f"error: {_one_line(exc)}", 1
+    if isinstance(exc, HungUp):
+        return f"{newline}hung up (SIGHUP): the run was stopped; {kept}", 129
     if isinstance(exc, Terminated):
         return f"{newline}terminated (SIGTERM): the run was stopped; {kept}", 143
     if isinstance(exc, KeyboardInterrupt):
@@ -194,7 +219,7 @@ def guarded(
 
     The library's log lines go to ``write`` meanwhile, other libraries' warnings too
     when ``verbose`` (:func:`library_messages`; as Python shows them with ``debug``),
-    and SIGTERM raises. With
+    and SIGTERM and SIGHUP raise. With
     ``transaction`` the outputs ``body`` writes are renamed into place only when it
     succeeds (:func:`fracrecon.io.atomic.output_transaction`), so a failed or stopped
     run leaves every output file as it was. Exceptions of the ``passthrough`` types
