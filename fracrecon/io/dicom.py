@@ -34,6 +34,7 @@ data as well.
 from __future__ import annotations
 
 import logging
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -46,7 +47,7 @@ from ..stack import SliceStack, geometry_problem
 from ._common import ReadOptions, check_decoded_size, spacing_overridden, warnings_logged
 from .atomic import full_suffix
 
-__all__ = ["SUFFIXES", "is_dicom_file", "read", "read_series"]
+__all__ = ["SUFFIXES", "folder_files", "is_dicom_file", "read", "read_series"]
 
 logger = logging.getLogger(__name__)
 
@@ -153,11 +154,44 @@ def _folder_candidates(folder: Path) -> tuple[list[Path], list[Path]]:
             subfolders.append(path)
         elif not path.is_file():
             logger.info("skipping %s: not a file", path.name)
-        elif full_suffix(path) in SUFFIXES or not path.suffix or is_dicom_file(path):
+        elif _may_be_dicom(path):
             candidates.append(path)
         else:
             logger.info("skipping %s: not a DICOM file", path.name)
     return candidates, subfolders
+
+
+def _may_be_dicom(path: Path) -> bool:
+    """A file of a folder is tried as DICOM: .dcm/.dicom, no suffix, or the DICM marker."""
+    return full_suffix(path) in SUFFIXES or not path.suffix or is_dicom_file(path)
+
+
+def folder_files(folder: str | os.PathLike) -> list[Path]:
+    """Every file that reading the folder ``folder`` may read, for the output checks.
+
+    The files directly in it, and those of its sub-folders (not hidden) that may be
+    DICOM, as a study folder's series are read (:func:`read_series`); nothing is read
+    or logged. An unreadable folder gives what could be listed (the reader says why).
+    """
+    folder = Path(folder)
+    files = []
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError:
+        return files
+    for path in entries:
+        if path.is_file():
+            files.append(path)
+        elif path.is_dir() and not path.name.startswith("."):
+            try:
+                files.extend(
+                    p
+                    for p in sorted(path.iterdir())
+                    if not p.name.startswith(".") and p.is_file() and _may_be_dicom(p)
+                )
+            except OSError:
+                continue
+    return files
 
 
 def _headers(paths: list[Path]) -> list[_Slice]:
@@ -357,9 +391,39 @@ def _check_single_frame_gray(s: _Slice) -> None:
         )
 
 
+#: the modality LUT's elements that must be finite numbers, with their tags; the slope
+#: also non-zero (a zero maps every pixel to the intercept: an image of one value)
+_RESCALE_TAGS = {"RescaleSlope": "(0028,1053)", "RescaleIntercept": "(0028,1052)"}
+
+
+def _check_rescale(s: _Slice) -> None:
+    """RescaleSlope and RescaleIntercept, where the modality LUT uses them, make an image."""
+    if s.ds.get("ModalityLUTSequence"):
+        return  # the LUT sequence is applied instead
+    for keyword, tag in _RESCALE_TAGS.items():
+        value = s.ds.get(keyword)
+        if value is None or value == "":
+            continue
+        try:
+            number = float(value)
+        except (TypeError, ValueError, OverflowError):
+            number = math.nan
+        if not math.isfinite(number):
+            why = "not a finite number"
+        elif keyword == "RescaleSlope" and number == 0:
+            why = "which maps every pixel to one value (RescaleIntercept)"
+        else:
+            continue
+        raise InputError(
+            f"DICOM header error in {str(s.path)!r}: {keyword} {tag} is {value}, {why}; fix "
+            "the header (a CT slope is usually 1) or leave the file out"
+        )
+
+
 def _check_consistent(slices: list[_Slice]) -> None:
     for s in slices:
         _check_single_frame_gray(s)
+        _check_rescale(s)
     _check_same(
         slices,
         "SeriesInstanceUID",
