@@ -46,6 +46,7 @@ from .job import (
     finish_job,
     run_report,
     solve_job,
+    symlink_loop,
     write_json,
 )
 from .mesh import DEFAULT_SPACE, MESH_FORMAT_NAMES, check_space
@@ -524,6 +525,14 @@ def make_output_folder(outdir: str | os.PathLike) -> Path:
 
 
 def _check_not_a_file(folder: Path) -> None:
+    loop = symlink_loop(folder)
+    if loop is not None:
+        where = "is" if loop == folder else f"passes through {str(loop)!r}, which is"
+        raise OutputError(
+            f"output folder {str(folder)!r} {where} a symbolic link loop (a link that leads "
+            "back to itself, never to a folder); fix or remove the link, or give -o another "
+            "folder"
+        )
     if os.path.lexists(folder) and not folder.is_dir():
         raise OutputError(
             f"output folder {str(folder)!r} is a file, not a folder; give -o a folder "

@@ -8,7 +8,9 @@ on stderr and exit code 1.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -24,6 +26,7 @@ from .cli_options import (
     EXECUTION,
     JOBS,
     LABEL_MAP,
+    MESH_MAX_MEMORY,
     READING,
     RECONSTRUCTION,
     SERIES,
@@ -42,7 +45,7 @@ from .cli_options import (
     talk,
     usage_error,
 )
-from .errors import ParameterError
+from .errors import OutputError, ParameterError
 from .io.atomic import write_text
 from .job import (
     Outputs,
@@ -70,9 +73,18 @@ def _progress(quiet: bool, label: str = ""):
 
 
 def _emit_json(report: dict, json_path: str | None) -> None:
-    """The report to stdout (``-``) or to a file (atomically); nothing for None."""
+    """The report to stdout (``-``) or to a file (atomically); nothing for None. A stdout
+    that takes no more (a full disk, a closed pipe) fails the run, naming stdout."""
     if json_path == "-":
-        click.echo(json.dumps(report, indent=2))
+        try:
+            click.echo(json.dumps(report, indent=2))
+        except OSError as exc:
+            with contextlib.suppress(OSError, ValueError):  # what it holds must not fail at exit
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise OutputError(
+                f"cannot write the JSON report to stdout: {exc.strerror or exc}; make room "
+                "where stdout goes, or give --json a file name"
+            ) from exc
     elif json_path is not None:
         write_json(report, json_path)
 
@@ -119,7 +131,8 @@ def _guard(
     if failed is not None:
         if ctx.obj and ctx.obj.get("debug"):
             traceback.print_exception(failed.exception)
-        click.echo(failed.message, err=True)
+        with contextlib.suppress(OSError):  # a terminal that hung up (SIGHUP) takes no line
+            click.echo(failed.message, err=True)
         ctx.exit(failed.code)
 
 
@@ -215,12 +228,14 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
                     )
                 records.append(finished.record)
                 del finished  # one label's volume and mesh at a time
+        # the report first: a report that cannot be written fails the run before any
+        # line says what was written
+        _emit_json(run_report(inputs, jobs[0].stack, jobs[0].params, records), json_path)
         if not opts["quiet"]:
             for r in records:
                 for record in r["gaps"]:
                     click.echo(gap_line(record), err=json_path == "-")
                 click.echo(mesh_line(r["output"], r["mesh"]), err=json_path == "-")
-        _emit_json(run_report(inputs, jobs[0].stack, jobs[0].params, records), json_path)
 
     _guard(ctx, body, quiet=opts["quiet"], verbose=opts["verbose"], transaction=True)
 
@@ -397,6 +412,7 @@ Examples:
 @click.option("--json", "json_path", default=None, metavar="PATH|-", help="Figures as JSON.")
 @click.option("--force", is_flag=True, help="Replace an existing --json file.")
 @click.option("--allow-open", is_flag=True, help="Compare meshes with holes (Dice unreliable).")
+@MESH_MAX_MEMORY
 @click.option("-q", "--quiet", is_flag=True, help="Only the verdict line (or errors).")
 @click.option("-v", "--verbose", is_flag=True, help="Log the spacing and library warnings.")
 @click.pass_context
@@ -415,12 +431,13 @@ def compare(ctx: click.Context, new, ref, json_path, force, quiet, verbose, **op
         name = str(exc).split(" ", 1)[0]
         raise click.BadParameter(str(exc), param_hint=f"'--{name.replace('_', '-')}'") from None
     checked = any(v is not None for v in vars(limits).values())
+    memory_limit = opts.pop("max_memory")
     outside: list[str] = []
 
     def body() -> None:
         files = [json_path] if json_path not in (None, "-") else []
         check_outputs(files, roles=["--json"] * len(files), inputs=(new, ref), force=force)
-        result = compare_files(new, ref, **opts)
+        result = compare_files(new, ref, memory_limit=memory_limit, **opts)
         report = comparison_report(new, ref, result, limits)
         outside.extend(report["reasons"])
         to_stderr = json_path == "-"
@@ -511,7 +528,7 @@ def preview(
     def body() -> None:
         check_job_outputs([wanted], inputs=inputs, force=opts["force"])
         if mesh_input:
-            mesh = load_mesh(inputs[0])
+            mesh = load_mesh(inputs[0], memory_limit=opts["max_memory"])
             render_mesh(mesh, output, title=space_title(mesh), **view.render_options())
             summary = summarize(mesh)
         else:

@@ -446,6 +446,16 @@ MAX_MEMORY = click.option(
     "machine has available]; one estimated to need more stops before solving.",
 )
 
+#: --max-memory of compare: the meshes are refused from their headers' face counts
+MESH_MAX_MEMORY = click.option(
+    "--max-memory",
+    type=ByteSize(),
+    default=None,
+    metavar="SIZE",
+    help="Memory reading and comparing the inputs may use, e.g. 2G or 500M [default: what "
+    "the machine has available]; meshes with too many faces for it are refused unread.",
+)
+
 #: How the gaps are filled, and the world frame of the mesh: run, preview and batch.
 RECONSTRUCTION = (
     click.option(

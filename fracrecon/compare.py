@@ -72,6 +72,7 @@ from .mesh import (
     phase_to_mesh,
     to_space,
 )
+from .meshfile import COMPARE_BYTES_PER_FACE, check_mesh_memory, mesh_size
 from .reports import report_header
 
 if TYPE_CHECKING:
@@ -211,7 +212,11 @@ class Tolerances:
 
 
 def load_surface(
-    path: str | os.PathLike, *, axis: int = 2, space: str = DEFAULT_SPACE
+    path: str | os.PathLike,
+    *,
+    axis: int = 2,
+    space: str = DEFAULT_SPACE,
+    memory_limit: int | None = None,
 ) -> trimesh.Trimesh:
     """A closed mesh from a mesh file, or the surface of a NIfTI volume, in ``space``.
 
@@ -221,11 +226,16 @@ def load_surface(
     it is meshed like ``fracrecon run`` meshes (:func:`fracrecon.mesh.phase_to_mesh`).
     A mesh file is read in the frame it declares (LPS without a declaration), a volume
     in its own (RAS for NIfTI); either is brought into the world frame ``space``.
+    A mesh file is refused before it is read when its faces need more memory than
+    ``memory_limit`` (``--max-memory``; default the memory available now) at
+    :data:`~fracrecon.meshfile.COMPARE_BYTES_PER_FACE` each.
 
     Raises
     ------
     InputError
         The file is missing, of an unknown kind, unreadable, or holds no surface.
+    ResourceError
+        A mesh file has too many faces for the memory limit.
     """
     path = Path(path)
     if not path.is_file():
@@ -249,7 +259,13 @@ def load_surface(
             f"{str(path)!r}: cannot compare {suffix or 'a file without suffix'}; give a mesh "
             f"({', '.join(MESH_FORMATS)}) or a NIfTI volume ({', '.join(VOLUME_FORMATS)})"
         )
-    return load_mesh(path, purpose="to compare", space=space)
+    return load_mesh(
+        path,
+        purpose="to compare",
+        space=space,
+        memory_limit=memory_limit,
+        bytes_per_face=COMPARE_BYTES_PER_FACE,
+    )
 
 
 def check_surface(mesh: trimesh.Trimesh, name: str, *, allow_open: bool = False) -> None:
@@ -614,16 +630,44 @@ def compare_files(
     sample_spacing: float | None = None,
     voxels: int = 128,
     allow_open: bool = False,
+    memory_limit: int | None = None,
 ) -> Comparison:
-    """:func:`compare` of two files read by :func:`load_surface`, both in LPS."""
+    """:func:`compare` of two files read by :func:`load_surface`, both in LPS.
+
+    The two meshes are held at once: before either is read, their faces together are
+    checked against ``memory_limit`` (``--max-memory``; default the memory available
+    now), a :class:`~fracrecon.errors.ResourceError` when they need more.
+    """
+    _check_compare_memory((new, ref), memory_limit)
     return compare(
-        load_surface(new, axis=axis),
-        load_surface(ref, axis=axis),
+        load_surface(new, axis=axis, memory_limit=memory_limit),
+        load_surface(ref, axis=axis, memory_limit=memory_limit),
         sample_spacing=sample_spacing,
         voxels=voxels,
         allow_open=allow_open,
         names=(str(new), str(ref)),
     )
+
+
+def _check_compare_memory(paths, memory_limit: int | None) -> None:
+    """Refuse two mesh files whose faces together need more memory than the limit, from
+    their headers (:func:`fracrecon.meshfile.check_mesh_memory`); volumes, missing and
+    unreadable files are left to :func:`load_surface`."""
+    sizes = []
+    for path in map(Path, paths):
+        fmt = MESH_FORMATS.get(full_suffix(path))
+        if fmt is None or not path.is_file():
+            continue
+        try:
+            size = mesh_size(path, fmt.file_type)
+        except OSError:
+            continue
+        if size is not None:
+            sizes.append((path, size))
+    if len(sizes) == 2:  # one alone is checked as it is loaded
+        check_mesh_memory(
+            sizes, limit=memory_limit, purpose="to compare", bytes_per_face=COMPARE_BYTES_PER_FACE
+        )
 
 
 def summary_line(result: Comparison) -> str:

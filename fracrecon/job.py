@@ -20,7 +20,6 @@ The report builders (:func:`result_report`, :func:`run_report`) give the JSON of
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import json
 import os
@@ -32,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .errors import OutputError
-from .io import check_volume_path, write_volume
+from .io import check_volume_path, file_kind, input_files, write_volume
 from .io.atomic import (
     atomic_output,
     check_writable_folder,
@@ -188,23 +187,37 @@ def _identity(path: str | os.PathLike) -> tuple[int, int] | None:
 
 
 def _input_files(inputs: Sequence[str | os.PathLike]) -> list[Path]:
-    """The inputs, and for a folder input (a DICOM series) the files directly in it."""
-    files = []
-    for item in map(Path, inputs):
-        files.append(item)
-        with contextlib.suppress(OSError):  # unreadable: the reader says why
-            if item.is_dir():
-                files.extend(p for p in item.iterdir() if p.is_file())
-    return files
+    """Every file a reader of ``inputs`` reads (:func:`fracrecon.io.input_files`): the
+    inputs, an NRRD header's detached data files, a folder's files and those of its
+    sub-folders (a DICOM study folder)."""
+    return input_files(inputs)
 
 
-#: what :func:`stat.S_IFMT` of a non-regular file is, in words
-_KINDS = {
-    stat.S_IFIFO: "a FIFO (named pipe)",
-    stat.S_IFCHR: "a character device",
-    stat.S_IFBLK: "a block device",
-    stat.S_IFSOCK: "a socket",
-}
+def symlink_loop(path: str | os.PathLike) -> Path | None:
+    """The symbolic link loop that ``path`` runs into (``path`` itself or a folder on
+    the way to it), or None when there is none."""
+    path = Path(path)
+    for step in (*reversed(path.parents), path):
+        try:
+            os.stat(step)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                return step
+            if exc.errno != errno.ENOENT:
+                return None
+    return None
+
+
+def _check_folder_reachable(path: Path, name: str) -> None:
+    """The folder of ``path`` is not a symbolic link loop (which reads as missing)."""
+    loop = symlink_loop(path.parent if str(path.parent) else Path("."))
+    if loop is not None:
+        where = "is" if loop == path.parent else f"passes through {str(loop)!r}, which is"
+        raise OutputError(
+            f"output folder {str(path.parent)!r} of {name} {where} a symbolic link loop (a "
+            "link that leads back to itself, never to a folder); fix or remove the link, or "
+            "write elsewhere"
+        )
 
 
 def _check_kind(path: Path, name: str, force: bool) -> None:
@@ -226,7 +239,7 @@ def _check_kind(path: Path, name: str, force: bool) -> None:
     if stat.S_ISDIR(info.st_mode):
         raise OutputError(f"output {name} is a folder; give a file name")
     if not stat.S_ISREG(info.st_mode):
-        kind = _KINDS.get(stat.S_IFMT(info.st_mode), "not a regular file")
+        kind = file_kind(info.st_mode)
         raise OutputError(
             f"output {name} is {kind}, not a regular file; fracrecon replaces only regular "
             "files, even with --force: choose another file name"
@@ -274,12 +287,14 @@ def check_outputs(
 ) -> None:
     """Every output can be written and is not in the way, before any work.
 
-    Each path's folder exists and takes new files (and a file of that name); the path is
-    not given twice, not one of the ``inputs`` (nor a file directly in an input folder),
-    and does not exist yet unless ``force``. Two paths are one file when they resolve to
-    the same path or, for existing files, have the same inode (a hard link). An existing
-    path must be a regular file: a symbolic link, a folder, a device node, a FIFO or a
-    socket is never replaced, even with ``force``. Without ``force`` the paths are marked
+    Each path's folder exists (a symbolic link loop is called one) and takes new files
+    (and a file of that name); the path is not given twice, not one of the ``inputs``
+    nor a file their readers read besides (an NRRD header's data file, a file of an
+    input folder or of its sub-folders), and does not exist yet unless ``force``. Two
+    paths are one file when they resolve to the same path or, for existing files, have
+    the same inode (a hard link). An existing path must be a regular file: a symbolic
+    link, a folder, a device node, a FIFO or a socket is never replaced, even with
+    ``force``. Without ``force`` the paths are marked
     :func:`~fracrecon.io.atomic.create_only`: a file that appears there while the job
     works (another run) is kept, and the job's placement fails instead.
 
@@ -308,6 +323,7 @@ def check_outputs(
     for path, role in zip(paths, roles, strict=True):
         name = f"{role} {str(path)!r}" if role else repr(str(path))
         if path.parent not in folders:  # exists, is a folder, takes a new file
+            _check_folder_reachable(path, name)
             folders.add(check_writable_folder(path))
         key, identity = _same_file_key(path), _identity(path)
         if key in inputs_by_key or identity in inputs_by_id:

@@ -602,7 +602,12 @@ def read_space(path: str | os.PathLike) -> str | None:
 
 
 def load_mesh(
-    path: str | os.PathLike, *, purpose: str = "to draw", space: str | None = None
+    path: str | os.PathLike,
+    *,
+    purpose: str = "to draw",
+    space: str | None = None,
+    memory_limit: int | None = None,
+    bytes_per_face: int = 0,
 ) -> trimesh.Trimesh:
     """Read a triangle mesh file of one of :data:`MESH_FORMATS`.
 
@@ -616,6 +621,13 @@ def load_mesh(
     space : {'LPS', 'RAS'}, optional
         Bring the mesh into this world frame (mirror x and y when the file declares the
         other one); by default it keeps the coordinates of the file.
+    memory_limit : int, optional
+        Bytes the mesh may take to read and use (``--max-memory``), counting what this
+        process holds; default the memory available now. Checked against the face count
+        of the header before the file is read (:mod:`fracrecon.meshfile`).
+    bytes_per_face : int
+        What a face costs the caller's work after the read, at least
+        (:data:`fracrecon.meshfile.COMPARE_BYTES_PER_FACE`).
 
     Returns
     -------
@@ -628,7 +640,10 @@ def load_mesh(
     InputError
         The suffix is not a mesh format's, the file is missing, unreadable or corrupt
         (a binary STL whose size does not match its triangle count), it holds no
-        triangles, or a vertex coordinate is NaN or infinite.
+        triangles, a vertex coordinate is NaN or infinite, an OBJ face has index 0, or a
+        PLY header declares more faces than the file holds.
+    ResourceError
+        Its faces need more memory than ``memory_limit`` (or than is available).
     """
     path = Path(path)
     fmt = MESH_FORMATS.get(full_suffix(path))
@@ -640,6 +655,15 @@ def load_mesh(
     problem = _stl_problem(path) if fmt.file_type == "stl" else None
     if problem is not None:
         raise InputError(f"cannot read the mesh {str(path)!r} as {kind}: {problem}")
+    from .meshfile import check_loaded_faces, check_mesh_file
+
+    size = check_mesh_file(
+        path,
+        fmt.file_type,
+        memory_limit=memory_limit,
+        purpose=purpose,
+        bytes_per_face=bytes_per_face,
+    )
     try:
         import trimesh
 
@@ -652,6 +676,7 @@ def load_mesh(
         raise InputError(f"cannot read the mesh {str(path)!r} as {kind}: {detail}") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"mesh {str(path)!r} has no triangles {purpose}")
+    check_loaded_faces(path, size, len(mesh.faces))
     bad = int(np.count_nonzero(~np.isfinite(mesh.vertices).all(axis=1)))
     if bad:
         raise InputError(

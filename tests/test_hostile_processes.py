@@ -61,6 +61,8 @@ def test_workers_die_with_a_killed_main_process(tmp_path, signum, disk_pngs):
             left = _session_cpu(proc.pid)
     finally:
         _kill_group(proc)
-    assert proc.returncode == -signum
+    # SIGKILL kills the main process where it stands; SIGHUP is handled as SIGTERM is
+    # (issue 21): the run cleans up and exits 128 + 1
+    assert proc.returncode == (-signum if signum == signal.SIGKILL else 128 + signum)
     assert closed, f"stderr still open {GRACE} s after the kill"
     assert left == {}, f"processes {sorted(left)} of the run (workers {workers}) still run"

@@ -14,8 +14,10 @@ suffix); a new format is one module and one row.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import stat
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -46,6 +48,8 @@ __all__ = [
     "Reader",
     "check_volume_path",
     "detect_format",
+    "file_kind",
+    "input_files",
     "read_stack",
     "read_series",
     "read_nifti",
@@ -69,6 +73,44 @@ def detect_format(path: str | os.PathLike) -> str | None:
     """
     reader = reader_for(path)
     return None if reader is None else reader.family
+
+
+#: what :func:`stat.S_IFMT` of a file that is neither regular nor a folder is, in words
+_KINDS = {
+    stat.S_IFIFO: "a FIFO (named pipe)",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+}
+
+
+def file_kind(mode: int) -> str:
+    """What a file of ``st_mode`` ``mode`` that is not a regular one is, in words
+    (``'a FIFO (named pipe)'``, ``'a character device'``, ...)."""
+    return _KINDS.get(stat.S_IFMT(mode), "not a regular file")
+
+
+def input_files(inputs: Sequence[str | os.PathLike]) -> list[Path]:
+    """Every file that reading ``inputs`` may read: the inputs themselves, and what their
+    readers read besides (each row's ``also_reads``: an NRRD header's detached data
+    files; a folder's files, those of a study folder's sub-folders included).
+
+    For the output checks, before any work: nothing is decoded, a special file is never
+    opened, and a path that cannot be looked at is given as it is (the reader says why).
+    """
+    files = []
+    for item in map(Path, inputs):
+        files.append(item)
+        with contextlib.suppress(OSError, ValueError):
+            mode = item.stat().st_mode
+            reader = None
+            if stat.S_ISDIR(mode):
+                reader = folder_reader()
+            elif stat.S_ISREG(mode):
+                reader = reader_for(item)
+            if reader is not None and reader.also_reads is not None:
+                files.extend(reader.also_reads(item))
+    return files
 
 
 def read_stack(
@@ -139,17 +181,23 @@ def read_stack(
 
 
 def _existing(inputs: Sequence[str | os.PathLike]) -> list[Path]:
-    """The inputs as paths, each of which exists (else an InputError naming it)."""
+    """The inputs as paths, each of which exists and is a regular file or a folder (else
+    an InputError naming it: a FIFO, ``/dev/stdin`` or a device is refused at once)."""
     paths = [Path(p) for p in inputs]
     if not paths:
         raise InputError(f"no input given; supported: {SUPPORTED}")
     for p in paths:
         try:
-            p.stat()
+            mode = p.stat().st_mode
         except FileNotFoundError:
             raise InputError(f"input {str(p)!r} does not exist") from None
         except OSError as exc:  # a name too long, a loop of links, no permission, ...
             raise InputError(f"cannot open input {str(p)!r}: {exc.strerror}") from exc
+        if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # reading it could wait for ever
+            raise InputError(
+                f"input {str(p)!r} is {file_kind(mode)}, not a regular file; fracrecon reads "
+                "regular files and folders only: save the data to a file and give that"
+            )
     return paths
 
 

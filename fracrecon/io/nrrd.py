@@ -1081,3 +1081,68 @@ def write_segmentation(
     lines = _header_lines("3D Slicer segmentation", sizes, directions, origin, extra)
     _write(path, lines, planes, count, "u1")
     return path
+
+
+#: how much of a header :func:`data_files` reads, and how many names it gives at most
+_HEADER_LIMIT = 1 << 20
+_DATA_FILES_LIMIT = 100_000
+
+
+def data_files(path: str | os.PathLike) -> list[Path]:
+    """The detached data files an NRRD header names (``data file:``), for the output checks.
+
+    Reads only the header lines (no pynrrd). A relative name is taken from the header's
+    folder, as the reader takes it. The three forms of the field are named as far as
+    they can be: one file; ``FORMAT MIN MAX STEP [SUBDIM]`` (``slice%03d.raw 1 40 1``),
+    every file of the range; ``LIST [SUBDIM]``, the names on the lines after it.
+
+    Parameters
+    ----------
+    path : path-like
+        An ``.nrrd`` or ``.nhdr`` file.
+
+    Returns
+    -------
+    list of Path
+        Empty for a file with its data attached, and for anything that is not a
+        readable regular file starting with the NRRD magic line (the reader says why).
+    """
+    path = Path(path)
+    try:
+        if not os.path.isfile(path):  # never open a FIFO or a device here
+            return []
+        with open(path, "rb") as fh:
+            lines = fh.read(_HEADER_LIMIT).decode("latin-1").splitlines()
+    except OSError:
+        return []
+    if not lines or not re.fullmatch(r"NRRD000\d", lines[0].strip()):
+        return []
+    for k, line in enumerate(lines[1:], start=1):
+        if not line.strip():
+            break  # the end of the header: attached data follows
+        key, sep, value = line.partition(":")
+        if not sep or value.startswith("=") or key.strip().lower() not in ("data file", "datafile"):
+            continue
+        names = _data_file_names(value.strip(), lines[k + 1 :])
+        return [path.parent / name for name in names]
+    return []
+
+
+def _data_file_names(value: str, rest: list[str]) -> list[str]:
+    """The names of a ``data file:`` value (``rest``: the header lines after it)."""
+    words = value.split()
+    if words and words[0] == "LIST":
+        names = []
+        for line in rest:
+            if not line.strip():
+                break
+            names.append(line.strip())
+        return names[:_DATA_FILES_LIMIT]
+    if len(words) in (4, 5) and "%" in words[0]:
+        try:
+            first, last, step = (int(w) for w in words[1:4])
+            numbers = range(first, last + (1 if step > 0 else -1), step)
+            return [words[0] % n for n in numbers[:_DATA_FILES_LIMIT]]
+        except (ValueError, TypeError):
+            pass  # not a valid pattern: the whole value is one name
+    return [value] if value else []

@@ -74,6 +74,11 @@ class Reader:
         A folder given as input is read by this reader, as one series.
     takes_no_suffix : bool
         A file with no suffix and no known signature is tried with this reader.
+    also_reads : callable, optional
+        ``also_reads(path) -> list[Path]``: the files besides ``path`` that reading it
+        reads (an NRRD header's detached data files; for the row that
+        ``reads_folders``, the files of a folder given as input, those of its
+        sub-folders included), so that no output is ever one of them.
     """
 
     name: str
@@ -85,6 +90,7 @@ class Reader:
     many_files: bool = True
     reads_folders: bool = False
     takes_no_suffix: bool = False
+    also_reads: Callable[[Path], list[Path]] | None = None
 
     def describe(self) -> str:
         """This row's part of :data:`SUPPORTED`: what is given and its suffixes."""
@@ -103,6 +109,7 @@ READERS: tuple[Reader, ...] = (
         sniff=dicom.is_dicom_file,
         reads_folders=True,
         takes_no_suffix=True,
+        also_reads=dicom.folder_files,
     ),
     Reader(
         name="NIfTI",
@@ -120,6 +127,7 @@ READERS: tuple[Reader, ...] = (
         what="one NRRD volume or 3D Slicer segmentation",
         sniff=nrrd.is_nrrd_file,
         many_files=False,
+        also_reads=nrrd.data_files,
     ),
     Reader(
         name="image",
@@ -149,15 +157,17 @@ def reader_for(path: str | os.PathLike) -> Reader | None:
     The suffix decides; without a known suffix the file's bytes do (each row's
     ``sniff``, in table order); a file with no suffix at all goes to the row that
     ``takes_no_suffix``. ``path`` is taken for a file: folders are the business of
-    :func:`folder_reader`.
+    :func:`folder_reader`. Only a regular file is sniffed: opening a FIFO (or a
+    terminal) would wait for a writer.
     """
     suffix = full_suffix(path)
     for reader in READERS:
         if suffix in reader.suffixes:
             return reader
-    for reader in READERS:
-        if reader.sniff is not None and reader.sniff(path):
-            return reader
+    if os.path.isfile(path):  # a FIFO or a device is never opened: a read could block
+        for reader in READERS:
+            if reader.sniff is not None and reader.sniff(path):
+                return reader
     if not Path(path).suffix:
         for reader in READERS:
             if reader.takes_no_suffix:
