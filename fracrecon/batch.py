@@ -266,6 +266,7 @@ class BatchOptions:
     mesh_field: str = "phase"
     auto_nh: bool = False
     space: str = DEFAULT_SPACE
+    min_volume: float = 0.0
 
     def __post_init__(self) -> None:
         check_space(self.space)
@@ -382,6 +383,8 @@ def _recorded_parameters(job: BatchJob, settings: BatchOptions) -> dict:
         record["smooth"] = settings.smooth
     if settings.mesh_field != "phase":
         record["mesh_field"] = settings.mesh_field
+    if settings.min_volume:  # recorded only when used, as smooth
+        record["min_volume"] = settings.min_volume
     if settings.auto_nh:
         record["nh"] = "auto"
     return json.loads(json.dumps(record))
@@ -457,6 +460,7 @@ def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_lim
         smooth=settings.smooth,
         mesh_field=settings.mesh_field,
         space=settings.space,
+        min_volume=settings.min_volume,
     )
     del stack  # the job holds the pixels until they are segmented, then only the masks
     return solve_job(description, **kw)

@@ -616,6 +616,7 @@ def batch(ctx: click.Context, inputs, outdir, mesh_format, volume, scheduler, **
         mesh_format=mesh_format,
         volume=volume,
         smooth=settings.smooth,
+        min_volume=settings.min_volume,
         mesh_field=settings.mesh_field,
         auto_nh=settings.auto_nh,
         space=settings.space,

@@ -54,6 +54,7 @@ SOLVER_OPTIONS = {
 OPTION_OF = {
     **{field: "--" + name.replace("_", "-") for field, name in SOLVER_OPTIONS.items()},
     **{field: f"--{field}" for field in ("threshold", "label", "invert", "spacing")},
+    "min_volume": "--min-volume",
 }
 
 #: Upper bounds of the integer options: past them a value is a typing slip, not a run
@@ -197,6 +198,8 @@ class Settings:
     crop_margin: float | None
     memory_limit: int | str
     smooth: int = 0
+    #: ``--min-volume``: bodies of the mesh smaller than this (mm^3) are left out
+    min_volume: float = 0.0
     #: ``--mesh-field``: what marching cubes meshes
     mesh_field: str = "phase"
     #: ``--nh auto``: the grid steps come from the stack's spacing (cubic cells)
@@ -232,6 +235,7 @@ class Settings:
             smooth=self.smooth,
             mesh_field=self.mesh_field,
             space=self.space,
+            min_volume=self.min_volume,
         )
 
 
@@ -293,6 +297,7 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
         crop_margin=None if opts["no_crop"] else opts["crop_margin"],
         memory_limit="available" if max_memory is None else max_memory,
         smooth=opts.get("smooth", 0),
+        min_volume=opts.get("min_volume", 0.0),
         mesh_field=opts.get("mesh_field", "phase"),
         auto_nh=auto_nh,
         nz_given=opts.get("nz") is not None,
@@ -541,7 +546,17 @@ RECONSTRUCTION = (
         default=DEFAULTS["smooth"],
         show_default=True,
         metavar="N",
-        help="Taubin smoothing passes of the mesh (volume-preserving); 0: none.",
+        help="Taubin smoothing passes of the mesh (volume-preserving; a body whose volume "
+        "would move by more than 10% is smoothed no further); 0: none.",
+    ),
+    click.option(
+        "--min-volume",
+        type=FiniteFloat(0.0),
+        default=DEFAULTS["min_volume"],
+        show_default=True,
+        metavar="MM3",
+        help="Leave out the bodies of the mesh (islands, cavities) whose volume is below "
+        "MM3 cubic mm; 0: keep every body.",
     ),
     click.option(
         "--mesh-field",

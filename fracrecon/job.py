@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import errno
 import json
+import logging
+import math
 import os
 import stat
 import time
@@ -30,7 +32,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .errors import OutputError
+from .errors import OutputError, ParameterError
 from .io import check_volume_path, file_kind, input_files, write_volume
 from .io.atomic import (
     atomic_output,
@@ -46,6 +48,7 @@ from .mesh import (
     MeshSummary,
     check_mesh_path,
     in_space,
+    settle_mesh,
     smooth_mesh,
     summarize,
     write_mesh,
@@ -66,6 +69,8 @@ from .stack import SliceStack
 
 if TYPE_CHECKING:
     import trimesh
+
+logger = logging.getLogger(__name__)
 
 __all__ = [
     "Job",
@@ -389,6 +394,9 @@ class Job:
         The label of ``--label each`` this job meshes (for its report).
     smooth : int
         Taubin smoothing passes of the mesh (:func:`fracrecon.mesh.smooth_mesh`); 0: none.
+    min_volume : float
+        Bodies of the mesh smaller than this (mm^3) are left out
+        (:func:`fracrecon.mesh.settle_mesh`); 0: none.
     mesh_field : {'phase', 'distance'}
         What is meshed (:meth:`fracrecon.pipeline.Reconstruction.to_mesh`): the phase,
         or every plane as a signed distance (:mod:`fracrecon.redistance`).
@@ -408,9 +416,11 @@ class Job:
     smooth: int = 0
     mesh_field: str = "phase"
     space: str = DEFAULT_SPACE
+    min_volume: float = 0.0
 
     def __post_init__(self) -> None:  # before any work: to_mesh would refuse it after the solve
         check_mesh_field(self.mesh_field)
+        check_min_volume(self.min_volume)
 
 
 @dataclass(frozen=True)
@@ -463,6 +473,15 @@ def finish_job(solved: Solved) -> Finished:
     rec, job = solved.reconstruction, solved.job
     out = job.outputs
     mesh = smooth_mesh(rec.to_mesh(space=job.space, field=job.mesh_field), job.smooth)
+    mesh = settle_mesh(mesh, min_volume=job.min_volume)
+    summary = summarize(mesh)
+    if not summary.watertight:
+        name = "the mesh" if out.mesh is None else repr(str(out.mesh))
+        logger.warning(
+            "%s is NOT watertight as written: some edges are not shared by exactly two "
+            "faces (it has holes or pinches); tools that need a closed surface may refuse it",
+            name,
+        )
     with output_transaction():
         if out.mesh is not None:
             write_mesh(mesh, out.mesh)
@@ -484,7 +503,6 @@ def finish_job(solved: Solved) -> Finished:
             render_reconstruction(
                 rec, out.preview, mesh=mesh, contours=out.view.contours, **options
             )
-    summary = summarize(mesh)
     return Finished(rec, mesh, summary, result_report(solved, summary))
 
 
@@ -528,6 +546,7 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
             "empty_slices": list(masks.empty_slices),
         },
         "smooth": job.smooth,
+        "min_volume": job.min_volume,
         "mesh_field": job.mesh_field,
         "space": job.space,
         "converged": rec.converged,
@@ -579,11 +598,28 @@ def gap_line(record: dict) -> str:
 def mesh_line(path: str | os.PathLike, m: dict) -> str:
     """One line of text for a mesh's figures (:meth:`MeshSummary.to_dict`)."""
     body = "body" if m["bodies"] == 1 else "bodies"
+    dropped = m.get("dropped_bodies", 0)
+    left_out = (
+        f" ({dropped} under the minimum volume left out, {m['dropped_volume']:.3g} mm^3)"
+        if dropped
+        else ""
+    )
     return (
         f"mesh {path}: {m['vertices']} vertices, {m['faces']} faces, "
         f"{'watertight' if m['watertight'] else 'NOT watertight'}, volume {m['volume']:.6g} mm^3, "
-        f"area {m['area']:.6g} mm^2, {m['bodies']} {body}"
+        f"area {m['area']:.6g} mm^2, {m['bodies']} {body}{left_out}"
     )
+
+
+def check_min_volume(value: float) -> float:
+    """``value`` when it is a finite number of mm^3 >= 0, else a ParameterError."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (math.isfinite(value) and value >= 0)
+    ):
+        raise ParameterError(f"min_volume must be a number of mm^3 >= 0, got {value!r}")
+    return float(value)
 
 
 def preview_line(path: str | os.PathLike, view: View, m: MeshSummary) -> str:

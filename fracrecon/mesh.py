@@ -25,6 +25,7 @@ and takes a file without one as LPS, as Slicer does.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
@@ -49,6 +50,7 @@ __all__ = [
     "MESH_SUFFIXES",
     "SPACE",
     "SPACES",
+    "SETTLED",
     "SPACE_DECLARED",
     "MeshFormat",
     "MeshSummary",
@@ -62,6 +64,7 @@ __all__ = [
     "mesh_space",
     "phase_to_mesh",
     "read_space",
+    "settle_mesh",
     "signed_volume",
     "smooth_mesh",
     "summarize",
@@ -89,6 +92,15 @@ class MeshSummary:
         Connected pieces.
     bounds : (2, 3) list of float
         World bounding box (min corner, max corner).
+    dropped_bodies : int
+        Bodies smaller than the minimum volume, left out (:func:`settle_mesh`).
+    dropped_volume : float
+        Their enclosed volume together, mm^3 (a cavity's counts as its size).
+    degenerate_faces : int
+        Faces of zero area removed before writing.
+
+    The figures are of the mesh as a file stores it and a reader sees it
+    (:func:`settle_mesh`): vertices at float32 and merged by position.
     """
 
     vertices: int
@@ -98,6 +110,9 @@ class MeshSummary:
     area: float
     bodies: int
     bounds: list
+    dropped_bodies: int = 0
+    dropped_volume: float = 0.0
+    degenerate_faces: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -231,7 +246,8 @@ def phase_to_mesh(
     import trimesh  # imported here: gap worker processes never load it
     from skimage.measure import marching_cubes
 
-    verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
+    with _away_from_level(padded, level):
+        verts, faces, _, _ = marching_cubes(padded, level=level, allow_degenerate=False)
     z = np.interp(verts[:, 0], np.arange(padded_positions.size), padded_positions)
     rows = verts[:, 1] - 1.0 + offset[0]
     cols = verts[:, 2] - 1.0 + offset[1]
@@ -251,6 +267,41 @@ def phase_to_mesh(
 #: ``mesh.metadata`` key of the bool mask of the vertices on the closing caps beyond the
 #: end slices (the caps a non-empty end slice gets): :func:`smooth_mesh` keeps them still
 END_CAPS = "fracrecon_end_caps"
+
+
+#: Values closer than this to the level are moved this far from it for marching cubes
+#: (:func:`_away_from_level`): a value exactly at the level puts the vertices of every
+#: edge of that grid node onto the node, and marching cubes then drops their triangles
+#: as degenerate and leaves the surface open or pinched there (seen on the aligned start,
+#: whose blend of two slices' distances is exactly 0 midway). 1e-3 of the phase's range
+#: moves a vertex by at most 0.004 of a cell on the distance field.
+LEVEL_CLEARANCE = 1e-3
+
+
+@contextlib.contextmanager
+def _away_from_level(volume: np.ndarray, level: float) -> Iterator[None]:
+    """``volume`` with every value within :data:`LEVEL_CLEARANCE` of ``level`` moved to
+    ``level -/+ LEVEL_CLEARANCE`` (a value at the level counts as outside, as the phase's
+    inside is ``> level``), in place for the block, then given back its values.
+
+    In place, a plane at a time: the volume may be a reconstruction's own (the padded
+    base of its phase), and no second volume is made.
+    """
+    clearance = np.float32(LEVEL_CLEARANCE)
+    lo, hi = np.float32(level) - clearance, np.float32(level) + clearance
+    moved = []
+    for k in range(volume.shape[0]):
+        plane = volume[k]  # a view, whatever the layout
+        near = np.nonzero((plane > lo) & (plane < hi))
+        if near[0].size:
+            kept = plane[near]
+            plane[near] = np.where(kept > level, hi, lo)
+            moved.append((k, near, kept))
+    try:
+        yield
+    finally:
+        for k, near, kept in moved:
+            volume[k][near] = kept
 
 
 def _beyond_the_slices(vertices: np.ndarray, geometry, positions: np.ndarray) -> np.ndarray:
@@ -306,39 +357,132 @@ def _triangles(vertices: np.ndarray, faces: np.ndarray, chunk: int) -> Iterator[
         yield vertices[faces[start : start + chunk]]
 
 
+#: Smoothing: a body whose enclosed volume has moved by more than this fraction of its
+#: marching-cubes volume is smoothed no further (it keeps its shape of the last check).
+#: Taubin's filter keeps the volume of a body a few cells across within a few percent
+#: (a voxel sphere of radius 3 cells +6%, of 10 cells +2%, a tube of radius 1.5 cells
+#: -4%), but every mode of a body only a cell or two across is above its passband, so
+#: 150 passes shrink such a body to a point (a one-voxel island ends as six vertices
+#: at one position: a pinched, degenerate shell for every reader that merges vertices).
+BODY_VOLUME_TOLERANCE = 0.1
+#: Smoothing passes between two checks of the bodies' volumes (an even number: a check
+#: falls after a whole Laplacian-and-inflation pair).
+VOLUME_CHECK_PASSES = 10
+
+
 def smooth_mesh(mesh: trimesh.Trimesh, iterations: int) -> trimesh.Trimesh:
     """Taubin smoothing of ``mesh`` in place (``iterations`` passes), and the mesh.
 
     The passes alternate a Laplacian step of weight 0.5 and an inflating step of weight
     -0.52 (``1/0.5 - 1/0.52 = 0.077``, inside the band Taubin's filter needs), which keeps
     the enclosed volume to within a few percent where plain Laplacian smoothing shrinks
-    it (the passes of :func:`trimesh.smoothing.filter_taubin`, equal-weight Laplacian).
-    Vertex positions move; the faces do not change, so a closed mesh stays closed. The
-    vertices of the caps that close a non-empty end slice (``mesh.metadata[END_CAPS]``,
-    set by :func:`phase_to_mesh`) stay where they are: the mesh keeps ending on the end
-    slices (150 free passes moved a cap about 0.25 mm beyond them).
+    it (the passes of :func:`trimesh.smoothing.filter_taubin`, equal-weight Laplacian
+    over each vertex's distinct neighbours). Vertex positions move; the faces do not
+    change, so a closed mesh stays closed.
+
+    Two things stay still:
+
+    - the vertices of the caps that close a non-empty end slice
+      (``mesh.metadata[END_CAPS]``, set by :func:`phase_to_mesh`): the mesh keeps ending
+      on the end slices (150 free passes moved a cap about 0.25 mm beyond them);
+    - a body (a connected piece) once its enclosed volume has moved by more than
+      :data:`BODY_VOLUME_TOLERANCE` of its volume before smoothing: checked every
+      :data:`VOLUME_CHECK_PASSES` passes, such a body goes back to its shape at the last
+      check and is not smoothed further. So a small body is never collapsed: without it,
+      an island of one voxel shrinks to a point and a body two cells across loses 40% of
+      its volume; a body several cells across never reaches the bound.
     """
     if not isinstance(iterations, int) or iterations < 0:
         raise SolverError(f"smoothing iterations must be an integer >= 0, got {iterations!r}")
-    if not iterations:
+    if not iterations or len(mesh.faces) == 0:
         return mesh
-    from trimesh.smoothing import laplacian_calculation
-
+    vertices = np.array(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    operator, body = _umbrella(faces, len(vertices))
+    still = np.zeros(len(vertices), bool)
     pinned = mesh.metadata.get(END_CAPS)
-    if pinned is not None and len(pinned) != len(mesh.vertices):
-        pinned = None  # the mask of another mesh (its vertices were changed since)
-    operator = laplacian_calculation(mesh)
-    vertices = mesh.vertices.copy().view(np.ndarray)
-    for index in range(iterations):  # trimesh's filter_taubin, with the caps held still
-        step = operator.dot(vertices) - vertices
-        if pinned is not None:
-            step[pinned] = 0.0
+    if pinned is not None and len(pinned) == len(vertices):  # else another mesh's mask
+        still |= np.asarray(pinned, bool)
+    face_body = body[faces[:, 0]]
+    bodies = int(body.max()) + 1
+    centre = vertices.mean(axis=0)
+    start_volume = _body_volumes(vertices - centre, faces, face_body, bodies)
+    checked = vertices.copy()
+    frozen = np.zeros(bodies, bool)
+    for index in range(iterations):  # trimesh's filter_taubin, some vertices held still
+        step = operator @ vertices - vertices
+        step[still] = 0.0
         if index % 2 == 0:
             vertices += 0.5 * step
         else:
             vertices -= 0.52 * step
+        if (index + 1) % VOLUME_CHECK_PASSES == 0 or index + 1 == iterations:
+            volume = _body_volumes(vertices - centre, faces, face_body, bodies)
+            moved = np.abs(volume - start_volume) > BODY_VOLUME_TOLERANCE * np.abs(start_volume)
+            newly = moved & ~frozen
+            if newly.any():
+                back = newly[body]
+                vertices[back] = checked[back]
+                still |= back
+                frozen |= newly
+            checked[:] = vertices
+    if frozen.any():
+        logger.info(
+            "smoothing held %d of %d bodies at their volume (within %g of it)",
+            int(frozen.sum()),
+            bodies,
+            BODY_VOLUME_TOLERANCE,
+        )
     mesh.vertices = vertices
     return mesh
+
+
+def _umbrella(faces: np.ndarray, count: int):
+    """The equal-weight umbrella operator of a mesh, and each vertex's body.
+
+    Returns ``(operator, body)``: a CSR matrix whose row ``i`` averages the distinct
+    neighbours of vertex ``i`` (an edge counted once however many faces share it, a
+    degenerate face's edge from a vertex to itself not at all; a vertex with no
+    neighbour keeps its place), and the connected piece (``0 .. bodies - 1``) of each
+    vertex.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    keep = start != end
+    rows = np.concatenate([start[keep], end[keep]])
+    cols = np.concatenate([end[keep], start[keep]])
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(count, count)).tocsr()
+    graph.data[:] = 1.0  # duplicates were summed: each distinct neighbour once
+    degree = np.asarray(graph.sum(axis=1)).ravel()
+    lonely = degree == 0
+    degree[lonely] = 1.0
+    operator = graph.multiply(1.0 / degree[:, None]).tocsr()
+    if lonely.any():  # a vertex of no face averages itself
+        from scipy.sparse import diags
+
+        operator = (operator + diags(lonely.astype(float))).tocsr()
+    body = connected_components(graph, directed=False)[1]
+    return operator, body
+
+
+def _body_volumes(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_body: np.ndarray,
+    bodies: int,
+    *,
+    chunk: int = 2**16,
+) -> np.ndarray:
+    """(bodies,) enclosed volume of each body: :func:`signed_volume`'s sum, per body."""
+    total = np.zeros(bodies)
+    starts = range(0, len(faces), chunk)
+    for start, tri in zip(starts, _triangles(vertices, faces, chunk), strict=True):
+        part = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))
+        total += np.bincount(face_body[start : start + chunk], part, minlength=bodies)
+    return total / 6.0
 
 
 def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
@@ -349,6 +493,7 @@ def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
     and peak at about 330): the same answers at a fraction of the memory.
     """
     watertight, bodies = edge_topology(mesh.faces, len(mesh.vertices))
+    settled = mesh.metadata.get(SETTLED, {})
     return MeshSummary(
         vertices=int(len(mesh.vertices)),
         faces=int(len(mesh.faces)),
@@ -357,7 +502,83 @@ def summarize(mesh: trimesh.Trimesh) -> MeshSummary:
         area=_area(mesh.vertices, mesh.faces),
         bodies=bodies,
         bounds=np.asarray(mesh.bounds, dtype=float).tolist(),
+        dropped_bodies=int(settled.get("dropped_bodies", 0)),
+        dropped_volume=float(settled.get("dropped_volume", 0.0)),
+        degenerate_faces=int(settled.get("degenerate_faces", 0)),
     )
+
+
+#: ``mesh.metadata`` key: what :func:`settle_mesh` did (bodies dropped, their volume,
+#: degenerate faces removed)
+SETTLED = "fracrecon_settled"
+
+
+def settle_mesh(mesh: trimesh.Trimesh, *, min_volume: float = 0.0) -> trimesh.Trimesh:
+    """``mesh`` as a file will store it and every reader will see it.
+
+    1. Bodies (connected pieces) whose enclosed volume is below ``min_volume`` mm^3 (in
+       size: a cavity's inner shell by its own size) are left out.
+    2. The vertices are rounded to float32, the precision of a binary STL (and what the
+       other formats are written from), and vertices at one position are merged, as
+       trimesh's ``load``, VTK, numpy-stl and 3D Slicer merge them.
+    3. Faces of zero area (two corners at one position, or three on a line) are removed,
+       and vertices no face uses.
+
+    So :func:`summarize` of the result counts edges, watertightness and bodies on the
+    mesh the file holds, not on the vertex indices of the mesh before it is written.
+    What was done is kept in ``metadata[SETTLED]`` (``dropped_bodies``,
+    ``dropped_volume``, ``degenerate_faces``); the other metadata (the frame) is kept.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        A new mesh (``mesh`` is not changed).
+    """
+    import trimesh
+    from trimesh.constants import tol
+
+    if not np.isfinite(min_volume) or min_volume < 0:
+        raise ParameterError(f"min_volume must be a number of mm^3 >= 0, got {min_volume!r}")
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    dropped, dropped_volume = 0, 0.0
+    if min_volume > 0 and len(faces):
+        _, body = _umbrella(faces, len(vertices))
+        face_body = body[faces[:, 0]]
+        bodies = int(body.max()) + 1
+        centre = vertices.mean(axis=0)
+        size = np.abs(_body_volumes(vertices - centre, faces, face_body, bodies))
+        has_faces = np.bincount(face_body, minlength=bodies) > 0
+        small = (size < min_volume) & has_faces
+        if small.any():
+            dropped, dropped_volume = int(small.sum()), float(size[small].sum())
+            faces = faces[~small[face_body]]
+    rounded = vertices.astype(np.float32).astype(np.float64)
+    settled = trimesh.Trimesh(vertices=rounded, faces=faces, process=False)
+    settled.merge_vertices()  # by position, as trimesh.load does (its tol.merge digits)
+    keep = settled.nondegenerate_faces(height=tol.merge)
+    degenerate = int(np.count_nonzero(~keep))
+    if degenerate:
+        settled.update_faces(keep)
+    settled.remove_unreferenced_vertices()
+    settled.metadata.update(
+        {k: v for k, v in mesh.metadata.items() if k != END_CAPS}  # caps: old indices
+    )
+    settled.metadata[SETTLED] = {
+        "dropped_bodies": dropped,
+        "dropped_volume": dropped_volume,
+        "degenerate_faces": degenerate,
+    }
+    if dropped:
+        logger.info(
+            "left out %d bodies under %g mm^3 (%.3g mm^3 in all)",
+            dropped,
+            min_volume,
+            dropped_volume,
+        )
+    if degenerate:
+        logger.info("removed %d faces of zero area", degenerate)
+    return settled
 
 
 def edge_topology(faces: np.ndarray, vertices: int) -> tuple[bool, int]:

@@ -81,6 +81,9 @@ _PLY_TYPES = {
 }
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 
+#: the plural of a PLY element name where adding "s" is wrong
+_PLURAL = {"vertex": "vertices"}
+
 
 @dataclass(frozen=True)
 class MeshSize:
@@ -173,7 +176,9 @@ def _ply_size(path: Path, size: int) -> MeshSize | None:
     counts = {name: count for name, count, _, _ in elements}
     faces = counts.get("face", 0)
     if least > body:
-        held = ", ".join(f"{count} {name}s" for name, count, _, _ in elements)
+        held = ", ".join(
+            f"{count} {_PLURAL.get(name, name + 's')}" for name, count, _, _ in elements
+        )
         raise InputError(
             f"cannot read the mesh {str(path)!r} as PLY: its header declares {faces} faces "
             f"({held}), which take at least {least} bytes, but {body} bytes follow the "

@@ -23,7 +23,7 @@ __all__ = ["DEFAULTS", "MESH_OPTIONS", "PRESETS", "solver_values"]
 
 #: The options of the meshing, not of the solve: Taubin passes, and the field meshed
 #: (:data:`fracrecon.redistance.MESH_FIELDS`).
-MESH_OPTIONS = ("smooth", "mesh_field")
+MESH_OPTIONS = ("smooth", "mesh_field", "min_volume")
 
 #: What ``fracrecon run`` does with no solver flags (``nh``: ``"auto"``, cubic cells).
 DEFAULTS = {
@@ -34,6 +34,7 @@ DEFAULTS = {
     "slice_profile": "sdf",
     "ends": "start",
     "smooth": 150,
+    "min_volume": 0.0,
     "mesh_field": "distance",
     "iteration": "plain",
     "dtype": "float32",
@@ -49,6 +50,7 @@ PRESETS = {
         "slice_profile": "hard",
         "ends": "flow",
         "smooth": 0,
+        "min_volume": 0.0,
         "mesh_field": "phase",
         "interface": None,
         "iteration": "plain",

@@ -347,7 +347,7 @@ def test_no_flags_run_the_documented_defaults_and_paper_restores_the_seed(
 ):
     import json
 
-    from fracrecon.presets import DEFAULTS, PRESETS
+    from fracrecon.presets import DEFAULTS, MESH_OPTIONS, PRESETS
     from fracrecon.solver import paper_eps
 
     pair = sample_pair("oblique")
@@ -359,14 +359,14 @@ def test_no_flags_run_the_documented_defaults_and_paper_restores_the_seed(
         assert got[name] == DEFAULTS[name], name
     assert got["nh"] == 10  # 'auto' on image files: slices nh = 10 pixels apart
     assert report["results"][0]["mesh"]["watertight"]
-    for name in ("smooth", "mesh_field"):  # the meshing's options, in the result
+    for name in MESH_OPTIONS:  # the meshing's options, in the result
         assert report["results"][0][name] == DEFAULTS[name], name
     paper = cli("run", *pair, "--preset", "paper", "-o", tmp_path / "b.stl", "--json", "-", "-q")
     report = json.loads(paper.stdout)
     got = report["parameters"]
     for name, value in PRESETS["paper"].items():
         field = {"cell_size": "cell"}.get(name, name)
-        if name in ("smooth", "mesh_field"):
+        if name in MESH_OPTIONS:
             assert report["results"][0][name] == value, name
         elif name != "eps":
             assert got[field] == value, name
