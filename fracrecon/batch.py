@@ -37,6 +37,7 @@ from pathlib import Path
 from .errors import FracreconError, InputError, OutputError, ParameterError
 from .io import read_stack
 from .io.atomic import check_writable_folder, full_suffix, output_transaction, write_text
+from .io.nrrd import segment_layer
 from .job import (
     Job,
     Outputs,
@@ -333,12 +334,12 @@ def _parse_override(key: str, value: str):
             raise ParameterError(f"threshold {value!r} is not a finite number")
         return number
     if key == "label":
-        if value == "any":
+        if value in ("any", "each"):  # each: refused by job_settings
             return value
         try:
             return int(value)
         except ValueError:
-            raise ParameterError(f"label {value!r} is not an integer or 'any'") from None
+            return value  # a segment name, looked up in the job's .seg.nrrd
     return value  # method: checked by BatchOptions
 
 
@@ -445,13 +446,14 @@ def _solve_job(job: BatchJob, settings: BatchOptions, paths: dict, *, memory_lim
         axis=settings.axis,
         default_slice_spacing=float(params.nh),
         memory_limit=memory_limit if isinstance(memory_limit, int) else None,  # --max-memory
+        volume_index=segment_layer(job.inputs, settings.label),  # a segment name's layer
     )
     params = resolve_steps(params, stack, auto=settings.auto_nh and "nh" not in job.overrides)
     description = Job(
         stack,
         params=params,
-        segmentation=Segmentation(
-            threshold=settings.threshold, invert=settings.invert, label=settings.label
+        segmentation=Segmentation.of_label(
+            settings.label, threshold=settings.threshold, invert=settings.invert
         ),
         method=settings.method,
         crop_margin=settings.crop_margin,

@@ -54,7 +54,7 @@ from .pipeline import DEFAULT_CROP_MARGIN, reconstruct
 from .pool import gap_pool
 from .redistance import check_mesh_field
 from .reports import report_header
-from .segment import Segmentation, segment
+from .segment import Segmentation, resolve_segment, segment
 from .solver import SolverParameters, box_planes
 from .stack import SliceStack
 
@@ -346,6 +346,7 @@ def evaluate(
     kept, scored = kept_and_scored(len(stack), keep_every)
     base = _base_parameters(params or SolverParameters(), keep_every, nz)
     s_values, checked = _checked_runs(method_names, s, base)
+    segmentation, _ = resolve_segment(segmentation, stack)  # a segment name: its label value
     truth = segment(stack.images, segmentation).mask
     kept_stack = _kept_masks(stack, truth, kept, keep_every)
     scored_truth = (truth[scored], stack.positions[scored], stack.spacing)

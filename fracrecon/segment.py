@@ -8,6 +8,10 @@ described by a :class:`Segmentation`:
   computed once over every pixel of the stack (one global level, so that the slices of one
   series are cut at the same intensity). A 0/255 mask image is separated exactly;
 - a label map: foreground is ``images == label``, or ``images != 0`` for ``label='any'``.
+  A segment may also be given by its name (``segment='right lung'``): a stack read from
+  a 3D Slicer segmentation carries its segment table (:func:`segment_table`), and
+  :func:`segment_to_mask_stack` looks the name up there (exactly, else in any case) and
+  selects that segment's label value.
 
 ``invert`` flips the mask after thresholding or labelling (for dark objects on a bright
 background). NaN or infinite pixels are refused, unless ``nan_as_background`` is set: then
@@ -23,9 +27,12 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import numbers
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -35,13 +42,19 @@ from numpy.typing import DTypeLike
 if TYPE_CHECKING:
     from .stack import SliceStack
 
-from .errors import ParameterError, SegmentationError
+from .errors import InputError, ParameterError, SegmentationError
 
 __all__ = [
+    "NamedSegment",
     "Segmentation",
     "SegmentResult",
+    "find_segment",
+    "is_segment_name",
+    "resolve_segment",
     "segment",
     "segment_to_mask_stack",
+    "segment_info",
+    "segment_table",
     "label_values",
     "to_phase",
     "upsample_masks",
@@ -72,6 +85,10 @@ class Segmentation:
     nan_as_background : bool, default False
         Treat NaN and infinite pixels as background (outside, also with ``invert``), with
         a logged warning, instead of refusing them.
+    segment : str, optional
+        Instead of ``label``: the name of a segment, which :func:`resolve_segment`
+        replaces by its label value from the stack's segment table (a 3D Slicer
+        segmentation's). See :meth:`of_label`.
 
     Raises
     ------
@@ -83,6 +100,18 @@ class Segmentation:
     invert: bool = False
     label: int | Literal["any"] | None = None
     nan_as_background: bool = False
+    segment: str | None = None
+
+    @classmethod
+    def of_label(cls, label: int | str | None, **fields) -> Segmentation:
+        """The segmentation of a ``--label`` value: an integer (``5`` or ``'5'``) or
+        ``'any'`` is ``label``, any other string (but ``'each'``) a segment name
+        (``segment``); None thresholds."""
+        if is_segment_name(label):
+            return cls(segment=str(label), **fields)
+        if isinstance(label, str) and label not in ("any", "each"):
+            label = int(label)  # is_segment_name: its digits
+        return cls(label=label, **fields)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         threshold = self.threshold
@@ -109,6 +138,16 @@ class Segmentation:
             )
         object.__setattr__(self, "nan_as_background", bool(self.nan_as_background))
 
+        if self.segment is not None:
+            if not isinstance(self.segment, str) or not self.segment.strip():
+                raise ParameterError(
+                    f"label (a segment name) must not be empty, got {self.segment!r}"
+                )
+            if self.label is not None:
+                raise ParameterError(
+                    f"label {self.label!r} and segment {self.segment!r} both choose a label; "
+                    "give one"
+                )
         label = self.label
         if label is None or label == "any":
             return
@@ -126,7 +165,7 @@ class Segmentation:
     @property
     def mode(self) -> Literal["otsu", "value", "label"]:
         """Which rule applies: ``'label'``, ``'otsu'`` or a fixed ``'value'``."""
-        if self.label is not None:
+        if self.label is not None or self.segment is not None:
             return "label"
         return "otsu" if self.threshold == "otsu" else "value"
 
@@ -143,11 +182,13 @@ class SegmentResult:
         The intensity level applied (the Otsu level when ``threshold='otsu'``); ``None`` when
         a label was selected.
     label_used : int or {'any'} or None
-        The label selected, ``None`` when thresholding.
+        The label selected (a segment name's label value), ``None`` when thresholding.
     foreground_fraction : float
         Fraction of all pixels of the stack that are foreground, in (0, 1).
     empty_slices : tuple of int
         Indices of slices without foreground (the shape ends there).
+    segment_name : str or None
+        The name of the segment selected by name (as the file writes it), else ``None``.
     """
 
     mask: np.ndarray
@@ -155,6 +196,7 @@ class SegmentResult:
     label_used: int | Literal["any"] | None
     foreground_fraction: float
     empty_slices: tuple[int, ...]
+    segment_name: str | None = None
 
 
 def _as_stack(images: np.ndarray, *, nan_as_background: bool = False) -> np.ndarray:
@@ -304,6 +346,12 @@ def segment(images: np.ndarray, seg: Segmentation | None = None) -> SegmentResul
     valid = images if finite is None else images[finite]  # the values that count
 
     threshold_used: float | None = None
+    if seg.segment is not None:
+        raise ParameterError(
+            f"segment {seg.segment!r} is a name; segment the stack with "
+            "segment_to_mask_stack(stack, seg), which finds it in the stack's segment table, "
+            "or give its label value"
+        )
     if seg.label is not None:
         if not _is_integer_valued(valid):
             raise SegmentationError(
@@ -372,10 +420,179 @@ def segment_to_mask_stack(
 
     The returned stack's images are the mask as uint8 (a view, no copy): one byte a
     pixel instead of the 4 or 8 of the pixels, which can then be let go. It is what
-    :func:`fracrecon.pipeline.reconstruct` takes.
+    :func:`fracrecon.pipeline.reconstruct` takes. A segment name as the label is first
+    resolved against the stack's segment table (:func:`resolve_segment`): the result's
+    ``label_used`` is its label value, ``segment_name`` the name.
     """
+    segmentation, named = resolve_segment(segmentation, stack)
     result = segment(stack.images, segmentation)
+    if named is not None:
+        result = dataclasses.replace(result, segment_name=named.name)
     return stack.replace_images(result.mask.view(np.uint8)), result
+
+
+# ---- segments by name ----------------------------------------------------------------
+
+#: Segments a message lists before it gives the count
+_SHOWN_SEGMENTS = 4
+
+
+@dataclass(frozen=True)
+class NamedSegment:
+    """One segment of a segmentation's table: its name, label value and layer."""
+
+    name: str
+    label: int
+    layer: int = 0
+
+
+def is_segment_name(label: object) -> bool:
+    """Whether a ``--label`` value names a segment: a string that is not ``'any'``,
+    ``'each'`` or an integer (``'5'`` is the label value 5, as on the command line)."""
+    if not isinstance(label, str) or label in ("any", "each"):
+        return False
+    try:
+        int(label)
+    except ValueError:
+        return True
+    return False
+
+
+def segment_info(segments: Sequence[NamedSegment]) -> dict[str, int | str]:
+    """The :attr:`~fracrecon.stack.SliceStack.header_info` entries of a segment table:
+    ``Segment{N}_Name``, ``Segment{N}_LabelValue`` and ``Segment{N}_Layer`` for
+    ``N = 0, 1, ...``, as 3D Slicer's header writes them (what :func:`segment_table`
+    reads back)."""
+    info: dict[str, int | str] = {}
+    for n, s in enumerate(segments):
+        info.update(
+            {
+                f"Segment{n}_Name": s.name,
+                f"Segment{n}_LabelValue": s.label,
+                f"Segment{n}_Layer": s.layer,
+            }
+        )
+    return info
+
+
+def segment_table(header_info: Mapping[str, int | str]) -> tuple[NamedSegment, ...]:
+    """The segments a stack's ``header_info`` lists (:func:`segment_info`); empty for a
+    stack read from anything but a segmentation."""
+    segments = []
+    while f"Segment{len(segments)}_Name" in header_info:
+        n = len(segments)
+        segments.append(
+            NamedSegment(
+                name=str(header_info[f"Segment{n}_Name"]),
+                label=int(header_info[f"Segment{n}_LabelValue"]),
+                layer=int(header_info.get(f"Segment{n}_Layer", 0)),
+            )
+        )
+    return tuple(segments)
+
+
+def _listed(segments: Sequence[NamedSegment]) -> str:
+    """``'right lung' (label 5), 'left lung' (label 4), ... (7 in all)``; with the layer
+    when the segments lie in more than one."""
+    layers = len({s.layer for s in segments}) > 1
+    shown = ", ".join(
+        f"{s.name!r} (label {s.label}" + (f", layer {s.layer})" if layers else ")")
+        for s in segments[:_SHOWN_SEGMENTS]
+    )
+    if len(segments) > _SHOWN_SEGMENTS:
+        shown += f", ... ({len(segments)} in all)"
+    return shown
+
+
+def find_segment(
+    segments: Sequence[NamedSegment], name: str, *, where: str, layer: int | None = None
+) -> NamedSegment:
+    """The segment called ``name``: the one of that exact name, else the one whose name
+    matches it in any case.
+
+    Parameters
+    ----------
+    segments : sequence of NamedSegment
+        The table of the input (:func:`segment_table`).
+    name : str
+        The name asked for (``--label NAME``).
+    where : str
+        The input, for the messages (``'chest.seg.nrrd'``).
+    layer : int, optional
+        The layer that is read (``--volume-index``): the segment must lie in it.
+
+    Raises
+    ------
+    InputError
+        The input has no segment names, no segment or several segments match ``name``,
+        or the segment lies in another layer than ``layer``; one line that lists (some
+        of) the segments.
+    """
+    if not segments:
+        raise InputError(
+            f"{where} has no segment names (a 3D Slicer .seg.nrrd has them); give --label N "
+            "(a label value) or any"
+        )
+    matches = [s for s in segments if s.name == name]
+    if not matches:
+        folded = name.strip().casefold()
+        matches = [s for s in segments if s.name.strip().casefold() == folded]
+    if not matches:
+        raise InputError(
+            f"{where} has no segment named {name!r}; its segments: {_listed(segments)}; "
+            "give --label NAME or N"
+        )
+    if len(matches) > 1:
+        how = "named" if matches[0].name == name else "whose names match, in any case,"
+        fix = "its label value with --label N"
+        if len({s.layer for s in matches}) > 1:
+            fix += " and its layer with --volume-index L"
+        raise InputError(
+            f"{where} has {len(matches)} segments {how} {name!r}: {_listed(matches)}; give {fix}"
+        )
+    found = matches[0]
+    if layer is not None and layer != found.layer:
+        raise InputError(
+            f"segment {found.name!r} of {where} is in layer {found.layer}, but --volume-index "
+            f"{layer} reads layer {layer}; leave out --volume-index (the name picks its layer) "
+            f"or give --volume-index {found.layer}"
+        )
+    return found
+
+
+def _input_name(stack: SliceStack) -> str:
+    """The input of ``stack`` for a message: ``'chest.seg.nrrd'``, ``'a.png' (and 3 more
+    files)``."""
+    names = list(dict.fromkeys(re.sub(r"\[\d+\]$", "", s) for s in stack.sources))
+    first = repr(names[0]) if names else "the input"
+    return first + (f" (and {len(names) - 1} more files)" if len(names) > 1 else "")
+
+
+def resolve_segment(
+    segmentation: Segmentation | None, stack: SliceStack
+) -> tuple[Segmentation | None, NamedSegment | None]:
+    """``segmentation`` with its ``segment`` name replaced by that segment's label value
+    in ``stack``'s segment table, and the segment; ``(segmentation, None)`` when it
+    names no segment.
+
+    Raises
+    ------
+    InputError
+        As :func:`find_segment`: the stack has no segment names, the name is unknown or
+        ambiguous, or the segment is not in the layer that was read (``header_info``'s
+        ``'volume_index'``).
+    """
+    if segmentation is None or segmentation.segment is None:
+        return segmentation, None
+    read = stack.header_info.get("volume_index")
+    found = find_segment(
+        segment_table(stack.header_info),
+        segmentation.segment,
+        where=_input_name(stack),
+        layer=None if read is None else int(read),
+    )
+    logger.info("segment %r is label %d of layer %d", found.name, found.label, found.layer)
+    return dataclasses.replace(segmentation, label=found.label, segment=None), found
 
 
 def upsample_masks(masks: SliceStack, factor: int) -> SliceStack:

@@ -38,7 +38,9 @@ one such volume per layer (``Segment{N}_Layer``) along a leading ``list`` axis. 
 volume is read as a NIfTI label map is, so ``--label N`` picks the segment of label value
 N and ``--label each`` meshes every one. Layers whose values never share a voxel and
 never repeat a label are merged into one label volume; otherwise ``--volume-index``
-names the layer.
+names the layer. The stack carries the segment table in its ``header_info``
+(:func:`fracrecon.segment.segment_info`), so ``--label NAME`` finds a segment by name;
+:func:`segment_layer` gives the layer a name needs, from the header alone.
 
 Writing
 -------
@@ -60,11 +62,13 @@ import os
 import re
 import stat
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, OutputError, ParameterError, ResourceError
+from ..segment import NamedSegment, find_segment, is_segment_name, segment_info
 from ..stack import SliceStack, geometry_problem
 from ._common import (
     ReadOptions,
@@ -82,6 +86,7 @@ __all__ = [
     "is_nrrd_file",
     "read",
     "read_nrrd",
+    "segment_layer",
     "write_segmentation",
     "write_volume",
 ]
@@ -243,6 +248,49 @@ def _segments(header: dict) -> list[dict]:
         name = fields.get("Name") or fields.get("ID") or f"Segment_{index}"
         segments.append({"index": index, "name": name, "label": label, "layer": layer})
     return segments
+
+
+def _named(header: dict) -> list[NamedSegment]:
+    """The segments of the header as :class:`~fracrecon.segment.NamedSegment`."""
+    return [NamedSegment(s["name"], s["label"], s["layer"]) for s in _segments(header)]
+
+
+def segment_layer(
+    inputs: Sequence[str | os.PathLike], label: object, volume_index: int | None = None
+) -> int | None:
+    """The volume index that reads the segment ``label`` names: its layer, when the one
+    input is a 3D Slicer segmentation stored in several layers; else ``volume_index``.
+
+    Only the header is read. ``label`` that is not a segment name
+    (:func:`~fracrecon.segment.is_segment_name`: an integer, ``'any'``, ``'each'``,
+    None), or inputs other than one NRRD file, give ``volume_index`` unchanged (the
+    reader and the segmentation say what is wrong there).
+
+    Raises
+    ------
+    InputError
+        The file has no segment names, the name is unknown or ambiguous, or
+        ``volume_index`` is not the segment's layer (:func:`~fracrecon.segment.find_segment`);
+        the header cannot be read.
+    """
+    if not is_segment_name(label) or len(inputs) != 1:
+        return volume_index
+    path = Path(inputs[0])
+    if not path.is_file() or not is_nrrd_file(path):
+        return volume_index
+    nrrd = _pynrrd()
+    try:
+        with open(path, "rb") as fh:
+            lines, _ = _header_text(fh, path)
+        header = nrrd.read_header(lines)
+    except InputError:
+        raise
+    except Exception as exc:  # pynrrd's own errors
+        raise InputError(f"cannot read {str(path)!r} as NRRD: {_reason(exc)}") from exc
+    found = find_segment(_named(header), str(label), where=repr(str(path)), layer=volume_index)
+    _, _, list_axis = _geometry(path, header)
+    several = list_axis is not None and int(np.atleast_1d(header["sizes"])[list_axis]) > 1
+    return found.layer if several else volume_index
 
 
 def _shown(segments: list[dict], most: int = 4) -> str:
@@ -783,7 +831,9 @@ def read_nrrd(
         ``images`` (Z, Y, X) in the file's dtype, geometry from ``space directions`` and
         ``space origin``, ``frame`` from ``space`` (``'LPS'`` or ``'RAS'``), ``sources``
         ``"name[k]"``, ``header_info`` ``{'space': ...}`` (the space's NRRD name: the file
-        declares a world frame, even one with identity axes at the origin).
+        declares a world frame, even one with identity axes at the origin) and, for a
+        segmentation, its segment table (:func:`fracrecon.segment.segment_info`) and the
+        ``'volume_index'`` read, if one was given.
 
     Raises
     ------
@@ -812,6 +862,10 @@ def read_nrrd(
     volume = _one_volume(path, data, header, list_axis, volume_index)
     if not np.issubdtype(volume.dtype, np.number) or np.iscomplexobj(volume):
         raise InputError(f"{str(path)!r} holds {volume.dtype} voxels, not real numbers")
+    segments = _named(header)
+    info = segment_info(segments)  # for --label NAME
+    if segments and volume_index is not None:
+        info["volume_index"] = volume_index  # the layer read: its segments only
     for segment in _segments(header):
         logger.info(
             "%s: segment %r is label %d of layer %d",
@@ -820,11 +874,12 @@ def read_nrrd(
             segment["label"],
             segment["layer"],
         )
-    return _stack(path, volume, affine, axis, frame)
+    return _stack(path, volume, affine, axis, frame, info)
 
 
-def _stack(path: Path, volume: np.ndarray, affine: np.ndarray, axis: int, frame: str):
-    """Slices of the (i, j, k) ``volume`` along voxel axis ``axis``, placed by ``affine``."""
+def _stack(path: Path, volume: np.ndarray, affine: np.ndarray, axis: int, frame: str, info=None):
+    """Slices of the (i, j, k) ``volume`` along voxel axis ``axis``, placed by ``affine``;
+    ``info``: more ``header_info`` (the segment table)."""
     ax_x, ax_y = (a for a in range(3) if a != axis)
     columns = affine[:3, [ax_x, ax_y, axis]]
     lengths = np.linalg.norm(columns, axis=0)
@@ -852,7 +907,7 @@ def _stack(path: Path, volume: np.ndarray, affine: np.ndarray, axis: int, frame:
         frame=frame,
         sources=tuple(f"{path.name}[{k}]" for k in range(n)),
         # the space the file declared: a world frame, even with identity axes at 0
-        header_info={"space": _SPACE_NAMES[frame]},
+        header_info={"space": _SPACE_NAMES[frame], **(info or {})},
     )
 
 
