@@ -24,11 +24,14 @@ from .cli_options import (
     CROP,
     DTYPE,
     EXECUTION,
+    FILL,
+    FILL_EPILOG,
     JOBS,
     LABEL_MAP,
     MESH_MAX_MEMORY,
     READING,
     RECONSTRUCTION,
+    RUN_OUTPUTS,
     SERIES,
     SOLVER,
     FiniteFloat,
@@ -46,6 +49,7 @@ from .cli_options import (
     usage_error,
 )
 from .errors import OutputError, ParameterError
+from .fill import fill_file, fill_lines
 from .io.atomic import write_text
 from .job import (
     Outputs,
@@ -103,7 +107,7 @@ def _read(inputs, opts: dict):
         spacing=opts["spacing"],
         # image files: slices nh pixels apart, the paper's cubic cells (10 for auto)
         default_slice_spacing=10.0 if opts["nh"] == "auto" else float(opts["nh"]),
-        volume_index=opts["volume_index"],
+        volume_index=io.nrrd.segment_layer(inputs, opts["label"], opts["volume_index"]),
         memory_limit=opts.get("max_memory"),
         series=opts.get("series"),
     )
@@ -157,33 +161,7 @@ Examples:
 """
 )
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(path_type=Path),
-    help="Mesh to write: .stl (binary), .obj or .ply.",
-)
-@click.option(
-    "--volume",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Also write the phase field (float32) as .nii, .nii.gz or .nrrd, or its label map "
-    "as a 3D Slicer segmentation (.seg.nrrd).",
-)
-@click.option(
-    "--json",
-    "json_path",
-    default=None,
-    metavar="PATH|-",
-    help="Write the report as JSON to PATH, or to stdout with '-'.",
-)
-@click.option(
-    "--preview",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Also render the mesh with the slice contours to this PNG (needs fracrecon[plot]).",
-)
+@options(RUN_OUTPUTS)
 @LABEL_MAP
 @options(RECONSTRUCTION)
 @label_option(
@@ -236,6 +214,48 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
                 for record in r["gaps"]:
                     click.echo(gap_line(record), err=json_path == "-")
                 click.echo(mesh_line(r["output"], r["mesh"]), err=json_path == "-")
+
+    _guard(ctx, body, quiet=opts["quiet"], verbose=opts["verbose"], transaction=True)
+
+
+# ---- fracrecon fill -----------------------------------------------------------------
+
+
+@main.command(epilog=FILL_EPILOG)
+@click.argument("source", metavar="INPUT", type=click.Path(path_type=Path))
+@options(FILL, RECONSTRUCTION)
+@label_option("Fill label N only [default: every label].", metavar="N")
+@options(AXIS, EXECUTION, talk("Replace existing outputs (never the input)."))
+@click.pass_context
+def fill(ctx: click.Context, source, output, annotated, mesh, json_path, **opts) -> None:
+    """Fill the slices between the annotated slices of the label volume INPUT.
+
+    INPUT is a label map (NIfTI, NRRD or a 3D Slicer .seg.nrrd) drawn on some of its
+    slices along --axis. Each label is reconstructed between its annotated slices as run
+    reconstructs a stack, and taken on the input's own slices; a voxel two labels claim
+    goes to the one deeper inside. Annotated slices, and every drawn voxel, are kept bit
+    for bit (docs/fill.md).
+    """
+    if opts["threshold"] != "otsu" or opts["invert"]:
+        raise click.UsageError("fill reads label values: --threshold and --invert do not apply")
+    label = parse_label(opts.pop("label"))
+    if label is not None and not isinstance(label, int):
+        raise click.BadParameter("fill takes one label value N", param_hint="'--label'")
+    settings = parse_settings({**opts, "label": None})
+
+    def body() -> None:
+        with shared_pool(opts["n_jobs"]) as pool:
+            report = fill_file(
+                source, output, axis=opts["axis"], annotated=annotated, mesh=mesh,
+                labels=None if label is None else [label], force=opts["force"],
+                json_path=json_path, read_memory_limit=opts["max_memory"],
+                jobs=opts["n_jobs"], executor=pool, **settings.fill_options(),
+                progress=lambda lab: _progress(opts["quiet"], f"label {lab}: " if lab else ""),
+            )  # fmt: skip
+        _emit_json(report, json_path)
+        if not opts["quiet"]:
+            for line in fill_lines(report):
+                click.echo(line, err=json_path == "-")
 
     _guard(ctx, body, quiet=opts["quiet"], verbose=opts["verbose"], transaction=True)
 
@@ -316,7 +336,7 @@ def evaluate(
         for value in s_list:
             SolverParameters(s=value)
         box = parse_nz(opts["nz_value"])
-        seg = Segmentation(label=label_value) if label_value is not None else Segmentation()
+        seg = Segmentation.of_label(label_value)  # a segment name too
     except ParameterError as exc:
         if str(exc).startswith("method") or "mci" in str(exc):
             raise click.BadParameter(str(exc), param_hint="'--method'") from None

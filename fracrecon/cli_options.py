@@ -21,6 +21,7 @@ from click.core import ParameterSource
 
 from .errors import ParameterError
 from .io._common import check_spacing
+from .io.registry import reader_for
 from .job import Job, Outputs
 from .mesh import DEFAULT_SPACE, SPACES
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
@@ -83,14 +84,45 @@ def parse_threshold(value: str) -> float | str:
 
 
 def parse_label(value: str | None) -> int | str | None:
+    """``--label``: an integer label value, ``'any'``, ``'each'``, or else a segment name
+    (kept as given; :func:`fracrecon.segment.resolve_segment` finds it in the input). A
+    name given for inputs that cannot hold segment names is a usage error."""
     if value is None or value in ("any", "each"):
         return value
     try:
         return int(value)
     except ValueError:
+        pass
+    if not value.strip():
         raise click.BadParameter(
-            f"{value!r} is not an integer, 'any' or 'each'", param_hint="'--label'"
-        ) from None
+            f"{value!r} is not an integer, 'any', 'each' or a segment name",
+            param_hint="'--label'",
+        )
+    ctx = click.get_current_context(silent=True)
+    inputs = ctx.params.get("inputs") if ctx is not None else None
+    if inputs and not _may_name_segments(inputs):
+        raise click.BadParameter(
+            f"{value!r} is not an integer, 'any' or 'each', so it names a segment, but these "
+            "inputs have no segment names (a 3D Slicer .seg.nrrd has them); give --label N "
+            "(a label value) or any",
+            param_hint="'--label'",
+        )
+    return value
+
+
+def _may_name_segments(inputs) -> bool:
+    """Whether ``inputs`` may hold segment names: not when each one is a folder (a DICOM
+    series, image files) or a file read by a reader other than NRRD's (images, DICOM,
+    NIfTI); a path that does not exist (a pattern, a missing file) may."""
+    for path in inputs:
+        if os.path.isdir(path):
+            continue
+        if not os.path.exists(path):
+            return True
+        reader = reader_for(path)
+        if reader is None or reader.family == "nrrd":  # None: a batch manifest
+            return True
+    return False
 
 
 def threshold_and_label(
@@ -214,6 +246,21 @@ class Settings:
         (the z box follows nh unless ``--nz`` was given)."""
         return resolve_steps(self.params, stack, auto=self.auto_nh, nz_given=self.nz_given)
 
+    def fill_options(self) -> dict:
+        """The keywords of :func:`fracrecon.fill.fill_labels` these settings give."""
+        return {
+            "params": self.params,
+            "auto_nh": self.auto_nh,
+            "nz_given": self.nz_given,
+            "method": self.method,
+            "crop_margin": self.crop_margin,
+            "memory_limit": self.memory_limit,
+            "smooth": self.smooth,
+            "mesh_field": self.mesh_field,
+            "space": self.space,
+            "min_volume": self.min_volume,
+        }
+
     def job(self, stack: SliceStack, outputs: Outputs, label: int | None = None) -> Job:
         """The :class:`~fracrecon.job.Job` of these settings (one label of ``each``)."""
         segmentation = self.segmentation
@@ -280,10 +327,10 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
     try:
         params = solver_parameters(opts, nh=10) if auto_nh else solver_parameters(opts)
         check_spacing(opts.get("spacing"))
-        segmentation = Segmentation(
+        segmentation = Segmentation.of_label(  # a segment name: its label value, once read
+            None if label == "each" else label,
             threshold=threshold,
             invert=opts["invert"],
-            label=None if label == "each" else label,
             nan_as_background=opts.get("nan_as_background", False),
         )
     except ParameterError as exc:
@@ -337,6 +384,13 @@ def options(*decorators):
 
 
 def label_option(help_text: str, metavar: str = "N|any"):
+    """``--label``; one whose metavar has ``N|`` also takes a segment NAME (its metavar and
+    help say so; a plain ``N`` takes label values only)."""
+    if metavar.startswith("N|"):
+        metavar = "N|NAME|" + metavar[2:]
+        help_text += (
+            " A segment name picks that segment of a 3D Slicer .seg.nrrd (exact, else any case)."
+        )
     return click.option("--label", default=None, metavar=metavar, help=help_text)
 
 
@@ -672,3 +726,76 @@ def parse_nz(value: str | None) -> int | str | None:
             f"{_short(value)} is not in the range x<={MAX_NZ} (or 'min')", param_hint="'--nz'"
         )
     return planes
+
+
+#: ``fracrecon run``'s outputs besides --label-map: -o, --volume, --json, --preview
+RUN_OUTPUTS = (
+    click.option(
+        "-o",
+        "--output",
+        required=True,
+        type=click.Path(path_type=Path),
+        help="Mesh to write: .stl (binary), .obj or .ply.",
+    ),
+    click.option(
+        "--volume",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="Also write the phase field (float32) as .nii, .nii.gz or .nrrd, or its label map "
+        "as a 3D Slicer segmentation (.seg.nrrd).",
+    ),
+    click.option(
+        "--json",
+        "json_path",
+        default=None,
+        metavar="PATH|-",
+        help="Write the report as JSON to PATH, or to stdout with '-'.",
+    ),
+    click.option(
+        "--preview",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="Also render the mesh with the slice contours to this PNG (needs fracrecon[plot]).",
+    ),
+)
+
+
+#: ``fracrecon fill``'s own options (with RECONSTRUCTION, --label, AXIS and EXECUTION)
+FILL = (
+    click.option(
+        "-o",
+        "--output",
+        required=True,
+        type=click.Path(path_type=Path),
+        help="The filled label volume: the input's kind of file (.nii/.nii.gz, .nrrd, "
+        ".seg.nrrd) on its exact grid, header and label values.",
+    ),
+    click.option(
+        "--annotated",
+        default=None,
+        metavar="LIST",
+        help="Slices annotated for every label, along --axis: 0,4,8 or 0:120:4 "
+        "(start:stop:step, stop excluded) [default: for each label, the slices where it is "
+        "present].",
+    ),
+    click.option(
+        "--mesh",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="Also write each label's mesh, as run writes it (organ.stl -> organ_label-N.stl).",
+    ),
+    click.option(
+        "--json",
+        "json_path",
+        default=None,
+        metavar="PATH|-",
+        help="Write the report as JSON to PATH, or to stdout with '-'.",
+    ),
+)
+
+FILL_EPILOG = """\b
+Examples:
+  fracrecon fill drawn.nii.gz -o filled.nii.gz
+  fracrecon fill drawn.seg.nrrd -o filled.seg.nrrd --annotated 0:120:4 --mesh organ.stl
+  fracrecon fill labels.nrrd --label 3 -o label3_filled.nrrd --json report.json
+"""

@@ -156,21 +156,32 @@ class Reconstruction:
         from .mesh import phase_to_mesh
 
         check_mesh_field(field)
-        volume = self.window_phase
-        if field == "distance":
-            if level != 0:
-                raise ParameterError(f"a distance field is meshed at level 0, got {level}")
-            filled = self._filled_planes()
-            if filled.any():  # else the field is the phase itself: no copy to make
-                volume = distance_field(volume, filled)
+        if field == "distance" and level != 0:
+            raise ParameterError(f"a distance field is meshed at level 0, got {level}")
         return phase_to_mesh(
-            volume,
+            self.mesh_volume(field),
             self.plane_positions,
             self.stack,
             level=level,
             offset=self.offset,
             space=space,
         )
+
+    def mesh_volume(self, field: str = "phase") -> np.ndarray:
+        """(P, Y, X) of the window: what :meth:`to_mesh` meshes, > 0 inside.
+
+        ``'phase'``: the phase itself; ``'distance'``:
+        :func:`fracrecon.redistance.distance_field` of it on the planes the flow or a
+        baseline filled (the others hold the slice profile already), the same profile on
+        every plane and for every reconstruction, so two labels' fields compare.
+        """
+        check_mesh_field(field)
+        volume = self.window_phase
+        if field == "distance":
+            filled = self._filled_planes()
+            if filled.any():  # else the field is the phase itself: no copy to make
+                volume = distance_field(volume, filled)
+        return volume
 
     def _filled_planes(self) -> np.ndarray:
         """(P,) bool: the planes inside a gap the flow or a baseline filled (not one that
