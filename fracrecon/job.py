@@ -32,6 +32,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from .errors import OutputError, ParameterError
 from .io import check_volume_path, file_kind, input_files, write_volume
 from .io.atomic import (
@@ -42,6 +44,8 @@ from .io.atomic import (
     output_transaction,
     write_text,
 )
+from .io.nifti import label_dtype
+from .io.nrrd import segment_identities
 from .memory import resident_memory
 from .mesh import (
     DEFAULT_SPACE,
@@ -75,6 +79,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "Job",
     "Finished",
+    "LabelMaps",
     "Outputs",
     "Solved",
     "View",
@@ -82,6 +87,7 @@ __all__ = [
     "check_outputs",
     "finish_job",
     "gap_line",
+    "label_value",
     "labelled",
     "mesh_line",
     "preview_line",
@@ -122,9 +128,14 @@ class Outputs:
     view : View
         How the preview is drawn.
     label_map : Path, optional
-        The reconstructed label map (uint8, 1 where the phase is > 0) at the solved
-        planes, by suffix (:data:`fracrecon.io.VOLUME_FORMATS`; ``.seg.nrrd``: a 3D
-        Slicer segmentation).
+        The reconstructed label map at the solved planes, by suffix
+        (:data:`fracrecon.io.VOLUME_FORMATS`; ``.seg.nrrd``: a 3D Slicer segmentation):
+        the label's own value where the phase is > 0 (:func:`label_value`; 1 for
+        ``--label any`` or a threshold), in the smallest integer type that holds it; a
+        segment of a segmentation input keeps its name, colour and terminology.
+    label_maps : LabelMaps, optional
+        The one label map of every label of ``--label each`` (:meth:`for_labels`) that
+        this job's label goes into, instead of a file of its own.
     """
 
     mesh: Path | None = None
@@ -132,6 +143,7 @@ class Outputs:
     preview: Path | None = None
     view: View = field(default_factory=View)
     label_map: Path | None = None
+    label_maps: LabelMaps | None = field(default=None, compare=False, repr=False)
 
     def paths(self) -> list[Path]:
         return [p for _, p in self.named_paths()]
@@ -167,6 +179,19 @@ class Outputs:
             preview=self.preview and labelled(self.preview, label),
             label_map=self.label_map and labelled(self.label_map, label),
         )
+
+    def for_labels(self, labels: Sequence[int | None]) -> list[Outputs]:
+        """The outputs of each label of ``--label each`` (:meth:`for_label`), but one
+        label map, ``label_map`` itself, that holds every label (:class:`LabelMaps`);
+        ``[None]`` (one job): ``[self]``."""
+        values = [label for label in labels if label is not None]
+        if not values:
+            return [self for _ in labels]
+        shared = None if self.label_map is None else LabelMaps(self.label_map, values)
+        return [
+            replace(self.for_label(label), label_map=self.label_map, label_maps=shared)
+            for label in labels
+        ]
 
 
 def labelled(path: Path, label: int | None) -> Path:
@@ -362,7 +387,9 @@ def check_job_outputs(
     named: list[tuple[str, Path]] = []
     for out in outputs:
         out.check_formats()
-        named.extend(out.named_paths())
+        for role, path in out.named_paths():  # the label map --label each labels share: once
+            if not (role == "--label-map" and out.label_maps and (role, path) in named):
+                named.append((role, path))
     if json_path is not None and str(json_path) != "-":
         named.append(("--json", Path(json_path)))
     check_outputs(
@@ -489,7 +516,10 @@ def finish_job(solved: Solved) -> Finished:
             write_volume(
                 out.volume, rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset
             )
-        if out.label_map is not None:
+        if out.label_maps is not None:
+            out.label_maps.add(solved)  # the last label writes the map of them all
+        elif out.label_map is not None:
+            value = label_value(solved.masks)
             write_volume(
                 out.label_map,
                 rec.window_phase,
@@ -497,6 +527,8 @@ def finish_job(solved: Solved) -> Finished:
                 rec.stack,
                 offset=rec.offset,
                 label_map=True,
+                label_value=value,
+                segments=_identities(rec.stack, solved.masks),
             )
         if out.preview is not None:
             options = out.view.render_options()
@@ -523,6 +555,95 @@ def run_job(
     return finish_job(solved)
 
 
+# ---- label maps ---------------------------------------------------------------------
+
+
+def label_value(masks: SegmentResult) -> int:
+    """The value a label map holds where the phase is > 0: the label's own (``--label N``,
+    a segment name's, each label of ``--label each``); 1 for ``--label any`` or a
+    threshold."""
+    used = masks.label_used
+    return used if isinstance(used, int) and not isinstance(used, bool) else 1
+
+
+def _identities(stack: SliceStack, masks: SegmentResult) -> dict[int, dict[str, str]]:
+    """The segment identities a ``.seg.nrrd`` label map keeps
+    (:func:`fracrecon.io.nrrd.segment_identities`): those of the input's segments, when
+    the label is one of its label values (not ``any``, not a threshold)."""
+    if label_value(masks) != masks.label_used:
+        return {}
+    return segment_identities(stack.header_info)
+
+
+class LabelMaps:
+    """The one label map of ``--label each``: every label's value in one file.
+
+    Each label's reconstruction is added as its job finishes (:func:`finish_job`); a
+    voxel takes the label whose phase is largest there, of those whose phase is > 0
+    (a tie: the smaller label value). The planes are those of the reconstructions (the
+    same for every label of one stack), held as the largest phase (float32) and its
+    label: 5 bytes a voxel (uint8 labels; 6 for uint16) of the whole slices. When the
+    last label is added the file is written (in that job's output transaction), by
+    suffix, as :func:`fracrecon.io.write_volume` writes a label map; a ``.seg.nrrd``
+    holds one segment per label, each with its input segment's identity where the
+    input is a 3D Slicer segmentation.
+
+    Parameters
+    ----------
+    path : path-like
+        The label map.
+    labels : sequence of int
+        The label values that will be added.
+    """
+
+    def __init__(self, path: str | os.PathLike, labels: Sequence[int]) -> None:
+        self.path = Path(path)
+        self.labels = tuple(int(v) for v in labels)
+        self.dtype = label_dtype([0, *self.labels])  # before any work: values that fit
+        self._added: set[int] = set()
+        self._best: np.ndarray | None = None
+        self._label: np.ndarray | None = None
+        self._positions: np.ndarray | None = None
+        self._stack: SliceStack | None = None
+
+    def add(self, solved: Solved) -> Path | None:
+        """Add one label's reconstruction; the written file once every label is in."""
+        rec, value = solved.reconstruction, label_value(solved.masks)
+        if self._positions is None:
+            shape = (rec.window_phase.shape[0], *rec.stack.shape[1:])
+            self._best, self._label = np.zeros(shape, np.float32), np.zeros(shape, self.dtype)
+            self._positions, self._stack = rec.plane_positions, rec.stack
+        elif rec.plane_positions.shape != self._positions.shape or not np.allclose(
+            rec.plane_positions, self._positions
+        ):
+            raise ParameterError(
+                f"label {value} was reconstructed on other planes than label "
+                f"{min(self._added)}; the labels of one label map need the same --nh"
+            )
+        y0, y1, x0, x1 = rec.window
+        for k, phase in enumerate(rec.window_phase):  # a plane at a time: no full temporaries
+            best, label = self._best[k, y0:y1, x0:x1], self._label[k, y0:y1, x0:x1]
+            wins = (phase > best) | ((phase == best) & (phase > 0) & (value < label))
+            best[wins], label[wins] = phase[wins], value
+        self._added.add(value)
+        return self.write() if self._added >= set(self.labels) else None
+
+    def write(self) -> Path:
+        """Write the label map of the labels added so far."""
+        if self._positions is None or self._stack is None:
+            raise ParameterError(f"no label was added to the label map {str(self.path)!r}")
+        return write_volume(
+            self.path,
+            self._label,
+            self._positions,
+            self._stack,
+            fill=0,
+            label_map=True,
+            label_value=None,
+            segments=segment_identities(self._stack.header_info),
+        )
+
+
 # ---- reports ------------------------------------------------------------------------
 
 
@@ -538,6 +659,7 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
         "volume": None if out.volume is None else str(out.volume),
         "preview": None if out.preview is None else str(out.preview),
         "label_map": None if out.label_map is None else str(out.label_map),
+        "segment_name": masks.segment_name,
         "segmentation": {
             "threshold_used": masks.threshold_used,
             "label_used": masks.label_used,

@@ -405,7 +405,7 @@ def test_run_reads_nrrd_and_writes_volume_segmentation_and_label_map(cli, tmp_pa
     phase, head = nrrd.read(str(out["v.nrrd"]))
     mask, seg_head = nrrd.read(str(out["l.seg.nrrd"]))
     assert phase.dtype == np.float32 and mask.dtype == np.uint8
-    np.testing.assert_array_equal(mask, phase > 0)
+    np.testing.assert_array_equal(mask, 2 * (phase > 0))  # label 2 keeps its value
     # 5 slices 2 mm apart, nh 3: 13 planes 2/3 mm apart from the first slice
     assert phase.shape == (24, 20, 13)
     expected = np.array(directions) * [[1], [1], [1 / 3]]
@@ -419,7 +419,7 @@ def test_run_reads_nrrd_and_writes_volume_segmentation_and_label_map(cli, tmp_pa
     result = cli(*common, "-o", out["m.stl"], "--volume", out["v.seg.nrrd"], "--label-map",
                  out["l.nii.gz"])  # fmt: skip
     assert result.exit_code == 0, result.output
-    np.testing.assert_array_equal(nrrd.read(str(out["v.seg.nrrd"]))[0], mask)
+    np.testing.assert_array_equal(nrrd.read(str(out["v.seg.nrrd"]))[0], mask > 0)
     img = nib.load(out["l.nii.gz"])
     assert img.header.get_intent()[0] == "label" and img.get_data_dtype() == np.uint8
     np.testing.assert_array_equal(np.asarray(img.dataobj), mask)
@@ -433,7 +433,7 @@ def test_the_written_segmentation_reads_back_to_the_same_mesh(cli, tmp_path, liv
     first, again, seg = tmp_path / "m.stl", tmp_path / "again.stl", tmp_path / "l.seg.nrrd"
     result = cli("run", source, "--label", "2", *FAST, "-o", first, "--label-map", seg)
     assert result.exit_code == 0, result.output
-    result = cli("run", seg, "--label", "1", "--method", "nearest", *FAST, "-o", again)
+    result = cli("run", seg, "--label", "2", "--method", "nearest", *FAST, "-o", again)
     assert result.exit_code == 0, result.output
     a, b = trimesh.load(first), trimesh.load(again)
     assert b.is_watertight
@@ -444,7 +444,7 @@ def test_the_written_segmentation_reads_back_to_the_same_mesh(cli, tmp_path, liv
     assert result.exit_code == 0, result.output
 
 
-def test_label_each_of_a_segmentation_names_every_label_map(cli, tmp_path):
+def test_label_each_of_a_segmentation_writes_one_label_map_of_every_label(cli, tmp_path):
     data = ball(value=1)
     data[19:23, 1:5, 1:4] = 2
     source = tmp_path / "two.seg.nrrd"
@@ -452,8 +452,8 @@ def test_label_each_of_a_segmentation_names_every_label_map(cli, tmp_path):
     result = cli("run", source, "--label", "each", *FAST, "-o", tmp_path / "o.stl",
                  "--label-map", tmp_path / "o.seg.nrrd")  # fmt: skip
     assert result.exit_code == 0, result.output
-    first = nrrd.read(str(tmp_path / "o_label-1.seg.nrrd"))[0]
-    second = nrrd.read(str(tmp_path / "o_label-2.seg.nrrd"))[0]
+    labels = nrrd.read(str(tmp_path / "o.seg.nrrd"))[0]
+    first, second = labels == 1, labels == 2
     assert first[:15].any() and not first[19:].any()  # the ball, centred at i = 12
     assert second[19:].any() and not second[:18].any()  # the block at i >= 19
 

@@ -36,7 +36,7 @@ from ._common import (
 )
 from .atomic import atomic_output, full_suffix
 
-__all__ = ["SUFFIXES", "read", "read_nifti", "write_volume"]
+__all__ = ["SUFFIXES", "label_dtype", "read", "read_nifti", "write_volume"]
 
 logger = logging.getLogger(__name__)
 
@@ -378,6 +378,8 @@ def write_volume(
     offset: tuple[int, int] = (0, 0),
     fill: float = -1.0,
     label_map: bool = False,
+    label_value: int | None = 1,
+    segments=None,
 ) -> Path:
     """Write a (Z, Y, X) volume as a NIfTI file in the world frame of ``stack``.
 
@@ -399,8 +401,16 @@ def write_volume(
     fill : float
         Value of the voxels outside the window.
     label_map : bool
-        Write the uint8 mask ``volume > 0`` (1 inside) with intent NIFTI_INTENT_LABEL
-        (and the input's intent name, if it had one) instead of the float32 values.
+        Write a label map with intent NIFTI_INTENT_LABEL (and the input's intent name,
+        if it had one) instead of the float32 values: ``label_value`` where
+        ``volume > 0``, 0 elsewhere.
+    label_value : int or None
+        The label map's value inside (the label's own value; 1 for a mask). None: the
+        ``volume`` holds the label values already (a multi-label map), and a resampled
+        plane takes the nearest plane's labels. The data type is the smallest that holds
+        the values (:func:`label_dtype`: uint8 below 256, then uint16, int32).
+    segments : optional
+        Accepted for the table's sake (a ``.seg.nrrd``'s segment identities); unused.
 
     Returns
     -------
@@ -441,18 +451,79 @@ def write_volume(
     codes = _written_codes(stack, label_map=label_map)
     if label_map:
         codes.setdefault("intent_code", LABEL_INTENT)
-    dtype = np.uint8 if label_map else np.float32
+    dtype = label_dtype(_label_range(volume, label_value)) if label_map else np.float32
     header = _header(affine, (cols, rows, positions.size), path, codes, dtype=dtype)
+    plane = plane_function(
+        volume, source, weights, (y0, x0), (rows, cols), fill,
+        label_map=label_map, label_value=label_value, dtype=dtype,
+    )  # fmt: skip
+    _write_planes(path, header, (plane(k) for k in range(positions.size)))
+    return path
+
+
+def label_dtype(values) -> np.dtype:
+    """The smallest of uint8, uint16 and int32 that holds every label value of ``values``.
+
+    Raises
+    ------
+    OutputError
+        A value does not fit an int32 (no label map format here holds it).
+    """
+    values = [int(v) for v in values] or [0]
+    low, high = min(values), max(values)
+    for dtype in (np.uint8, np.uint16, np.int32):
+        info = np.iinfo(dtype)
+        if info.min <= low and high <= info.max:
+            return np.dtype(dtype)
+    raise OutputError(
+        f"label values {low}..{high} do not fit a 32-bit integer label map; relabel the "
+        "input with smaller values"
+    )
+
+
+def _label_range(volume: np.ndarray, label_value: int | None) -> tuple[int, int]:
+    """The lowest and highest value a label map of ``volume`` holds (0, the background,
+    included)."""
+    if label_value is not None:
+        return 0, int(label_value)
+    if volume.size == 0:
+        return 0, 0
+    return min(0, int(volume.min())), max(0, int(volume.max()))
+
+
+def plane_function(
+    volume, source, weights, window, shape, fill, *, label_map, label_value=1, dtype=None
+):
+    """A function ``k -> plane k`` of the whole slice, as a writer writes it.
+
+    ``volume`` covers the slice rows and columns from ``window`` = ``(y0, x0)`` on; the
+    rest of the ``shape`` = ``(rows, cols)`` plane is ``fill``. Plane ``k`` is
+    ``volume[source[k]]`` blended linearly with the next by ``weights[k]``
+    (:func:`_even_planes`): the float32 values; for a ``label_map``, ``label_value``
+    where they are > 0; for ``label_value=None`` (a volume of labels), the labels of
+    the nearer plane, 0 outside the window.
+    """
+    rows, cols = shape
+    y0, x0 = window
+    dtype = np.dtype(dtype or (np.uint8 if label_map else np.float32))
+
+    def labels(k: int) -> np.ndarray:
+        full = np.zeros((rows, cols), dtype=dtype)
+        i = int(source[k]) + (1 if float(weights[k]) > 0.5 else 0)
+        full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]] = volume[i]
+        return full
 
     def plane(k: int) -> np.ndarray:
         full = np.full((rows, cols), fill, dtype=np.float32)
-        window = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
+        part = full[y0 : y0 + volume.shape[1], x0 : x0 + volume.shape[2]]
         i, t = int(source[k]), float(weights[k])
-        window[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
-        return (full > 0).astype(np.uint8) if label_map else full
+        part[...] = volume[i] if t == 0.0 else (1.0 - t) * volume[i] + t * volume[i + 1]
+        if not label_map:
+            return full
+        inside = full > 0
+        return inside.astype(dtype) * dtype.type(label_value)
 
-    _write_planes(path, header, (plane(k) for k in range(positions.size)))
-    return path
+    return labels if label_map and label_value is None else plane
 
 
 def _check_window(volume: np.ndarray, stack: SliceStack, offset: tuple[int, int]) -> tuple:

@@ -181,9 +181,11 @@ def folder_reader() -> Reader:
 
 
 #: Volume writers by suffix: ``write(path, volume, plane_positions, stack, *, offset,
-#: fill, label_map) -> Path``, each readable back by a row of :data:`READERS`
-#: (``label_map``: the uint8 mask ``phase > 0`` instead of the phase; a ``.seg.nrrd`` is
-#: always the mask, as a 3D Slicer segmentation).
+#: fill, label_map[, label_value, segments]) -> Path``, each readable back by a row of
+#: :data:`READERS` (``label_map``: the label map, ``label_value`` where ``phase > 0``,
+#: instead of the phase; ``label_value=None``: the volume holds the labels; a
+#: ``.seg.nrrd`` is always a label map, as a 3D Slicer segmentation, whose segments take
+#: the identities ``segments`` gives).
 VOLUME_FORMATS: dict[str, Callable[..., Path]] = {
     **{suffix: nifti.write_volume for suffix in nifti.SUFFIXES},
     ".nrrd": nrrd.write_volume,
@@ -235,13 +237,19 @@ def write_volume(
     offset: tuple[int, int] = (0, 0),
     fill: float = -1.0,
     label_map: bool = False,
+    label_value: int | None = 1,
+    segments=None,
 ) -> Path:
     """Write a (Z, Y, X) volume in the world frame of ``stack``, by the suffix of ``path``.
 
     The writer of :data:`VOLUME_FORMATS` for the suffix gets the arguments as they are;
     they mean what they mean for :func:`fracrecon.io.nifti.write_volume` (``.nii``,
-    ``.nii.gz``). With ``label_map`` the file holds the uint8 mask ``phase > 0``
-    (a NIfTI one with intent NIFTI_INTENT_LABEL). Returns the written file.
+    ``.nii.gz``). With ``label_map`` the file holds ``label_value`` where ``phase > 0``
+    (a NIfTI one with intent NIFTI_INTENT_LABEL), in the smallest integer type that
+    holds it; ``label_value=None``: ``volume`` holds the label values (a multi-label
+    map); ``segments``: each label value's segment identity in a ``.seg.nrrd``
+    (:func:`fracrecon.io.nrrd.segment_identities`). ``label_value`` and ``segments``
+    go to the writer only with ``label_map``. Returns the written file.
 
     Raises
     ------
@@ -255,6 +263,14 @@ def write_volume(
         raise OutputError(
             f"cannot write {str(path)!r}: a volume is written as {_either(VOLUME_FORMATS)}"
         )
+    labels = {"label_value": label_value, "segments": segments} if label_map else {}
     return writer(
-        path, volume, plane_positions, stack, offset=offset, fill=fill, label_map=label_map
+        path,
+        volume,
+        plane_positions,
+        stack,
+        offset=offset,
+        fill=fill,
+        label_map=label_map,
+        **labels,
     )
