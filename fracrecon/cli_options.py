@@ -799,3 +799,76 @@ Examples:
   fracrecon fill drawn.seg.nrrd -o filled.seg.nrrd --annotated 0:120:4 --mesh organ.stl
   fracrecon fill labels.nrrd --label 3 -o label3_filled.nrrd --json report.json
 """
+
+
+def without(group: tuple, *names: str) -> tuple:
+    """The option decorators of ``group`` but those of the parameters ``names`` (their
+    click names): a command that declares those options its own way keeps the rest of
+    the group, declared once."""
+    kept = []
+    for decorator in group:
+
+        def probe() -> None: ...
+
+        decorator(probe)  # each application makes its own Option: the probe's is dropped
+        if probe.__click_params__[0].name not in names:  # type: ignore[attr-defined]
+            kept.append(decorator)
+    return tuple(kept)
+
+
+#: ``fracrecon evaluate``'s own options: the slices kept, its rows (methods and orders,
+#: lists), the z box (also ``min``), the records' files. The rest of its solver options
+#: are run's: :data:`EVALUATE_RECONSTRUCTION`.
+EVALUATE = (
+    click.option(
+        "--keep-every",
+        "keep_every",
+        required=True,
+        type=click.IntRange(min=2, max=100_000),
+        metavar="K",
+        help="Keep slices 0, K, 2K, ...; reconstruct and score the others.",
+    ),
+    click.option(
+        "--method",
+        "methods",
+        default="default,fch,fch-sdf,nearest,sdf",
+        show_default=True,
+        help="Comma-separated rows: default (what run does with the options given, "
+        "--init included), fch (the linear start), fch-sdf (the signed-distance start), "
+        "fch-aligned (the aligned start), each with the other options as given; the "
+        "baselines nearest, sdf, mci (needs itk-morphologicalcontourinterpolation).",
+    ),
+    click.option(
+        "--s",
+        "s_values",
+        default=f"{DEFAULTS['s']:g}",
+        show_default=True,
+        help="Comma-separated fractional orders: one row of each fch method per order.",
+    ),
+    click.option(
+        "--nz",
+        "nz_value",
+        default=None,
+        metavar="INTEGER|min",
+        help="Planes of the z box [default: nh + 3 rounded up to a fast FFT size]; 'min' "
+        "is nh + 3.",
+    ),
+    click.option(
+        "--json", "json_path", default=None, metavar="PATH|-", help="Records as JSON (- : stdout)."
+    ),
+    click.option(
+        "--csv", "csv_path", default=None, metavar="PATH|-", help="Records as CSV (- : stdout)."
+    ),
+)
+
+#: ``fracrecon evaluate``'s solver options: run's, but for --method, --s and --nz
+#: (:data:`EVALUATE`); ``--nh auto`` and every other default as run's.
+EVALUATE_RECONSTRUCTION = without(RECONSTRUCTION, "method", "s", "nz")
+
+EVALUATE_EPILOG = """\b
+Examples:
+  fracrecon evaluate mask.nii.gz --keep-every 4
+  fracrecon evaluate mask.nii.gz --keep-every 4 --preset paper --method default,sdf
+  fracrecon evaluate mask.nii.gz --keep-every 2 --method default,fch-sdf,sdf --s 0.5,1 --json -
+  fracrecon evaluate labels.nii.gz --label 3 --keep-every 3 --csv scores.csv
+"""

@@ -10,22 +10,39 @@ Reading the reconstruction at the removed slices
 ------------------------------------------------
 Every gap of the kept stack is divided into ``nh`` equal steps (the stitched planes of
 :func:`fracrecon.pipeline.reconstruct`). With slices evenly spaced, the removed slices
-of a gap sit at the fractions ``j / K`` of it, so :func:`gap_steps` makes ``nh`` a
-multiple of ``K`` (``nh = K * ceil(params.nh / K)``, the smallest multiple at or above
-the requested ``nh``) and every removed slice falls on a solved plane, read exactly.
-Where the slices are unevenly spaced a removed slice may fall between two planes; its
-phase is then the linear interpolation of the two neighbouring planes along the stack
-(the same linear reading marching cubes gives the mesh), and the record says so
+of a gap sit at the fractions ``j / K`` of it: where ``nh`` is a multiple of ``K`` every
+removed slice falls on a solved plane and is read exactly. With ``round_nh`` (the
+library's default) :func:`gap_steps` makes it one for the method rows (``nh = K *
+ceil(params.nh / K)``, the smallest multiple at or above the requested ``nh``);
+``fracrecon evaluate`` solves every row with ``run``'s own ``nh`` (``--nh auto``: cubic
+cells, a multiple of ``K`` when the slices are a whole number of pixels apart). A
+removed slice between two planes (another ``nh``, or unevenly spaced slices) is read as
+the linear interpolation of the two neighbouring planes along the stack (the same
+linear reading marching cubes gives the mesh), and the record says so
 (``on_planes = False``).
+
+The command's own settings: the ``default`` row
+-----------------------------------------------
+The method ``default`` is what ``fracrecon run`` does with the parameters given (the
+solve of ``fracrecon fill`` too, through the same :func:`fracrecon.job.solve_job`): a
+:class:`~fracrecon.job.Job` of the kept slices with ``params`` (its ``init`` among them)
+and, with ``auto_nh``, the cubic steps of the kept stack
+(:func:`fracrecon.pipeline.resolve_steps`, as :meth:`Settings.params_for
+<fracrecon.cli_options.Settings.params_for>` resolves ``--nh auto``). Its ``nh`` is never
+rounded, so its scores are those of ``run``'s ``--label-map`` (``phase > 0``) of the kept
+slices at the removed ones; a removed slice between two planes is read as above. The
+other rows are that same job with their method (and start) in its place; with
+``round_nh`` (the library's default, not the command's) their ``nh`` is rounded up to a
+multiple of ``K`` as above.
 
 Methods
 -------
-``fch`` (the seed's Cahn–Hilliard solve from the linear start), ``fch-sdf`` (the same
-solve from the signed-distance start, ``init='sdf'``), ``fch-aligned`` (from the aligned
-signed-distance start, ``init='aligned'``, the start of ``fracrecon run``'s defaults),
-and the baselines ``nearest``,
-``sdf`` and, when ITK's module is installed, ``mci``. The baselines do not depend on
-``s``: they are run once and their records carry ``s = None``.
+``default`` (above), ``fch`` (the seed's Cahn–Hilliard solve from the linear start),
+``fch-sdf`` (the same solve from the signed-distance start, ``init='sdf'``),
+``fch-aligned`` (from the aligned signed-distance start, ``init='aligned'``, the start of
+``fracrecon run``'s defaults), and the baselines ``nearest``, ``sdf`` and, when ITK's
+module is installed, ``mci``. The baselines do not depend on ``s``: they are run once and
+their records carry ``s = None``.
 """
 
 from __future__ import annotations
@@ -49,8 +66,10 @@ from .baselines import BASELINES, MCI_HINT
 from .errors import InputError, ParameterError
 from .io import read_stack
 from .io.registry import folder_reader, reader_for
+from .job import Job, solve_job
+from .mesh import DEFAULT_SPACE
 from .metrics import score
-from .pipeline import DEFAULT_CROP_MARGIN, reconstruct
+from .pipeline import DEFAULT_CROP_MARGIN, resolve_steps
 from .pool import gap_pool
 from .redistance import check_mesh_field
 from .reports import report_header
@@ -59,6 +78,7 @@ from .solver import SolverParameters, box_planes
 from .stack import SliceStack
 
 __all__ = [
+    "DEFAULT_METHOD",
     "EVALUATION_METHODS",
     "FCH_METHODS",
     "EvaluationRecord",
@@ -79,8 +99,13 @@ logger = logging.getLogger(__name__)
 #: The Cahn–Hilliard methods and the start each one uses.
 FCH_METHODS = {"fch": "linear", "fch-sdf": "sdf", "fch-aligned": "aligned"}
 
+#: The row of the parameters as given: what ``fracrecon run`` solves with them.
+DEFAULT_METHOD = "default"
+
 #: Every method :func:`evaluate` knows (``mci`` needs its optional package).
-EVALUATION_METHODS = (*FCH_METHODS, "nearest", "sdf", "mci")
+EVALUATION_METHODS = (DEFAULT_METHOD, *FCH_METHODS, "nearest", "sdf", "mci")
+
+_MASKS = Segmentation(label=1)  # the kept slices are 0/1 masks already
 
 #: progress(method, s): called before each reconstruction.
 Progress = Callable[[str, "float | None"], None]
@@ -95,10 +120,11 @@ class EvaluationRecord:
     Attributes
     ----------
     method : str
-        One of :data:`EVALUATION_METHODS`.
+        One of :data:`EVALUATION_METHODS` (``'default'``: the parameters as given, what
+        ``fracrecon run`` does with them).
     s : float or None
         Fractional order (None for the baselines, which do not use it).
-    init : {'linear', 'sdf'} or None
+    init : {'linear', 'sdf', 'aligned'} or None
         Start of the Cahn–Hilliard iteration (None for the baselines).
     keep_every : int
         ``K``.
@@ -167,8 +193,11 @@ class Evaluation:
     scored : tuple of int
         Indices of the removed slices that were scored.
     params : SolverParameters
-        The base parameters (``s`` and ``init`` vary per record, ``nh`` and ``nz`` as in
-        the records).
+        The base parameters of the method rows (``s`` and ``init`` vary per record,
+        ``nh`` and ``nz`` as in the records).
+    run_params : SolverParameters or None
+        The parameters of the ``default`` rows, as ``fracrecon run`` resolves them for
+        the kept slices (``s`` varies per record); None in older results.
     """
 
     records: tuple[EvaluationRecord, ...]
@@ -176,6 +205,7 @@ class Evaluation:
     kept: tuple[int, ...]
     scored: tuple[int, ...]
     params: SolverParameters = field(repr=False)
+    run_params: SolverParameters | None = field(default=None, repr=False)
 
     def to_dicts(self) -> list[dict]:
         return [r.to_dict() for r in self.records]
@@ -263,12 +293,13 @@ def phase_at(
     return out, on_planes
 
 
-def _runs(methods: tuple[str, ...], s_values: tuple[float, ...]):
-    """(method, s, init) per reconstruction, in the order asked."""
+def _runs(methods: tuple[str, ...], s_values: tuple[float, ...], init: str = "linear"):
+    """(method, s, init) per reconstruction, in the order asked (``init``: the start of
+    the ``default`` rows)."""
     for method in methods:
-        if method in FCH_METHODS:
+        if method in FCH_METHODS or method == DEFAULT_METHOD:
             for s in s_values:
-                yield method, s, FCH_METHODS[method]
+                yield method, s, FCH_METHODS.get(method, init)
         else:
             yield method, None, None
 
@@ -289,6 +320,10 @@ def evaluate(
     true_area: float | None = None,
     smooth: int = 0,
     mesh_field: str = "phase",
+    auto_nh: bool = False,
+    round_nh: bool = True,
+    memory_limit: int | str | None = None,
+    space: str = DEFAULT_SPACE,
 ) -> Evaluation:
     """Keep every ``keep_every``-th slice of ``stack``, reconstruct, score the removed ones.
 
@@ -301,14 +336,14 @@ def evaluate(
     methods : str or sequence of str
         Names from :data:`EVALUATION_METHODS` (a comma-separated string is accepted).
     s : float or sequence of float
-        Fractional orders for ``fch`` and ``fch-sdf``.
+        Fractional orders for ``default``, ``fch``, ``fch-sdf`` and ``fch-aligned``.
     params : SolverParameters, optional
-        The other solver parameters. ``params.nh`` is rounded up to a multiple of ``K``
-        (:func:`gap_steps`); ``params.nz`` is not used (see ``nz``).
+        The other solver parameters, as ``run`` takes them (``default`` rows: all of
+        them, ``init`` too); ``params.nz`` is not used (see ``nz``).
     nz : int or {'min'} or None
         Planes of the z box: None, the default box of the ``nh`` used
-        (:func:`fracrecon.solver.box_planes`); an integer, that box; ``'min'``, the
-        smallest box ``nh + 3``.
+        (:func:`fracrecon.solver.box_planes`, as ``run`` without ``--nz``); an integer,
+        that box; ``'min'``, the smallest box ``nh + 3``.
     segmentation : Segmentation, optional
         Turns the truth images into the truth mask (default: Otsu, as ``run``). The
         kept slices are reconstructed from that same mask.
@@ -317,18 +352,20 @@ def evaluate(
     jobs : int
         Gaps solved at once in worker processes (scores do not depend on it).
     crop_margin : float or None
-        Solve each gap on its foreground box grown by this many interface widths; None
-        solves on the whole slice (see :func:`fracrecon.pipeline.reconstruct`).
+        See :func:`fracrecon.pipeline.reconstruct` (None: the whole slice).
     truth_surface : callable, optional
         ``truth_surface(points)``: the distance (mm) of ``(N, 3)`` world points to the
         true surface (a phantom's :meth:`~fracrecon.phantoms.Phantom.truth_distance`).
-        When given, every record also scores its mesh against it.
-    true_area : float, optional
-        The true surface's area (mm^2), for the records' ``area_error``.
-    smooth : int
-        Taubin passes of each mesh before it is scored against ``truth_surface``.
-    mesh_field : {'phase', 'distance'}
-        What those meshes are made from (:meth:`fracrecon.pipeline.Reconstruction.to_mesh`).
+        When given, every record also scores its mesh (made from ``mesh_field``,
+        smoothed by ``smooth`` Taubin passes) against it, and its area (mm^2) against
+        ``true_area``.
+    auto_nh : bool
+        ``--nh auto``: ``nh`` from the kept stack's spacing, as ``run`` resolves it.
+    round_nh : bool
+        Round the ``nh`` of the rows but ``default`` up to a multiple of ``K``; False
+        (``fracrecon evaluate``): every row solves with ``run``'s ``nh``.
+    memory_limit, space
+        As :class:`fracrecon.job.Job` takes them (None: no memory check).
 
     Returns
     -------
@@ -344,49 +381,66 @@ def evaluate(
     method_names = parse_methods(methods)
     check_mesh_field(mesh_field)
     kept, scored = kept_and_scored(len(stack), keep_every)
-    base = _base_parameters(params or SolverParameters(), keep_every, nz)
-    s_values, checked = _checked_runs(method_names, s, base)
+    # what run solves the kept slices with (--nh auto: from their spacing), checked first
+    exact = resolve_steps(params or SolverParameters(), stack.take(kept), auto=auto_nh)
+    base = _base_parameters(exact, keep_every, nz, rounded=round_nh)
+    own = _base_parameters(exact, keep_every, nz, rounded=False)
+    s_values, checked = _checked_runs(method_names, s, base, own)
     segmentation, _ = resolve_segment(segmentation, stack)  # a segment name: its label value
     truth = segment(stack.images, segmentation).mask
     kept_stack = _kept_masks(stack, truth, kept, keep_every)
     scored_truth = (truth[scored], stack.positions[scored], stack.spacing)
-    records = []
-    with contextlib.ExitStack() as keep:
-        # one worker pool serves every reconstruction of the evaluation
-        pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
-        for method, s_value, init in _runs(method_names, s_values):
-            if progress is not None:
-                progress(method, s_value)
-            run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
-            solve = {"jobs": jobs, "crop_margin": crop_margin, "executor": pool}
-            record, rec = _run_and_score(kept_stack, checked[(method, s_value)], run, solve,
-                                         scored_truth)  # fmt: skip
-            if truth_surface is not None:
-                record = _with_surface(
-                    record, rec, truth_surface, true_area, smooth=smooth, field=mesh_field
-                )
-            records.append(record)
+    job = {"crop_margin": crop_margin, "memory_limit": memory_limit, "space": space}
+    surface = {"truth_surface": truth_surface, "true_area": true_area, "smooth": smooth,
+               "field": mesh_field} if truth_surface is not None else None  # fmt: skip
+    runs = [(*run, checked[run[:2]]) for run in _runs(method_names, s_values, own.init)]
+    solve = {"jobs": jobs, "job": job, "progress": progress, "surface": surface}
+    records = _score_runs(kept_stack, runs, scored_truth, keep_every, **solve)
     return Evaluation(
         records=tuple(records),
         keep_every=int(keep_every),
         kept=tuple(int(k) for k in kept),
         scored=tuple(int(k) for k in scored),
         params=base,
+        run_params=own,
     )
 
 
+def _score_runs(
+    kept_stack, runs, scored_truth, keep_every, *, jobs, job, progress, surface
+) -> list[EvaluationRecord]:
+    """The record of every ``(method, s, init, params)`` of ``runs``, in order: one
+    worker pool serves them all; ``surface``: the keywords of :func:`_with_surface`."""
+    records = []
+    with contextlib.ExitStack() as keep:
+        pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
+        for method, s_value, init, params in runs:
+            if progress is not None:
+                progress(method, s_value)
+            run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
+            solve = {"jobs": jobs, "executor": pool, "job": job}
+            record, rec = _run_and_score(kept_stack, params, run, solve, scored_truth)
+            if surface is not None:
+                record = _with_surface(record, rec, **surface)
+            records.append(record)
+    return records
+
+
 def _checked_runs(
-    method_names: tuple[str, ...], s: float | Sequence[float], base: SolverParameters
+    method_names: tuple[str, ...],
+    s: float | Sequence[float],
+    base: SolverParameters,
+    own: SolverParameters,
 ) -> tuple[tuple[float, ...], dict]:
-    """The orders to run, and the parameters of every (method, s): each is checked
-    (a ParameterError) before any work."""
+    """The orders to run, and the parameters of every (method, s) (``own``: those of the
+    ``default`` rows): each is checked (a ParameterError) before any work."""
     s_values = (s,) if isinstance(s, (int, float)) else tuple(s)
     if not s_values:
         raise ParameterError("s: give at least one fractional order")
-    checked = {
-        (m, v): dataclasses.replace(base, s=v, init=i) if i is not None else base
-        for m, v, i in _runs(method_names, s_values)
-    }
+    checked = {}
+    for m, v, i in _runs(method_names, s_values, own.init):
+        start = own if m == DEFAULT_METHOD else base
+        checked[(m, v)] = dataclasses.replace(start, s=v, init=i) if i is not None else base
     return s_values, checked
 
 
@@ -402,9 +456,12 @@ def _kept_masks(
     return stack.take(kept, images=truth[kept].astype(np.uint8))
 
 
-def _base_parameters(params: SolverParameters, keep_every: int, nz) -> SolverParameters:
-    """``params`` with ``nh`` a multiple of K (:func:`gap_steps`) and the z box of ``nz``."""
-    nh = gap_steps(params.nh, keep_every)
+def _base_parameters(
+    params: SolverParameters, keep_every: int, nz, *, rounded: bool = True
+) -> SolverParameters:
+    """``params`` with ``nh`` a multiple of K (:func:`gap_steps`; as it is unless
+    ``rounded``) and the z box of ``nz``."""
+    nh = gap_steps(params.nh, keep_every) if rounded else params.nh
     if nz is None:
         box = box_planes(nh)
     elif nz == "min":
@@ -451,16 +508,20 @@ def _record(
 
 def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
     """Reconstruct the kept slices with one method and score the removed ones: the record
-    and the reconstruction (``solve``: reconstruct's jobs, crop_margin and executor)."""
-    method = "fch" if run["method"] in FCH_METHODS else run["method"]
+    and the reconstruction. The reconstruction is ``fracrecon run``'s: a
+    :class:`~fracrecon.job.Job` of the kept masks through :func:`~fracrecon.job.solve_job`
+    (``solve``: its jobs and executor, and the job's crop_margin, memory_limit, space)."""
+    fch = run["method"] in FCH_METHODS or run["method"] == DEFAULT_METHOD
+    job = Job(kept_stack, params=params, segmentation=_MASKS,
+              method="fch" if fch else run["method"], **solve["job"])  # fmt: skip
     started = time.perf_counter()
-    rec = reconstruct(kept_stack, params, method=method, **solve)
+    rec = solve_job(job, jobs=solve["jobs"], executor=solve["executor"]).reconstruction
     wall_time = time.perf_counter() - started
     return _record(rec, *scored_truth, run=run, wall_time=wall_time), rec
 
 
 def _with_surface(
-    record, rec, truth_surface, true_area, *, smooth: int, field: str
+    record, rec, *, truth_surface, true_area, smooth: int, field: str
 ) -> EvaluationRecord:
     """``record`` with its reconstruction's mesh scored against the true surface."""
     from .mesh import smooth_mesh
@@ -509,7 +570,8 @@ def read_truth(
 
 
 def evaluation_report(result: Evaluation, inputs: Sequence[str | os.PathLike]) -> dict:
-    """The JSON report of ``fracrecon evaluate``: what was kept and scored, every record."""
+    """The JSON report of ``fracrecon evaluate``: what was kept and scored, the parameters
+    of the method rows and of the ``default`` rows (``run_parameters``), every record."""
 
     return {
         **report_header("evaluate"),
@@ -518,6 +580,7 @@ def evaluation_report(result: Evaluation, inputs: Sequence[str | os.PathLike]) -
         "kept": list(result.kept),
         "scored": list(result.scored),
         "parameters": result.params.to_dict(),
+        "run_parameters": None if result.run_params is None else result.run_params.to_dict(),
         "records": result.to_dicts(),
     }
 
@@ -536,6 +599,7 @@ _COLUMNS = (
     ("wall_time", "{:.2f}", "time s"),
     ("iterations", "{}", "iter"),
     ("converged", "{}", "conv"),
+    ("on_planes", "{}", "on planes"),
 )
 
 
@@ -550,12 +614,14 @@ def _cell(value, fmt: str) -> str:
 
 
 def format_table(records: Sequence[EvaluationRecord]) -> list[str]:
-    """Plain-text table, one row per record (a header first), columns aligned."""
-    columns = [
-        c
-        for c in _COLUMNS
-        if c[0] != "surface_rms" or any(r.surface_rms is not None for r in records)
-    ]  # the surface column only where a true surface was given
+    """Plain-text table, one row per record (a header first), columns aligned; the
+    column ``on planes`` only where some record read a removed slice between planes."""
+    shown = {
+        "surface_rms": any(r.surface_rms is not None for r in records),
+        "on_planes": not all(r.on_planes for r in records),
+    }  # the surface column only where a true surface was given; "on planes" ("NO":
+    # read between two planes) only where a removed slice was not on a solved plane
+    columns = [c for c in _COLUMNS if shown.get(c[0], True)]
     rows = [[title for _, _, title in columns]]
     for record in records:
         rows.append([_cell(getattr(record, key), fmt) for key, fmt, _ in columns])

@@ -235,3 +235,35 @@ def test_records_score_the_mesh_against_a_known_surface():
     plain = evaluate(sphere.stack, keep_every=2, methods=["sdf"], params=params)
     assert plain.records[0].surface_rms is None
     assert "surf RMS" not in format_table(plain.records)[0]
+
+
+def test_the_default_rows_solve_with_the_parameters_as_given(tube):
+    """``default``: the parameters as run takes them, ``init`` and ``nh`` unchanged (run
+    does not round); the method rows of the same call are rounded, unless round_nh."""
+    params = dataclasses.replace(FAST, init="aligned", nh=4)
+    rounded = evaluate(tube.stack, keep_every=3, methods="default,fch-aligned", s=0.5,
+                       params=params)  # fmt: skip
+    default, aligned = rounded.records
+    assert (default.method, default.init, default.nh) == ("default", "aligned", 4)
+    assert aligned.nh == 6 and aligned.on_planes and not default.on_planes
+    assert rounded.run_params.nh == 4 and rounded.params.nh == 6
+    assert "on planes" in format_table(rounded.records)[0]
+    exact = evaluate(tube.stack, keep_every=3, methods="default,fch-aligned", s=0.5,
+                     params=params, round_nh=False)  # fmt: skip
+    fields = ("dice", "jaccard", "hd95", "assd", "rel_volume_error", "iterations", "nh")
+    a, b = exact.records
+    assert [getattr(a, f) for f in fields] == [getattr(b, f) for f in fields]
+    assert [getattr(a, f) for f in fields] == [getattr(default, f) for f in fields]
+    report = evaluation.evaluation_report(exact, ["x.nii.gz"])
+    assert report["run_parameters"]["nh"] == 4 and report["parameters"]["nh"] == 4
+
+
+def test_auto_nh_is_the_cubic_steps_of_the_kept_slices():
+    from fracrecon.pipeline import cubic_steps
+
+    sphere = make_phantom("sphere", size=24, spacing=(1.0, 1.0), slice_spacing=1.0)
+    result = evaluate(sphere.stack, keep_every=3, methods="default,sdf", s=0.5,
+                      params=FAST, auto_nh=True, round_nh=False)  # fmt: skip
+    kept = sphere.stack.take(np.arange(0, len(sphere.stack), 3))
+    assert [r.nh for r in result.records] == [cubic_steps(kept)] * 2 == [3, 3]
+    assert all(r.on_planes for r in result.records)
