@@ -65,6 +65,28 @@ def _oblique_vessels(n: int = 64) -> np.ndarray:
     return vol
 
 
+def mni_tissues() -> np.ndarray | None:
+    """(slices, rows, columns) uint8: the MNI ICBM152 2009 tissue maps that ship in the
+    nilearn wheel (1 mm), GM 1, WM 2, CSF 3 by argmax inside the brain mask (CSF as
+    what GM and WM leave of the brain), cropped to the brain, axial slices first; None
+    without nilearn (a docs dependency, never a runtime one)."""
+    try:
+        from nilearn import datasets
+    except ImportError:
+        return None
+    gm = np.asanyarray(datasets.load_mni152_gm_template(resolution=1).dataobj, dtype=float)
+    wm = np.asanyarray(datasets.load_mni152_wm_template(resolution=1).dataobj, dtype=float)
+    brain = np.asanyarray(datasets.load_mni152_brain_mask(resolution=1).dataobj) > 0
+    gm, wm = gm / gm.max(), wm / wm.max()
+    csf = np.clip(1 - gm - wm, 0, None)
+    labels = (np.argmax(np.stack([gm, wm, csf]), axis=0) + 1).astype(np.uint8)
+    labels[~brain] = 0
+    where = np.argwhere(labels > 0)
+    lo, hi = where.min(0), where.max(0) + 1
+    labels = labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+    return np.ascontiguousarray(np.moveaxis(labels, 2, 0))
+
+
 CASES = {
     "organ and lesion": _two_organs,
     "three tiling labels": _tiled,
@@ -81,7 +103,7 @@ def _score(truth: np.ndarray, k: int, method: str) -> tuple[dict, float] | None:
     stack = SliceStack(drawn, positions=np.arange(len(truth), dtype=float), spacing=(1.0, 1.0))
     started = time.perf_counter()
     try:
-        result = fill_labels(stack, params=COMMAND, method=method, memory_limit=None)
+        result = fill_labels(stack, params=COMMAND, method=method, memory_limit=None, jobs=2)
     except Exception as exc:  # mci without its extra: the row says so
         if method == "mci":
             return None
@@ -143,6 +165,9 @@ def main(quick: bool) -> str:
         "in the drawing do not come apart: between them the background's field is low. A "
         "tie goes to the background, then to the smaller label value. With one label no "
         "background is solved and the fill is `run`'s inside.",
+        "- **Overlapping segments.** A `.seg.nrrd` of several layers is filled layer by "
+        "layer and written back as layers, each segment keeping its name, value, colour "
+        "and terminology (read back with Slicer's own reader, `slicerio`, in the tests).",
         "- **The drawing is never changed.** A voxel that is not 0 in the input keeps its "
         "value, and a label never enters a slice annotated for it, so the annotated slices "
         "come out bit for bit (tested).",
@@ -157,9 +182,11 @@ def main(quick: bool) -> str:
     ]
     timing = []
     cases = list(CASES.items())[:1] if quick else list(CASES.items())
+    if not quick and mni_tissues() is not None:
+        cases.append(("MNI ICBM152 GM/WM/CSF (real anatomy)", mni_tissues))
     for name, make in cases:
         truth = make()
-        for k in (4,) if quick else (3, 5):
+        for k in (4,) if quick else ((4,) if name.startswith("MNI") else (3, 5)):
             results = {m: _score(truth, k, m) for m in METHODS}
             for label in _labels(truth):
                 cells = []
@@ -180,16 +207,14 @@ def main(quick: bool) -> str:
         "",
         "## Not yet",
         "",
-        "- Overlapping `.seg.nrrd` layers (a 4-D segmentation) are refused; each layer "
-        "would be filled on its own.",
-        "- The scores on real anatomy (the MNI ICBM152 tissue maps, a real Slicer "
-        "segmentation) against ITK's MCI, and the slicerio round trip, are to come.",
+        "- A real 3D Slicer segmentation in this table (the MNI tissue maps are the real "
+        "anatomy here); the three-view picture.",
         "",
     ]
     return "\n".join(lines)
 
 
-def cli() -> None:
+def cli() -> None:  # the gap workers start their own interpreters: call under __main__
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()

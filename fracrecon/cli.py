@@ -9,6 +9,7 @@ on stderr and exit code 1.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -21,28 +22,25 @@ from . import __version__, io
 from . import progress as progress_display
 from .cli_options import (
     AXIS,
-    CROP,
-    DTYPE,
+    EVALUATE,
+    EVALUATE_EPILOG,
+    EVALUATE_RECONSTRUCTION,
     EXECUTION,
     FILL,
     FILL_EPILOG,
-    JOBS,
     LABEL_MAP,
     MESH_MAX_MEMORY,
     READING,
     RECONSTRUCTION,
     RUN_OUTPUTS,
     SERIES,
-    SOLVER,
     FiniteFloat,
     label_option,
-    nh_option,
     options,
     parse_label,
     parse_nz,
     parse_s_list,
     parse_settings,
-    solver_parameters,
     spacing_option,
     split_list,
     talk,
@@ -67,8 +65,7 @@ from .mesh import MESH_FORMAT_NAMES, is_mesh_path, load_mesh, summarize
 from .pool import scheduler_executor, shared_pool
 from .preview import DEFAULT_AZIM, DEFAULT_ELEV, DEFAULT_SIZE, render_mesh, space_title
 from .runtime import guarded
-from .segment import Segmentation, label_values
-from .solver import SolverParameters
+from .segment import label_values
 
 
 def _progress(quiet: bool, label: str = ""):
@@ -192,7 +189,7 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
             labels = [None]
             if each:
                 labels = label_values(stack.images, ignore_nonfinite=opts["nan_as_background"])
-            outputs = [wanted.for_label(label) for label in labels]
+            outputs = wanted.for_labels(labels)  # one label map holds every label
             check_job_outputs(outputs, json_path=json_path, inputs=inputs, force=force)
             jobs = [settings.job(stack, out, lab) for out, lab in zip(outputs, labels, strict=True)]
             del stack  # the jobs hold it; each lets the pixels go once its masks are made
@@ -224,7 +221,7 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
 @main.command(epilog=FILL_EPILOG)
 @click.argument("source", metavar="INPUT", type=click.Path(path_type=Path))
 @options(FILL, RECONSTRUCTION)
-@label_option("Fill label N only [default: every label].", metavar="N")
+@label_option("Fill label N (or segment NAME) only [default: every label].", metavar="N|NAME")
 @options(AXIS, EXECUTION, talk("Replace existing outputs (never the input)."))
 @click.pass_context
 def fill(ctx: click.Context, source, output, annotated, mesh, json_path, **opts) -> None:
@@ -239,8 +236,8 @@ def fill(ctx: click.Context, source, output, annotated, mesh, json_path, **opts)
     if opts["threshold"] != "otsu" or opts["invert"]:
         raise click.UsageError("fill reads label values: --threshold and --invert do not apply")
     label = parse_label(opts.pop("label"))
-    if label is not None and not isinstance(label, int):
-        raise click.BadParameter("fill takes one label value N", param_hint="'--label'")
+    if label in ("any", "each"):
+        raise click.BadParameter("fill takes one label, N or NAME", param_hint="'--label'")
     settings = parse_settings({**opts, "label": None})
 
     def body() -> None:
@@ -263,54 +260,12 @@ def fill(ctx: click.Context, source, output, annotated, mesh, json_path, **opts)
 # ---- fracrecon evaluate / fracrecon compare -----------------------------------------
 
 
-@main.command(
-    epilog="""\b
-Examples:
-  fracrecon evaluate mask.nii.gz --keep-every 4
-  fracrecon evaluate mask.nii.gz --keep-every 2 --method fch,fch-sdf,sdf --s 0.5,1 --json -
-  fracrecon evaluate labels.nii.gz --label 3 --keep-every 3 --csv scores.csv
-"""
-)
+@main.command(epilog=EVALUATE_EPILOG)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option(
-    "--keep-every",
-    "keep_every",
-    required=True,
-    type=click.IntRange(min=2, max=100_000),
-    metavar="K",
-    help="Keep slices 0, K, 2K, ...; reconstruct and score the others.",
-)
-@click.option(
-    "--method",
-    "methods",
-    default="fch,fch-sdf,nearest,sdf",
-    show_default=True,
-    help="Comma-separated methods: fch, fch-sdf (fch from the signed-distance start), "
-    "fch-aligned (from the aligned start, run's default), nearest, sdf, mci (needs "
-    "itk-morphologicalcontourinterpolation).",
-)
-@click.option(
-    "--s", "s_values", default="0.5", show_default=True, help="Comma-separated fractional orders."
-)
-@nh_option("Grid steps per gap, rounded up to a multiple of K so removed slices fall on planes.")
-@click.option(
-    "--nz",
-    "nz_value",
-    default=None,
-    metavar="INTEGER|min",
-    help="Planes of the z box [default: nh + 3 rounded up to a fast FFT size]; 'min' is nh + 3.",
-)
-@options(SOLVER, DTYPE, JOBS, CROP)
+@options(EVALUATE, EVALUATE_RECONSTRUCTION)
 @label_option("Label map: score voxels equal to N, or any.")
-@AXIS
-@SERIES
+@options(AXIS, SERIES, EXECUTION)
 @spacing_option("Pixel and slice spacing in mm; overrides the header (image files: default 1 1 1).")
-@click.option(
-    "--json", "json_path", default=None, metavar="PATH|-", help="Records as JSON (- : stdout)."
-)
-@click.option(
-    "--csv", "csv_path", default=None, metavar="PATH|-", help="Records as CSV (- : stdout)."
-)
 @options(talk(quiet_help="No table, only errors."))
 @click.pass_context
 def evaluate(
@@ -321,26 +276,26 @@ def evaluate(
     INPUTS is a full mask or label volume: one NIfTI file, one DICOM series folder, a
     folder of image slices (natural file-name order) or image files in order. Prints one
     row per method and s (the baselines nearest, sdf, mci do not use s: one row each).
+    The solver options are run's, with run's defaults (--nh auto, --preset): the row
+    'default' is what run does with them on the kept slices (its --label-map).
     """
     from . import evaluate as evaluation
 
-    label_value = parse_label(opts["label"])
-    if label_value == "each":
-        raise click.BadParameter("evaluate scores one label: give N or any", param_hint="'--label'")
     if json_path == "-" and csv_path == "-":
         raise click.UsageError("--json - and --csv - both want stdout; give one a file name")
     try:
         method_names = evaluation.parse_methods(split_list(methods, "--method"))
-        s_list = parse_s_list(s_values)
-        params = solver_parameters(opts, s=s_list[0])
-        for value in s_list:
-            SolverParameters(s=value)
-        box = parse_nz(opts["nz_value"])
-        seg = Segmentation.of_label(label_value)  # a segment name too
     except ParameterError as exc:
-        if str(exc).startswith("method") or "mci" in str(exc):
-            raise click.BadParameter(str(exc), param_hint="'--method'") from None
-        raise usage_error(exc) from None
+        raise click.BadParameter(str(exc), param_hint="'--method'") from None
+    s_list = parse_s_list(s_values)
+    box = parse_nz(opts["nz_value"])
+    refused = "evaluate scores one label: give N or any"
+    settings = parse_settings({**opts, "method": "fch"}, each_refused=refused)
+    try:
+        for value in s_list:  # every order with the other options, before any work
+            dataclasses.replace(settings.params, s=value)
+    except ParameterError as exc:
+        raise click.BadParameter(str(exc), param_hint="'--s'") from None
     quiet = opts["quiet"]
 
     def body() -> None:
@@ -359,17 +314,12 @@ def evaluate(
 
         try:
             result = evaluation.evaluate(
-                stack,
-                keep_every=keep_every,
-                methods=method_names,
-                s=s_list,
-                params=params,
-                nz=box,
-                segmentation=seg,
-                progress=progress,
-                jobs=opts["n_jobs"],
-                crop_margin=None if opts["no_crop"] else opts["crop_margin"],
-            )
+                stack, keep_every=keep_every, methods=method_names, s=s_list,
+                params=settings.params, auto_nh=settings.auto_nh, round_nh=False, nz=box,
+                segmentation=settings.segmentation, progress=progress, jobs=opts["n_jobs"],
+                crop_margin=settings.crop_margin, memory_limit=settings.memory_limit,
+                smooth=settings.smooth, mesh_field=settings.mesh_field, space=settings.space,
+            )  # fmt: skip
         except ParameterError as exc:
             raise usage_error(exc) from None
         finally:

@@ -291,8 +291,8 @@ def fill_labels(
         indices = slices[label] if label is not None else background
         nh = fill_steps(stack, indices) if auto_nh else params.nh
         job_params = replace(params, nh=nh, nz=params.nz if nz_given else None)
-        job = Job(sub, params=job_params, segmentation=segmentation, outputs=out, label=label,
-                  **job_options)  # fmt: skip
+        own = {"segmentation": segmentation, "outputs": out, "label": label}
+        job = Job(sub, params=job_params, **own, **job_options)
         display = progress(label) if progress is not None else contextlib.nullcontext()
         return _timed_solve(job, display, jobs=jobs, executor=executor)
 
@@ -470,15 +470,34 @@ def fill_file(
     keywords go to :func:`fill_labels`.
     """
     from .io import read_stack
-    from .io.relabel import check_label_output, write_like
+    from .io.relabel import check_label_output, segmentation_layers, write_like
     from .job import check_job_outputs, check_outputs, finish_job, labelled
     from .segment import label_values
 
     check_label_output(source, output)
     check_outputs([output], roles=["-o"], inputs=[source], force=force)
     check_job_outputs([], json_path=json_path, inputs=[source], force=force)
+    layers, _ = segmentation_layers(source)
+    if layers > 1:  # overlapping segments: each layer filled on its own
+        if mesh is not None:
+            raise ParameterError(
+                f"{str(source)!r} holds {layers} layers of overlapping segments: --mesh is "
+                "not supported for them yet; fill, then run each segment with --label"
+            )
+        return _fill_layers(
+            source,
+            output,
+            layers,
+            axis=axis,
+            annotated=annotated,
+            labels=labels,
+            read_memory_limit=read_memory_limit,
+            **options,
+        )
     stack = read_stack([source], axis=axis, memory_limit=read_memory_limit)
     declared = None if annotated is None else parse_annotated(annotated, len(stack))
+    if labels is not None:  # a segment's name: its label value (fracrecon run's rule)
+        labels = [_label_value(label, stack) for label in labels]
 
     def mesh_of(label: int) -> Path | None:
         return None if mesh is None else labelled(Path(mesh), label)
@@ -512,3 +531,49 @@ def fill_file(
         if "mesh" in entry:
             entry["mesh_path"] = str(mesh_of(entry["label"]))
     return report
+
+
+def _fill_layers(
+    source, output, layers: int, *, axis, annotated, labels, read_memory_limit, **options
+) -> dict:
+    """:func:`fill_file` of a segmentation of several layers: each layer read, filled and
+    written back as a layer; the report lists every label of every layer."""
+    from .io import read_stack
+    from .io.relabel import write_like
+
+    filled, records, declared, stack = [], [], None, None
+    for layer in range(layers):
+        stack = read_stack([source], axis=axis, volume_index=layer, memory_limit=read_memory_limit)
+        if annotated is not None:
+            declared = parse_annotated(annotated, len(stack))
+        present = [int(v) for v in np.unique(stack.images) if v != 0]
+        wanted = present if labels is None else [v for v in labels if v in present]
+        if not wanted:
+            filled.append(np.asarray(stack.images).copy())
+            continue
+        result = fill_labels(stack, labels=wanted, annotated=declared, **options)
+        filled.append(result.images)
+        records.extend(result.labels)
+    if not records:
+        raise InputError(
+            f"no label of {str(source)!r} has two annotated slices to fill between; draw each "
+            "label on two or more slices, or declare them with --annotated"
+        )
+    write_like(source, output, filled, axis=axis, memory_limit=read_memory_limit)
+    params = options.get("params") or SolverParameters()
+    report = fill_report(
+        source, output, stack, params, FillResult(filled[0], records), declared=declared
+    )
+    report["layers"] = layers
+    return report
+
+
+def _label_value(label: int | str, stack: SliceStack) -> int:
+    """``label`` as a label value: itself, or the value of the segment it names in
+    ``stack``'s segment table (:func:`fracrecon.segment.resolve_segment`)."""
+    from .segment import resolve_segment
+
+    if isinstance(label, int):
+        return label
+    resolved, _ = resolve_segment(Segmentation.of_label(label), stack)
+    return int(resolved.label)

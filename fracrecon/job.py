@@ -481,6 +481,7 @@ def solve_job(
     job.stack = in_space(job.stack, job.space)  # plain images: in the frame asked for
     masks, segmented = segment_to_mask_stack(job.stack, job.segmentation)
     job.stack = masks  # the pixels are let go: one byte a pixel while solving and meshing
+    _warn_of_gaps_in_the_drawing(segmented.empty_slices, len(masks))
     rec = reconstruct(
         masks,
         job.params,
@@ -493,6 +494,24 @@ def solve_job(
         executor=executor,
     )
     return Solved(job, rec, segmented, time.perf_counter() - started)
+
+
+def _warn_of_gaps_in_the_drawing(empty: Sequence[int], count: int) -> None:
+    """A warning when many slices inside the shape are empty: a label map drawn on every
+    few slices, read as empty slices between, gives slabs instead of one solid."""
+    held = sorted(set(range(count)) - set(empty))
+    if len(held) < 2:
+        return
+    inside = [k for k in empty if held[0] < k < held[-1]]
+    between = held[-1] - held[0] - 1
+    if len(inside) >= 2 and 3 * len(inside) >= between:
+        logger.warning(
+            "%d of the %d slices between the first and last that hold the shape are empty, "
+            "so the mesh is slabs, not one solid; if the label map was drawn on every few "
+            "slices, fill it first with 'fracrecon fill' and run on the filled map",
+            len(inside),
+            between,
+        )
 
 
 def finish_job(solved: Solved) -> Finished:

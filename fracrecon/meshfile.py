@@ -346,6 +346,7 @@ def check_obj_indices(path: str | os.PathLike) -> None:
                 return
             if not chunk.endswith(b"\n"):
                 chunk += fh.readline()  # whole lines only
+            _check_text(path, chunk, line_no)
             found = _zero_face_line(chunk)
             if found is not None:
                 at, text = found
@@ -356,6 +357,24 @@ def check_obj_indices(path: str | os.PathLike) -> None:
                     f"{line} has index 0, but OBJ indices are 1-based: the file is corrupt"
                 )
             line_no += chunk.count(b"\n")
+
+
+def _check_text(path: Path, chunk: bytes, line_no: int) -> None:
+    """Refuse an OBJ chunk that is not text (a NUL byte, or bytes that are not UTF-8):
+    trimesh reads such a file as no triangles, or asks for a text decoder it lacks."""
+    newline = b"\n"
+    at, what = chunk.find(b"\0"), "a NUL byte"
+    if at < 0:
+        try:
+            chunk.decode("utf-8")
+            return
+        except UnicodeDecodeError as exc:
+            at, what = exc.start, "bytes that are not text"
+    line = line_no + chunk.count(newline, 0, at) + 1
+    raise InputError(
+        f"cannot read the mesh {str(path)!r} as OBJ: it is corrupt or not text ({what} on "
+        f"line {line})"
+    )
 
 
 def _zero_face_line(chunk: bytes) -> tuple[int, bytes] | None:

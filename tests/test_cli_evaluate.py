@@ -64,6 +64,9 @@ def test_cli_json_on_stdout_has_one_record_per_method_and_s(cli, tube):
         (["--nz", "3"], "--nz"),
         (["--label", "each"], "--label"),
         (["--keep-every", "1"], "--keep-every"),
+        (["--preset", "nope"], "--preset"),
+        (["--init", "nope"], "--init"),
+        (["--nh", "1"], "--nh"),
     ],
 )
 def test_cli_usage_errors(cli, tube, args, hint):
@@ -79,3 +82,23 @@ def test_cli_input_errors_exit_1(cli, tmp_path, tube):
     out.write_text("{}")
     result = cli("evaluate", tube, "--keep-every", "2", "--json", out, "--method", "sdf")
     assert result.exit_code == 1 and "--force" in result.output
+
+
+def test_cli_rows_default_to_run_s_options_first(cli, tube):
+    """Without --method the first row is ``default``: run's own options (--nh auto:
+    cubic cells, the aligned start); --preset paper changes it as it changes run."""
+    result = cli("evaluate", tube, "--keep-every", "2", "--max-iter", "100", "--json", "-")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    methods = [r["method"] for r in report["records"]]
+    assert methods == ["default", "fch", "fch-sdf", "nearest", "sdf"]
+    default = report["records"][0]
+    assert default["init"] == "aligned" and default["s"] == 0.5
+    assert report["run_parameters"]["slice_profile"] == "sdf"
+    assert report["run_parameters"]["nh"] == default["nh"] == 3  # 3 mm gaps, 0.9 mm pixels
+    paper = cli("evaluate", tube, "--keep-every", "2", "--preset", "paper", "--method",
+                "default", "--max-iter", "100", "--json", "-")  # fmt: skip
+    assert paper.exit_code == 0, paper.output
+    (record,) = json.loads(paper.stdout)["records"]
+    assert record["nh"] == 10 and record["init"] == "linear"
+    assert json.loads(paper.stdout)["run_parameters"]["dtype"] == "float64"

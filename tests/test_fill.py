@@ -317,3 +317,93 @@ def test_the_library_refuses_what_is_not_a_label_map():
     stack = SliceStack(np.full((4, 4, 4), 0.5, np.float32), positions=np.arange(4.0))
     with pytest.raises(InputError, match="whole numbers"):
         fill_labels(stack, memory_limit=None)
+
+
+# ---- overlapping layers, and Slicer's own reader ---------------------------------------------
+
+
+def _layered(tmp_path) -> tuple[Path, np.ndarray]:
+    """A segmentation of two layers whose segments overlap: liver (1) in layer 0, a
+    tumour (1) in layer 1 inside it, drawn every 4th slice; the list axis first."""
+    truth = _truth(dtype=np.uint8)
+    layers = np.stack([(truth > 0).astype(np.uint8), (truth == 7).astype(np.uint8)])
+    drawn = layers.copy()
+    keep = np.zeros(N, bool)
+    keep[::K] = True
+    drawn[:, :, :, ~keep] = 0
+    keys = segment_keys(("liver", 1, 0), ("tumor", 1, 1))
+    path = tmp_path / "layers.seg.nrrd"
+    path.write_bytes(nrrd_bytes(drawn, keys=keys, list_axis=True))
+    return path, drawn
+
+
+def test_overlapping_layers_are_each_filled_and_written_back_as_layers(cli, tmp_path):
+    import nrrd
+
+    path, drawn = _layered(tmp_path)
+    out = tmp_path / "filled.seg.nrrd"
+    result = cli("fill", path, "-o", out, "--jobs", 1, "--json", tmp_path / "r.json", "-q")
+    assert result.exit_code == 0, result.output
+    after, header = nrrd.read(str(out))
+    assert after.shape == drawn.shape
+    np.testing.assert_array_equal(after[:, :, :, ::K], drawn[:, :, :, ::K])
+    truth = _truth()
+    held = np.ones(N, bool)
+    held[::K] = False
+    liver = dice(after[0][:, :, held] == 1, truth[:, :, held] > 0)
+    tumor = dice(after[1][:, :, held] == 1, truth[:, :, held] == 7)
+    assert liver > 0.9 and tumor > 0.9, (liver, tumor)
+    # the tumour stays inside its own layer: the liver's layer is not cut by it
+    assert np.count_nonzero(after[0][after[1] == 1]) == np.count_nonzero(after[1])
+    for n, layer in ((0, 0), (1, 1)):
+        where = np.argwhere(after[layer] == 1)
+        box = " ".join(f"{lo} {hi}" for lo, hi in zip(where.min(0), where.max(0), strict=True))
+        assert header[f"Segment{n}_Extent"] == box
+    assert json.loads((tmp_path / "r.json").read_text())["layers"] == 2
+
+
+def test_slicer_s_reader_reads_the_filled_segmentation_as_the_same_segments(cli, tmp_path):
+    slicerio = pytest.importorskip("slicerio")
+    keys = segment_keys(("liver", 1, 0), ("tumor", 7, 0)) + [
+        ("Segment0_Color", "0.8 0.2 0.2"),
+        ("Segment1_Color", "0.2 0.8 0.2"),
+    ]
+    path = _nrrd_fixture(tmp_path, ".seg.nrrd", keys)
+    out = tmp_path / "filled.seg.nrrd"
+    assert cli("fill", path, "-o", out, "--jobs", 1, "-q").exit_code == 0
+    before, after = slicerio.read_segmentation(str(path)), slicerio.read_segmentation(str(out))
+
+    def identity(seg):
+        return [
+            (s["name"], s["labelValue"], s["layer"], tuple(s["color"])) for s in seg["segments"]
+        ]
+
+    assert identity(after) == identity(before)
+    assert [s["name"] for s in after["segments"]] == ["liver", "tumor"]
+    voxels = after["voxels"]
+    np.testing.assert_array_equal(voxels[:, :, ::K], before["voxels"][:, :, ::K])
+    assert np.count_nonzero(voxels == 7) > np.count_nonzero(before["voxels"] == 7)
+    np.testing.assert_allclose(after["ijkToLPS"], before["ijkToLPS"])
+
+
+def test_label_name_picks_the_segment_to_fill(cli, tmp_path):
+    keys = segment_keys(("liver", 1, 0), ("right lung", 7, 0))
+    path = _nrrd_fixture(tmp_path, ".seg.nrrd", keys)
+    by_name, by_value = tmp_path / "name.seg.nrrd", tmp_path / "value.seg.nrrd"
+    assert cli("fill", path, "-o", by_name, "--label", "Right Lung", "-q").exit_code == 0
+    assert cli("fill", path, "-o", by_value, "--label", 7, "-q").exit_code == 0
+    import nrrd
+
+    np.testing.assert_array_equal(nrrd.read(str(by_name))[0], nrrd.read(str(by_value))[0])
+    result = cli("fill", path, "-o", tmp_path / "x.seg.nrrd", "--label", "left lung")
+    assert "left lung" in _one_error_line(result, code=1)
+
+
+def test_run_warns_that_a_sparse_drawing_gives_slabs_and_names_fill(cli, tmp_path, drawn_nifti):
+    result = cli("run", drawn_nifti, "--label", 1, "-o", tmp_path / "x.stl", "--jobs", 1)
+    assert result.exit_code == 0, result.output
+    assert "slabs, not one solid" in result.output and "fracrecon fill" in result.output
+    full = tmp_path / "full.nii.gz"
+    nib.save(nib.Nifti1Image(_truth(), AFFINE), full)
+    result = cli("run", full, "--label", 1, "-o", tmp_path / "y.stl", "--jobs", 1)
+    assert result.exit_code == 0 and "slabs" not in result.output

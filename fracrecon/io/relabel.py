@@ -21,7 +21,14 @@ import numpy as np
 from ..errors import InputError, OutputError
 from .atomic import atomic_output, full_suffix
 
-__all__ = ["LABEL_KINDS", "check_label_output", "file_order", "label_kind", "write_like"]
+__all__ = [
+    "LABEL_KINDS",
+    "check_label_output",
+    "file_order",
+    "label_kind",
+    "segmentation_layers",
+    "write_like",
+]
 
 #: The kinds of label volume ``fill`` reads and writes, by suffix.
 LABEL_KINDS = {
@@ -60,19 +67,43 @@ def file_order(images: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(np.asarray(images).transpose(0, 2, 1), 0, axis)
 
 
+def segmentation_layers(source: str | os.PathLike) -> tuple[int, int | None]:
+    """``(layers, list_axis)`` of a 3D Slicer segmentation, from its header alone: the
+    number of layers of overlapping segments along its list axis (``(1, None)`` for one
+    layer, or a file that is not an NRRD)."""
+    source = Path(source)
+    if label_kind(source) != "seg.nrrd":
+        return 1, None
+    from . import nrrd as nrrd_io
+
+    nrrd = nrrd_io._pynrrd()
+    with open(source, "rb") as fh:
+        lines, _ = nrrd_io._header_text(fh, source)
+    header = nrrd.read_header(lines)
+    _, _, list_axis = nrrd_io._geometry(source, header)
+    if list_axis is None:
+        return 1, None
+    return int(np.atleast_1d(header["sizes"])[list_axis]), list_axis
+
+
 def write_like(
     source: str | os.PathLike,
     output: str | os.PathLike,
-    images: np.ndarray,
+    images: np.ndarray | list,
     *,
     axis: int,
     memory_limit: int | None = None,
 ) -> None:
-    """Write ``images`` (the slices of ``source`` along ``axis``) to ``output``, with
-    ``source``'s header; atomically."""
+    """Write ``images`` (the slices of ``source`` along ``axis``; a list of them, one per
+    layer, for a segmentation of several layers) to ``output``, with ``source``'s header;
+    atomically."""
     source, output = Path(source), Path(output)
     check_label_output(source, output)
-    data = file_order(images, axis)
+    if isinstance(images, list):  # layers: back along the file's list axis
+        _, list_axis = segmentation_layers(source)
+        data = np.stack([file_order(layer, axis) for layer in images], axis=list_axis or 0)
+    else:
+        data = file_order(images, axis)
     if label_kind(source) == "nifti":
         _write_nifti(source, output, data)
     else:
@@ -119,7 +150,9 @@ def _write_nrrd(source: Path, output: Path, data: np.ndarray, memory_limit) -> N
         header["encoding"] = "gzip"  # ascii/text: written compressed
     data = np.asarray(data, dtype=original.dtype)
     if full_suffix(output) == ".seg.nrrd":
-        header = _extents_updated(header, data)
+        _, list_axis = segmentation_layers(source)
+        layers = data if list_axis is None else np.moveaxis(data, list_axis, 0)
+        header = _extents_updated(header, layers)
     with atomic_output(output) as tmp:
         try:
             nrrd.write(str(tmp), data, header, index_order="F")
@@ -139,7 +172,14 @@ def _extents_updated(header: dict, data: np.ndarray) -> dict:
         except ValueError:
             n += 1
             continue
-        where = np.nonzero(data == value)
+        layer = data
+        if data.ndim == 4:  # the segment's own layer (the layers along the first axis)
+            try:
+                index = int(str(header.get(f"Segment{n}_Layer", 0)).strip())
+            except ValueError:
+                index = 0
+            layer = data[min(max(index, 0), data.shape[0] - 1)]
+        where = np.nonzero(layer == value)
         if where[0].size:
             box = []
             for axis in where:
