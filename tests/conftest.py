@@ -275,3 +275,22 @@ def no_matplotlib(monkeypatch) -> None:
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", refuse)
+
+
+# ---- meshes ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """An icosphere of radius 10 (1280 faces), the reference mesh of the mesh-file tests."""
+    import trimesh
+
+    return trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+
+
+@pytest.fixture
+def ref(tmp_path, sphere) -> Path:
+    """``sphere`` written as ``ref.stl`` in the test's folder."""
+    path = tmp_path / "ref.stl"
+    sphere.export(path)
+    return path

@@ -32,18 +32,6 @@ from fracrecon.mesh import load_mesh
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture(scope="module")
-def sphere() -> trimesh.Trimesh:
-    return trimesh.creation.icosphere(subdivisions=3, radius=10.0)
-
-
-@pytest.fixture
-def ref(tmp_path, sphere) -> Path:
-    path = tmp_path / "ref.stl"
-    sphere.export(path)
-    return path
-
-
 def _one_error_line(result, *words: str) -> str:
     """The command failed with exit 1 and one ``error:`` line holding ``words``."""
     assert result.exit_code == 1, result.output

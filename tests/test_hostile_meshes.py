@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from test_hostile_compare import _one_error_line  # the one-line check of the mesh tests
 
 from fracrecon.errors import InputError, ResourceError
 from fracrecon.mesh import load_mesh
@@ -32,30 +33,6 @@ TEN_MILLION = 10_000_000
 #: the address space a child may map: the interpreter and its libraries fit, a loaded
 #: 10-million-face mesh (about 7 GiB) does not
 CHILD_ADDRESS_SPACE = 3 * 2**30
-
-
-@pytest.fixture(scope="module")
-def sphere() -> trimesh.Trimesh:
-    return trimesh.creation.icosphere(subdivisions=3, radius=10.0)
-
-
-@pytest.fixture
-def ref(tmp_path, sphere) -> Path:
-    path = tmp_path / "ref.stl"
-    sphere.export(path)
-    return path
-
-
-def _one_error_line(result, *words: str) -> str:
-    """The command failed with exit 1 and one ``error:`` line holding ``words``."""
-    assert result.exit_code == 1, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: "), lines
-    for word in words:
-        assert word in lines[0], lines[0]
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 def _sparse_stl(path: Path, faces: int = TEN_MILLION) -> Path:

@@ -23,12 +23,7 @@ import pytest
 from pydicom.uid import generate_uid
 from test_errors import _one_error_line  # the one-line error check of every CLI test
 from test_signals import (
-    LONG_SOLVE,
     _kill_group,
-    _running,
-    _solving_in_workers,
-    _start,
-    _wait_until,
 )
 
 from fracrecon.batch import BatchJob, BatchOptions, run_batch
@@ -261,32 +256,6 @@ def test_sighup_mid_write_rolls_back_and_exits_129(tmp_path, sample_pair):
     assert "hung up (SIGHUP)" in stderr and "no output file was written or changed" in stderr
     assert "Traceback" not in stderr
     assert _listing(out) == before  # no temporary file left, the earlier mesh kept
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")
-def test_sighup_with_worker_processes_stops_them_and_exits_129(tmp_path, disk_pngs):
-    slices = disk_pngs(tmp_path, radii=(12, 18, 12), shape=64)
-    out = tmp_path / "out"
-    out.mkdir()
-    command = _command("run", *slices, *LONG_SOLVE, "--jobs", "2", "-o", out / "x.stl", "-v")
-    proc = _start(command)
-    workers: list[int] = []
-    try:
-        ready = _solving_in_workers(proc, 2, workers)
-        seen = _wait_until(proc, ready, "solve in 2 workers", timeout=60)
-        proc.send_signal(signal.SIGHUP)
-        _, stderr = proc.communicate(timeout=10)
-        deadline = time.monotonic() + 10
-        while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        still = [pid for pid in workers if _running(pid)]
-    finally:
-        _kill_group(proc)
-    stderr = seen + stderr.decode(errors="replace")
-    assert proc.returncode == 129, stderr
-    assert "hung up (SIGHUP)" in stderr and "Traceback" not in stderr
-    assert still == [], f"worker processes {still} still run after the command exited"
-    assert _listing(out) == {}
 
 
 def test_sighup_is_left_ignored_under_nohup():

@@ -218,7 +218,13 @@ def test_signal_mid_solve_stops_cleanly_and_leaves_the_folder_as_it_was(
     assert _listing(out) == before
 
 
-def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path, disk_pngs):
+@pytest.mark.parametrize(
+    ("signum", "code", "message"),
+    [(signal.SIGTERM, 143, "terminated (SIGTERM)"), (signal.SIGHUP, 129, "hung up (SIGHUP)")],
+)
+def test_a_stop_signal_with_worker_processes_stops_them(tmp_path, disk_pngs, signum, code, message):
+    """SIGTERM (kill PID) and SIGHUP (a closed terminal, issue 21) alike: the workers
+    are stopped, every temporary file removed, exit 128 + the signal."""
     slices = disk_pngs(tmp_path, radii=(12, 18, 12), shape=64)
     out = tmp_path / "out"
     out.mkdir()
@@ -231,7 +237,7 @@ def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path, disk_p
         ready = _solving_in_workers(proc, 2, workers)
         seen = _wait_until(proc, ready, "solve in 2 workers", timeout=60)
         assert proc.poll() is None, "the run ended before the signal"
-        proc.send_signal(signal.SIGTERM)  # to the main process only, as `kill PID` does
+        proc.send_signal(signum)  # to the main process only, as `kill PID` does
         _, stderr = proc.communicate(timeout=10)
         # the command stopped its workers itself (before the cleanup below kills the rest)
         deadline = time.monotonic() + 10
@@ -241,7 +247,7 @@ def test_sigterm_with_worker_processes_stops_them_and_exits_143(tmp_path, disk_p
     finally:
         _kill_group(proc)
     stderr = seen + stderr.decode(errors="replace")
-    assert proc.returncode == 143, stderr
-    assert "terminated (SIGTERM)" in stderr and "Traceback" not in stderr
+    assert proc.returncode == code, stderr
+    assert message in stderr and "Traceback" not in stderr
     assert still == [], f"worker processes {still} still run after the command exited"
     assert _listing(out) == {}
