@@ -172,10 +172,12 @@ def main(quick: bool) -> str:
         "value, and a label never enters a slice annotated for it, so the annotated slices "
         "come out bit for bit (tested).",
         "",
-        "## How well: held-out Dice on code-made label maps",
+        "## How well: held-out Dice, code-made label maps and real anatomy",
         "",
-        "Every K-th 1 mm slice of a 64³ volume kept (1 mm pixels), the others filled; Dice "
-        "per label on the filled slices, and the time of the whole fill on this machine.",
+        "Every K-th 1 mm slice kept (1 mm pixels; the code-made maps 64³, the MNI tissue "
+        "maps 145x181x155 axial, labels GM 1, WM 2, CSF 3), the others filled; Dice per label "
+        "on the filled slices, and the time of the whole fill (`--jobs 2`, the workers' start "
+        "included) on this machine.",
         "",
         "| case | K | label | fch (default) | sdf | nearest | mci |",
         "| --- | --- | --- | --- | --- | --- | --- |",
