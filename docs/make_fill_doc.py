@@ -97,6 +97,44 @@ METHODS = ("fch", "sdf", "nearest", "mci")
 COMMAND = SolverParameters(**solver_values(DEFAULTS, nh=10))
 
 
+FIGURE = ROOT / "docs" / "figures" / "fill_views.png"
+
+
+def _figure(truth: np.ndarray, k: int, path: Path) -> None:
+    """The drawing and the fill (the command's defaults) of ``truth`` every ``k``-th slice,
+    in three orthogonal views through its middle: axial (a drawn slice's neighbour, a
+    filled one), coronal and sagittal (across the slices)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    drawn = np.zeros_like(truth)
+    drawn[::k] = truth[::k]
+    stack = SliceStack(drawn, positions=np.arange(len(truth), dtype=float), spacing=(1.0, 1.0))
+    filled = fill_labels(stack, params=COMMAND, memory_limit=None, jobs=2).images
+    colours = ListedColormap(["black", "#d9a441", "#f2f2f2", "#4a90d9"])
+    z, a, b = (n // 2 for n in truth.shape)
+    z -= z % k  # a drawn axial slice; the filled one next to it is shown below
+    fig, axes = plt.subplots(2, 3, figsize=(10, 6.6))
+    rows = (
+        (f"drawn every {k} slices", drawn, z, f"axial slice {z} (drawn)"),
+        ("filled", filled, z + k // 2, f"axial slice {z + k // 2} (filled)"),
+    )
+    for row, (name, vol, axial, first) in enumerate(rows):
+        views = (vol[axial], vol[::-1, a, :], vol[::-1, :, b])
+        titles = (first, "sagittal, across the slices", "coronal, across the slices")
+        for ax, view, title in zip(axes[row], views, titles, strict=True):
+            ax.imshow(view, cmap=colours, vmin=0, vmax=3, interpolation="nearest")
+            ax.set_title(f"{name}: {title}", fontsize=9)
+            ax.set_axis_off()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def _score(truth: np.ndarray, k: int, method: str) -> tuple[dict, float] | None:
     drawn = np.zeros_like(truth)
     drawn[::k] = truth[::k]
@@ -205,12 +243,22 @@ def main(quick: bool) -> str:
     for name, k, seconds in timing:
         cells = [f"{seconds[m]:.2f}" if m in seconds else "—" for m in METHODS]
         lines.append(f"| {name} | {k} | " + " | ".join(cells) + " |")
+    tissues = None if quick else mni_tissues()
+    if tissues is not None:
+        _figure(tissues, 4, FIGURE)
+        lines += [
+            "",
+            "The MNI tissue maps (GM ochre, WM white, CSF blue) drawn on every 4th axial "
+            "slice, and filled; the coronal and sagittal views cut across the slices:",
+            "",
+            "![drawn and filled MNI tissue maps in three views](figures/fill_views.png)",
+        ]
     lines += [
         "",
         "## Not yet",
         "",
         "- A real 3D Slicer segmentation in this table (the MNI tissue maps are the real "
-        "anatomy here); the three-view picture.",
+        "anatomy here).",
         "",
     ]
     return "\n".join(lines)
