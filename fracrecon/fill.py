@@ -470,11 +470,17 @@ def fill_file(
     keywords go to :func:`fill_labels`.
     """
     from .io import read_stack
-    from .io.relabel import check_label_output, segmentation_layers, write_like
+    from .io.relabel import (
+        check_label_input,
+        check_label_output,
+        segmentation_layers,
+        write_like,
+    )
     from .job import check_job_outputs, check_outputs, finish_job, labelled
     from .segment import label_values
 
     check_label_output(source, output)
+    check_label_input(source)
     check_outputs([output], roles=["-o"], inputs=[source], force=force)
     check_job_outputs([], json_path=json_path, inputs=[source], force=force)
     layers, _ = segmentation_layers(source)

@@ -309,8 +309,8 @@ def test_refusals_are_one_line(cli, tmp_path, drawn_nifti):
 def test_a_4d_nifti_is_refused(cli, tmp_path):
     four = tmp_path / "four.nii.gz"
     nib.save(nib.Nifti1Image(np.zeros((8, 8, 8, 2), np.uint8), np.eye(4)), four)
-    result = cli("fill", four, "-o", tmp_path / "x.nii.gz")
-    assert result.exit_code == 1 and "Traceback" not in result.output
+    line = _one_error_line(cli("fill", four, "-o", tmp_path / "x.nii.gz"), code=1)
+    assert "(8, 8, 8, 2)" in line and "3D label map" in line and "--volume-index" not in line
 
 
 def test_the_library_refuses_what_is_not_a_label_map():

@@ -23,6 +23,7 @@ from .atomic import atomic_output, full_suffix
 
 __all__ = [
     "LABEL_KINDS",
+    "check_label_input",
     "check_label_output",
     "file_order",
     "label_kind",
@@ -43,6 +44,24 @@ LABEL_KINDS = {
 def label_kind(path: str | os.PathLike) -> str | None:
     """``'nifti'``, ``'nrrd'`` or ``'seg.nrrd'`` by suffix; None for another file."""
     return LABEL_KINDS.get(full_suffix(path))
+
+
+def check_label_input(source: str | os.PathLike) -> None:
+    """An InputError when ``source`` is a NIfTI that is not 3D (from its header alone):
+    fill writes back the grid it read, one 3D label map."""
+    if label_kind(source) != "nifti" or not Path(source).is_file():
+        return
+    import nibabel as nib
+
+    try:
+        shape = tuple(nib.load(str(source)).shape)
+    except Exception:  # damaged: the reader says what is wrong
+        return
+    if len(shape) != 3:
+        raise InputError(
+            f"{str(source)!r} has shape {shape}; fill reads a 3D label map: save the volume "
+            "to fill as a file of its own"
+        )
 
 
 def check_label_output(source: str | os.PathLike, output: str | os.PathLike) -> None:
