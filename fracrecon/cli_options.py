@@ -728,6 +728,15 @@ def parse_nz(value: str | None) -> int | str | None:
     return planes
 
 
+#: --json of run and fill: the command's report
+JSON_REPORT = click.option(
+    "--json",
+    "json_path",
+    default=None,
+    metavar="PATH|-",
+    help="Write the report as JSON to PATH, or to stdout with '-'.",
+)
+
 #: ``fracrecon run``'s outputs besides --label-map: -o, --volume, --json, --preview
 RUN_OUTPUTS = (
     click.option(
@@ -744,13 +753,7 @@ RUN_OUTPUTS = (
         help="Also write the phase field (float32) as .nii, .nii.gz or .nrrd, or its label map "
         "as a 3D Slicer segmentation (.seg.nrrd).",
     ),
-    click.option(
-        "--json",
-        "json_path",
-        default=None,
-        metavar="PATH|-",
-        help="Write the report as JSON to PATH, or to stdout with '-'.",
-    ),
+    JSON_REPORT,
     click.option(
         "--preview",
         type=click.Path(path_type=Path),
@@ -784,13 +787,7 @@ FILL = (
         default=None,
         help="Also write each label's mesh, as run writes it (organ.stl -> organ_label-N.stl).",
     ),
-    click.option(
-        "--json",
-        "json_path",
-        default=None,
-        metavar="PATH|-",
-        help="Write the report as JSON to PATH, or to stdout with '-'.",
-    ),
+    JSON_REPORT,
 )
 
 FILL_EPILOG = """\b
