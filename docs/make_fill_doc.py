@@ -65,6 +65,9 @@ def _oblique_vessels(n: int = 64) -> np.ndarray:
     return vol
 
 
+_MNI: dict = {}
+
+
 def mni_tissues() -> np.ndarray | None:
     """(slices, rows, columns) uint8: the MNI ICBM152 2009 tissue maps that ship in the
     nilearn wheel (1 mm), GM 1, WM 2, CSF 3 by argmax inside the brain mask (CSF as
@@ -84,7 +87,8 @@ def mni_tissues() -> np.ndarray | None:
     where = np.argwhere(labels > 0)
     lo, hi = where.min(0), where.max(0) + 1
     labels = labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-    return np.ascontiguousarray(np.moveaxis(labels, 2, 0))
+    _MNI["tissues"] = np.ascontiguousarray(np.moveaxis(labels, 2, 0))
+    return _MNI["tissues"]
 
 
 CASES = {
@@ -155,6 +159,11 @@ def _score(truth: np.ndarray, k: int, method: str) -> tuple[dict, float] | None:
     scores = {}
     for label in _labels(truth):
         scores[label] = dice(result.images[held] == label, truth[held] == label)
+    if truth is _MNI.get("tissues"):  # the cortex of each hemisphere (left-right is axis 1)
+        middle = truth.shape[1] // 2
+        for side, half in (("left", np.s_[:, :middle]), ("right", np.s_[:, middle:])):
+            got, true = result.images[held][half] == 1, truth[held][half] == 1
+            scores[f"1, {side} hemisphere"] = dice(got, true)
     return scores, seconds
 
 
@@ -214,7 +223,8 @@ def main(quick: bool) -> str:
         "",
         "Every K-th 1 mm slice kept (1 mm pixels; the code-made maps 64³, the MNI tissue "
         "maps 145x181x155 axial, labels GM 1, WM 2, CSF 3), the others filled; Dice per label "
-        "on the filled slices, and the time of the whole fill (`--jobs 2`, the workers' start "
+        "on the filled slices (for the MNI cortex also per hemisphere, split at the middle "
+        "column), and the time of the whole fill (`--jobs 2`, the workers' start "
         "included) on this machine.",
         "",
         "| case | K | label | fch (default) | sdf | nearest | mci |",
@@ -223,12 +233,12 @@ def main(quick: bool) -> str:
     timing = []
     cases = list(CASES.items())[:1] if quick else list(CASES.items())
     if not quick and mni_tissues() is not None:
-        cases.append(("MNI ICBM152 GM/WM/CSF (real anatomy)", mni_tissues))
+        cases.append(("MNI ICBM152 GM/WM/CSF (real anatomy)", lambda: _MNI["tissues"]))
     for name, make in cases:
         truth = make()
         for k in (4,) if quick else ((4,) if name.startswith("MNI") else (3, 5)):
             results = {m: _score(truth, k, m) for m in METHODS}
-            for label in _labels(truth):
+            for label in results["fch"][0]:
                 cells = []
                 for m in METHODS:
                     r = results[m]

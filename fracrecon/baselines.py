@@ -34,6 +34,8 @@ from .errors import ParameterError
 __all__ = [
     "BASELINES",
     "aligned_blend",
+    "cubic_weights",
+    "limited_cubic_blend",
     "overlap_shift",
     "sdf_blend",
     "MCI_HINT",
@@ -94,6 +96,7 @@ def sdf_blend(
     spacing: tuple[float, float] = (1.0, 1.0),
     *,
     end_depth: float = 1.0,
+    outer: tuple | None = None,
 ) -> np.ndarray:
     """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap.
 
@@ -110,17 +113,80 @@ def sdf_blend(
     fuller, a dome rather than a cone: 0.5 closes it two thirds of the way, with about
     the cap volume of a sphere's pole cut at a random height (fracrecon's start uses
     0.5, docs/surface-study.md).
+
+    ``outer``: ``(below, above, t_below, t_above)``, the masks of the slices beyond the
+    gap and their positions in gap lengths. When given and none of the four masks is
+    empty or full, the blend is :func:`limited_cubic_blend` through the four slices
+    instead of the line through two (where one is empty, the end rule above).
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
     d_bottom = signed_distance(bottom, spacing)
     d_top = signed_distance(top, spacing)
+    if outer is not None and not any(_uniform(m) for m in (outer[0], bottom, top, outer[1])):
+        d_below = signed_distance(np.asarray(outer[0], dtype=bool), spacing)
+        d_above = signed_distance(np.asarray(outer[1], dtype=bool), spacing)
+        return limited_cubic_blend(d_below, d_bottom, d_top, d_above, nh, outer[2], outer[3])
     d_bottom, d_top = (
         _end_distance(bottom, d_bottom, d_top, end_depth),
         _end_distance(top, d_top, d_bottom, end_depth),
     )
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     return (1.0 - theta) * d_bottom[None] + theta * d_top[None]
+
+
+def _uniform(mask: np.ndarray) -> bool:
+    """Whether a mask is all inside or all outside."""
+    return bool(np.all(mask) or not np.any(mask))
+
+
+def cubic_weights(theta: float, below: float = -1.0, above: float = 2.0) -> np.ndarray:
+    """Lagrange weights at ``theta`` of the cubic through nodes ``(below, 0, 1, above)``.
+
+    The gap runs from its bottom slice at 0 to its top slice at 1; ``below < 0`` and
+    ``above > 1`` are the outer neighbours' positions in gap lengths (-1 and 2 for evenly
+    spaced slices). The weights sum to 1 and reproduce every cubic in ``theta`` exactly.
+    """
+    nodes = (below, 0.0, 1.0, above)
+    if not (below < 0.0 and above > 1.0):
+        raise ParameterError(f"outer nodes must lie outside [0, 1], got {below}, {above}")
+    weights = np.ones(4)
+    for j, zj in enumerate(nodes):
+        for m, zm in enumerate(nodes):
+            if m != j:
+                weights[j] *= (theta - zm) / (zj - zm)
+    return weights
+
+
+def limited_cubic_blend(
+    d_below: np.ndarray,
+    d_bottom: np.ndarray,
+    d_top: np.ndarray,
+    d_above: np.ndarray,
+    nh: int,
+    below: float = -1.0,
+    above: float = 2.0,
+) -> np.ndarray:
+    """``(nh + 1, Y, X)`` signed distances across a gap by a cubic through four slices.
+
+    At every pixel, the cubic in z through the gap's two slices' distances (at 0 and 1)
+    and its outer neighbours' (at ``below`` and ``above`` gap lengths,
+    :func:`cubic_weights`), limited to the range of the two slices' own values there,
+    so it never leaves the interval the linear blend stays in (no new parts, no
+    overshoot past either slice). Where the four values lie on a line it is the linear
+    blend; where they curve, the surface keeps its slope across the slice planes
+    instead of the linear blend's kink at every slice. The end planes are the two
+    slices' distances exactly.
+    """
+    low = np.minimum(d_bottom, d_top)
+    high = np.maximum(d_bottom, d_top)
+    out = np.empty((nh + 1, *d_bottom.shape))
+    out[0], out[nh] = d_bottom, d_top
+    for k in range(1, nh):
+        w = cubic_weights(k / nh, below, above)
+        plane = w[0] * d_below + w[1] * d_bottom + w[2] * d_top + w[3] * d_above
+        np.clip(plane, low, high, out=out[k])
+    return out
 
 
 def overlap_shift(bottom: np.ndarray, top: np.ndarray) -> tuple[float, float]:
@@ -163,6 +229,7 @@ def aligned_blend(
     spacing: tuple[float, float] = (1.0, 1.0),
     *,
     end_depth: float = 1.0,
+    outer: tuple | None = None,
 ) -> np.ndarray:
     """:func:`sdf_blend` along the shift that lays one slice onto the other.
 
@@ -177,11 +244,12 @@ def aligned_blend(
     blend's join instead of being carried away from its continuation; for one section
     that only slides, the plain blend lies inside the moved one and changes nothing.
     The end planes are the slices' own distances; with no shift (and where the shape
-    ends in the gap) it is :func:`sdf_blend` with its ``end_depth``.
+    ends in the gap) it is :func:`sdf_blend` with its ``end_depth`` (and its ``outer``
+    slices: the plain blend is then the four-slice cubic).
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
-    out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth)
+    out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer)
     dy, dx = overlap_shift(bottom, top)
     if dy == 0.0 and dx == 0.0:
         return out

@@ -48,6 +48,7 @@ SOLVER_OPTIONS = {
     "interface": "interface",
     "iteration": "iteration",
     "ends": "ends",
+    "start_slices": "start_slices",
 }
 
 #: Parameter field -> command-line option, for messages: the solver's options by their
@@ -533,6 +534,16 @@ RECONSTRUCTION = (
         help="Start of the fch iteration: the paper's linear blend of the slices, the blend "
         "of their signed distance maps, or that blend carried along the shift that lays one "
         "slice onto the other (oblique vessels stay joined).",
+    ),
+    click.option(
+        "--start-slices",
+        type=click.Choice(["2", "4"]),
+        callback=lambda ctx, param, value: None if value is None else int(value),
+        default=str(DEFAULTS["start_slices"]),
+        show_default=True,
+        help="Slices the signed-distance start interpolates through: the gap's two (a "
+        "line), or those and the next slice beyond each (a cubic held to the two slices' "
+        "range: no kink in the surface at every slice).",
     ),
     click.option(
         "--s",

@@ -345,18 +345,20 @@ def solve_one_gap(
     spacing: tuple[float, float] = (1.0, 1.0),
     workers: int | None = None,
     progress: Callable[[int, float], None] | None = None,
+    outer: tuple | None = None,
 ) -> tuple[np.ndarray, GapReport]:
     """Planes ``(nh + 1, Y, X)`` and report of one gap, by ``method``.
 
     ``bottom`` and ``top`` are +1/-1 phases; ``spacing`` (dy, dx) in mm is used by the
-    distance-based baselines.
+    distance-based baselines; ``outer`` (the slices beyond the gap, for the four-slice
+    start) by the fch solve only (:func:`fracrecon.solver.solve_gap`).
     """
     started = time.perf_counter()
     if _is_constant_gap(bottom, top):
         planes = np.broadcast_to(bottom, (params.nh + 1, *bottom.shape))
         return planes, _direct_report(planes, "constant", time.perf_counter() - started)
     if method == "fch":
-        solution = solve_gap(bottom, top, params, workers=workers, progress=progress)
+        solution = solve_gap(bottom, top, params, workers=workers, progress=progress, outer=outer)
         return solution.phase, solution.report
     planes = interpolate_gap(bottom > 0, top > 0, params.nh, method=method, spacing=spacing)
     return planes, _direct_report(planes, "direct", time.perf_counter() - started)
@@ -369,13 +371,21 @@ def _solve_task(
     params: SolverParameters,
     method: str,
     spacing: tuple[float, float],
+    outer: tuple | None = None,
     workers: int | None = 1,
     progress: Callable[[int, float], None] | None = None,
 ) -> tuple[int, np.ndarray, GapReport]:
     """One gap: ``(index, planes, report)``. Module level, so a worker process runs it too
     (with one FFT thread); the serial path calls it in this process."""
     planes, report = solve_one_gap(
-        bottom, top, params, method=method, spacing=spacing, workers=workers, progress=progress
+        bottom,
+        top,
+        params,
+        method=method,
+        spacing=spacing,
+        workers=workers,
+        progress=progress,
+        outer=outer,
     )
     return index, np.ascontiguousarray(planes), report
 
@@ -407,12 +417,31 @@ def _check_options(method: str, crop_margin: float | None, jobs: int, stack: Sli
         )
 
 
+def _outer_slices(
+    mask: np.ndarray, positions: np.ndarray, i: int, window: tuple, params: SolverParameters
+) -> tuple | None:
+    """``(below, above, t_below, t_above)`` of gap ``i`` for the four-slice start: the
+    masks beyond the gap in its window and their positions in gap lengths; None for the
+    first and last gap, or when the start uses two slices."""
+    if params.init == "linear" or params.start_slices != 4 or i == 0 or i + 2 >= len(mask):
+        return None
+    y0, y1, x0, x1 = window
+    z = np.asarray(positions, dtype=np.float64)
+    length = z[i + 1] - z[i]
+    return (
+        mask[i - 1, y0:y1, x0:x1],
+        mask[i + 2, y0:y1, x0:x1],
+        float((z[i - 1] - z[i]) / length),
+        float((z[i + 2] - z[i]) / length),
+    )
+
+
 def _gap_tasks(
     mask: np.ndarray,
     gap_windows: list,
     params: SolverParameters,
     method: str,
-    spacing: tuple[float, float],
+    stack: SliceStack,
     reports: list,
     done: Callable[[int, GapReport], None],
 ) -> Iterator[tuple]:
@@ -429,7 +458,8 @@ def _gap_tasks(
         y0, y1, x0, x1 = window
         bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
         top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
-        yield i, bottom, top, params, method, spacing
+        outer = _outer_slices(mask, stack.positions, i, window, params) if method == "fch" else None
+        yield i, bottom, top, params, method, stack.spacing, outer
 
 
 def _run_here(tasks, on_result, *, workers, progress: Progress | None, count: int) -> None:
@@ -556,7 +586,7 @@ def reconstruct(
         done(i, report)
 
     done = _gap_done(progress, count, pooled)
-    tasks = _gap_tasks(mask, gap_windows, params, method, masks.spacing, reports, done)
+    tasks = _gap_tasks(mask, gap_windows, params, method, masks, reports, done)
     if pooled:
         run_tasks(_solve_task, tasks, jobs=jobs, on_result=paste, executor=executor)
     else:

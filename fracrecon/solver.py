@@ -77,6 +77,10 @@ PAPER_CELL = 1.0 / 64.0
 #: Starts of the iteration.
 INITS = ("linear", "sdf", "aligned")
 
+#: Slices a signed-distance start interpolates through: the gap's two, or those and
+#: their outer neighbours (the limited cubic, :func:`~fracrecon.baselines.limited_cubic_blend`).
+START_SLICES = (2, 4)
+
 #: ``end_depth`` of the aligned start where the shape ends in a gap (one slice empty): it
 #: closes two thirds of the way, as a dome (:func:`~fracrecon.baselines.sdf_blend`;
 #: the measurement is in docs/surface-study.md).
@@ -248,6 +252,11 @@ class SolverParameters:
         the signed-distance dome of :data:`START_END_DEPTH` (the flow there grows a cap
         towards the empty slice, which at 2 mm gaps costs surface accuracy:
         docs/surface-study.md).
+    start_slices : {2, 4}
+        Slices the ``'sdf'`` and ``'aligned'`` starts interpolate through in z: the gap's
+        two (a line), or those and the slices beyond them (a cubic limited to the two
+        slices' range, :func:`~fracrecon.baselines.limited_cubic_blend`). The first and
+        last gap of a stack, and a gap next to an empty slice, use the two.
     """
 
     s: float = 0.5
@@ -267,6 +276,7 @@ class SolverParameters:
     depth: int = 5
     residual_tol: float = 1e-10
     ends: str = "flow"
+    start_slices: int = 2
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -312,6 +322,7 @@ class SolverParameters:
             self.slice_profile,
         )
         need(self.ends in ENDS, "ends", " or ".join(repr(e) for e in ENDS), self.ends)
+        need(self.start_slices in START_SLICES, "start_slices", "2 or 4", self.start_slices)
         if self.interface is not None:  # it decides eps, also in a replace() with another s
             object.__setattr__(self, "eps", interface_eps(self.interface, self.s, self.cell))
         if self.eps is None:
@@ -598,7 +609,11 @@ def slice_phase(mask: np.ndarray, params: SolverParameters) -> np.ndarray:
 
 
 def initial_phase(
-    bottom: np.ndarray, top: np.ndarray, nh: int, params: SolverParameters | None = None
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    params: SolverParameters | None = None,
+    outer: tuple | None = None,
 ) -> np.ndarray:
     """Start of the iteration over the gap, ``(nh + 1, Y, X)``.
 
@@ -606,15 +621,21 @@ def initial_phase(
     the same blend of the slices' signed distances ``d`` (in cells), mapped to the
     interface profile ``tanh(d h / (sqrt(2) eps))``. ``init='aligned'``: that blend
     carried along the shift that lays one slice onto the other
-    (:func:`fracrecon.baselines.aligned_blend`).
+    (:func:`fracrecon.baselines.aligned_blend`). ``outer``: ``(below, above, t_below,
+    t_above)``, the masks beyond the gap and their positions in gap lengths, for the
+    four-slice start (``params.start_slices == 4``; ignored otherwise).
     """
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     if params is None or params.init == "linear":
         return (1.0 - theta) * bottom[None] + theta * top[None]
-    if params.init == "aligned":
-        distance = aligned_blend(bottom > 0, top > 0, nh, end_depth=START_END_DEPTH)
+    if outer is not None and params.start_slices == 4:
+        outer = (np.asarray(outer[0]) > 0, np.asarray(outer[1]) > 0, outer[2], outer[3])
     else:
-        distance = sdf_blend(bottom > 0, top > 0, nh)
+        outer = None
+    if params.init == "aligned":
+        distance = aligned_blend(bottom > 0, top > 0, nh, end_depth=START_END_DEPTH, outer=outer)
+    else:
+        distance = sdf_blend(bottom > 0, top > 0, nh, outer=outer)
     return np.tanh(distance * params.cell / (math.sqrt(2.0) * params.eps))
 
 
@@ -766,6 +787,7 @@ def solve_gap(
     workers: int | None = None,
     progress: Callable[[int, float], None] | None = None,
     progress_every: int = 50,
+    outer: tuple | None = None,
 ) -> GapSolution:
     """Reconstruct the gap between two slice phases.
 
@@ -781,6 +803,10 @@ def solve_gap(
     progress : callable, optional
         Called as ``progress(iteration, update)`` every ``progress_every`` steps and at
         the end; it must not raise.
+    outer : tuple, optional
+        ``(below, above, t_below, t_above)``: the slices beyond the gap (as phases or
+        masks, > 0 inside) and their positions in gap lengths, for the four-slice start
+        (:func:`initial_phase`).
 
     Returns
     -------
@@ -806,7 +832,7 @@ def solve_gap(
     ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
 
     phi = np.empty(shape, dtype=dtype)
-    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params)
+    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params, outer)
     phi[:kb] = phi[kb]
     phi[kt + 1 :] = phi[kt]
     data_bottom = (params.alpha * bottom).astype(dtype)
