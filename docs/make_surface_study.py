@@ -84,6 +84,10 @@ def variants() -> list[Variant]:
         Variant("default's start meshed from the phase", options={"max_iter": 0, **phase}),
         Variant("default with upsample 2", options={"upsample": 2}),
         Variant("default with the flow at the ends", options={"ends": "flow"}),
+        Variant("default with the flow to the steady state", options={"flow_time": None}),
+        Variant("default with the two-slice start", options={"start_slices": 2}),
+        Variant("two-slice start, steady flow (the old default)",
+                options={"start_slices": 2, "flow_time": None}),
         Variant("default with the plain sdf start", options={"init": "sdf"}),
         Variant("default with the linear start", options={"init": "linear"}),
         Variant("default with hard slice planes", options={"slice_profile": "hard"}),
@@ -96,8 +100,11 @@ def variants() -> list[Variant]:
     for method in BASELINES:
         rows.append(Variant(method, method=method, options={"smooth": 0}))
         rows.append(Variant(f"{method}, smoothed", method=method, options=smooth))
-        rows.append(Variant(f"{method}, meshed from the phase", method=method,
-                            options={"smooth": 0, **phase}))
+        rows.append(
+            Variant(
+                f"{method}, meshed from the phase", method=method, options={"smooth": 0, **phase}
+            )
+        )
         rows.append(Variant(f"{method}, smoothed, meshed from the phase", method=method,
                             options={**smooth, **phase}))  # fmt: skip
     return rows
@@ -261,11 +268,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "surface-study.md")
+    parser.add_argument(
+        "--rows",
+        default="",
+        help="only the rows whose names hold one of "
+        "these comma-separated words (a probe; the doc needs them all)",
+    )
     args = parser.parse_args()
     logging.getLogger("fracrecon").setLevel(logging.ERROR)
     shapes = ("sphere", "torus") if args.quick else tuple(PHANTOMS)
     ks = (4,) if args.quick else KS
     rows = variants()
+    if args.rows:
+        rows = [v for v in rows if any(w in v.name for w in args.rows.split(","))]
     started = time.perf_counter()
     results: dict[tuple[str, str, int], dict] = {}
     for shape in shapes:

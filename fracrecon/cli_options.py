@@ -49,6 +49,7 @@ SOLVER_OPTIONS = {
     "iteration": "iteration",
     "ends": "ends",
     "start_slices": "start_slices",
+    "flow_time": "flow_time",
 }
 
 #: Parameter field -> command-line option, for messages: the solver's options by their
@@ -353,6 +354,25 @@ def parse_settings(opts: dict, *, each_refused: str | None = None) -> Settings:
     )
 
 
+class FlowTime(click.ParamType):
+    """``--flow-time``: a finite time > 0, or ``steady`` (None: the stopping test)."""
+
+    name = "T|steady"
+
+    def convert(self, value, param, ctx):
+        if value is None or value == "steady":
+            return None
+        if isinstance(value, float):
+            return value
+        try:
+            time = float(value)
+        except ValueError:
+            self.fail(f"{_short(value)} is not a number or 'steady'", param, ctx)
+        if not (math.isfinite(time) and time > 0):
+            self.fail(f"{_short(value)} is not a time > 0 (or 'steady')", param, ctx)
+        return time
+
+
 class GridSteps(click.ParamType):
     """``--nh``: an integer in 2..MAX_NH, or ``auto`` (cells cubic in mm, from the spacing)."""
 
@@ -534,6 +554,17 @@ RECONSTRUCTION = (
         help="Start of the fch iteration: the paper's linear blend of the slices, the blend "
         "of their signed distance maps, or that blend carried along the shift that lays one "
         "slice onto the other (oblique vessels stay joined).",
+    ),
+    click.option(
+        "--flow-time",
+        type=FlowTime(),
+        default=DEFAULTS["flow_time"],
+        show_default=True,
+        metavar="T|steady",
+        help="How long the flow runs from its start, in the paper's time (T / dt steps), "
+        "before it stops; 'steady': to the steady state by the stopping test (the paper). "
+        "A short flow sharpens the start and closes its waists; the steady state moves "
+        "folded surfaces off the truth (docs/method.md).",
     ),
     click.option(
         "--start-slices",

@@ -728,6 +728,8 @@ def gap_line(record: dict) -> str:
             f"plane {record['min_cross_section']} cells, {record['wall_time']:.2f} s"
         )
     state = "converged" if record["converged"] else "hit the iteration cap"
+    if record["stopped_by"] == "flow_time":
+        state = "ran its flow time"
     return (
         f"gap {record['gap']} ({record['bottom']} -> {record['top']}): "
         f"{record['iterations']} iterations, {state} (stopped by {record['stopped_by']}), "

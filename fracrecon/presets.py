@@ -6,12 +6,13 @@ from :data:`DEFAULTS` and ``--preset`` applies :data:`PRESETS`, and a script bui
 same settings with :func:`solver_values`.
 
 - :data:`DEFAULTS`: chosen by docs/surface-study.md (the mesh against the true surface of
-  eight shapes at 2, 4 and 8 mm gaps): cells cubic in mm, a three-quarter-cell interface at
-  s = 0.5, the aligned signed-distance start and slice planes, the start kept where the
-  shape ends, the solved planes meshed as signed distances, 150 Taubin passes, a
-  float32 solve. docs/method.md says why each.
+  eight shapes at 2, 4 and 8 mm gaps) and on the MNI tissue maps (docs/fill.md): cells
+  cubic in mm, a three-quarter-cell interface at s = 0.5, the aligned signed-distance
+  start through four slices and slice planes, a flow of time 1 from it (not the steady
+  state), the start kept where the shape ends, the solved planes meshed as signed
+  distances, 150 Taubin passes, a float32 solve. docs/method.md says why each.
 - ``paper``: Section 4 of the seed paper: cell 1/64, nh 10, its eps, the linear start,
-  hard +1/-1 slice planes, the flow in every gap, the phase meshed as it is, no
+  hard +1/-1 slice planes, the flow in every gap to the steady state, the phase meshed as it is, no
   smoothing, the plain iteration, float64.
 """
 
@@ -31,7 +32,8 @@ DEFAULTS = {
     "nh": "auto",
     "interface": 0.75,
     "init": "aligned",
-    "start_slices": 2,
+    "start_slices": 4,
+    "flow_time": 1.0,
     "slice_profile": "sdf",
     "ends": "start",
     "smooth": 150,
@@ -49,6 +51,7 @@ PRESETS = {
         "cell_size": PAPER_CELL,
         "init": "linear",
         "start_slices": 2,
+        "flow_time": None,
         "slice_profile": "hard",
         "ends": "flow",
         "smooth": 0,

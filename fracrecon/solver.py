@@ -32,8 +32,9 @@ average
 and every plane above ``kt`` (below ``kb``) is set to the top (bottom) slice plane,
 so the periodic transform does not couple the two slices directly. The iteration
 stops when ``| ||phi^{n+1}-phi^n||_inf - ||phi^n-phi^{n-1}||_inf | < tol`` (the
-paper's test; in float32, when the update falls below the rounding floor) or after
-``max_iter`` steps.
+paper's test; in float32, when the update falls below the rounding floor), after
+``max_iter`` steps, or, with ``flow_time`` set, once the flow has run that long
+(``ceil(flow_time / dt)`` steps: a short flow from the start instead of the steady state).
 
 This module is pure numpy + scipy.fft: no I/O, no printing.
 """
@@ -219,6 +220,12 @@ class SolverParameters:
     max_iter : int
         Iteration cap, ``>= 0``; 0 returns the start (what the flow adds is measured
         against it).
+    flow_time : float or None
+        Time the flow runs from the start, ``> 0`` (``ceil(flow_time / dt)`` steps of
+        the plain iteration), then stops (``stopped_by='flow_time'``); None runs it to
+        the steady state by the stopping test (the paper). Anderson mixing always runs
+        to its residual test. fracrecon's command uses 1.0: on real anatomy the steady
+        state moves the start's folded surfaces off the truth (docs/method.md).
     cell : float
         Side of a grid cell in box units, ``> 0``; the paper's ``1/64``.
     dtype : {'float64', 'float32'}
@@ -277,6 +284,7 @@ class SolverParameters:
     residual_tol: float = 1e-10
     ends: str = "flow"
     start_slices: int = 2
+    flow_time: float | None = None
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str, value: object) -> None:
@@ -323,6 +331,12 @@ class SolverParameters:
         )
         need(self.ends in ENDS, "ends", " or ".join(repr(e) for e in ENDS), self.ends)
         need(self.start_slices in START_SLICES, "start_slices", "2 or 4", self.start_slices)
+        need(
+            self.flow_time is None or (finite(self.flow_time) and self.flow_time > 0),
+            "flow_time",
+            "> 0 (or None: the steady state)",
+            self.flow_time,
+        )
         if self.interface is not None:  # it decides eps, also in a replace() with another s
             object.__setattr__(self, "eps", interface_eps(self.interface, self.s, self.cell))
         if self.eps is None:
@@ -351,10 +365,11 @@ class GapReport:
     ----------
     iterations : int
         Steps taken.
-    stopped_by : {'tol', 'floor', 'residual', 'max_iter', 'start', 'constant', 'direct'}
+    stopped_by : {'tol', 'floor', 'residual', 'flow_time', 'max_iter', 'start', 'constant', \
+'direct'}
         Which test ended the loop: the paper's tolerance test, the float32 rounding floor
-        (:data:`FLOAT32_FLOOR`, float32 solves only), Anderson's residual test or the
-        iteration cap;
+        (:data:`FLOAT32_FLOOR`, float32 solves only), Anderson's residual test, the end
+        of ``flow_time`` (a short flow, by choice) or the iteration cap;
         ``'start'`` for ``max_iter = 0`` (the start, no step: not a convergence);
         ``'constant'`` for a gap between two equal constant slices (nothing to solve),
         ``'direct'`` for a non-iterative baseline method.
@@ -804,9 +819,7 @@ def solve_gap(
         Called as ``progress(iteration, update)`` every ``progress_every`` steps and at
         the end; it must not raise.
     outer : tuple, optional
-        ``(below, above, t_below, t_above)``: the slices beyond the gap (as phases or
-        masks, > 0 inside) and their positions in gap lengths, for the four-slice start
-        (:func:`initial_phase`).
+        The slices beyond the gap, for the four-slice start (:func:`initial_phase`).
 
     Returns
     -------
@@ -846,6 +859,7 @@ def solve_gap(
     carry = _CarriedSpectra(nh, data_bottom, data_top, beta)
     update = math.nan
     stopped_by = "max_iter" if params.max_iter else "start"
+    flow_steps = _flow_steps(params)
     iterations = 0
     spare = np.empty_like(phi)  # the step writes into it; the two arrays swap every step
     for n in range(1, params.max_iter + 1):
@@ -865,6 +879,8 @@ def solve_gap(
         else:
             carry.reset(ch.spectra[kb : kt + 1])
         phi, spare = new, phi
+        if stop is None and n == flow_steps:
+            stop = "flow_time"
         if stop is not None:
             stopped_by = stop
             break
@@ -878,6 +894,13 @@ def solve_gap(
     change = stopping.change
     report = GapReport(iterations, stopped_by, update, change, seconds, shape, _thinnest(slab))
     return GapSolution(phase=slab, report=report)
+
+
+def _flow_steps(params: SolverParameters) -> int | None:
+    """Steps of the plain iteration that make up ``params.flow_time`` (None: no limit)."""
+    if params.flow_time is None or params.iteration != "plain":
+        return None
+    return max(1, math.ceil(params.flow_time / params.dt - 1e-9))
 
 
 class _CarriedSpectra:

@@ -29,7 +29,8 @@ def _defaults(**given) -> SolverParameters:
     rounding floor, 1e-5 short of the steady state)."""
     from fracrecon.presets import DEFAULTS, solver_values
 
-    return SolverParameters(**{**solver_values(DEFAULTS, 10), "dtype": "float64", **given})
+    values = {**solver_values(DEFAULTS, 10), "dtype": "float64", "flow_time": None}
+    return SolverParameters(**{**values, **given})  # flow_time None: to the steady state
 
 
 def test_every_sample_pair_is_compared():

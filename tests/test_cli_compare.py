@@ -43,7 +43,8 @@ def test_run_is_byte_identical_and_compare_gates_a_shifted_input(cli, sample_pai
     result = cli("compare", moved, first, "--json", "-")
     assert result.exit_code == 0  # no limit: a report, not a check
     report = json.loads(result.stdout)
-    assert report["hausdorff"] == pytest.approx(2.0) and report["within"]
+    # 2 mm to the float32 rounding of the STL's coordinates (about 1e-5 mm here)
+    assert report["hausdorff"] == pytest.approx(2.0, abs=1e-4) and report["within"]
     # the same shape moved: the volume to rounding (the distance maps end at the image edge)
     assert report["dice"] < 1 and abs(report["volume_change"]) < 1e-4
 

@@ -614,7 +614,7 @@ def test_an_interrupted_solve_leaves_the_folder_as_it_was(
     monkeypatch.setattr(fracrecon.job, "reconstruct", interrupted)
     result = cli(
         "run", *png_pair, *_outputs_in(previous_outputs), "--force", "--tol", "0",
-        "--dtype", "float64", *FAST,  # float64: --tol 0 keeps it solving past step 50
+        "--dtype", "float64", "--flow-time", "steady", *FAST,  # --tol 0: past step 50
     )  # fmt: skip
     assert result.exit_code == 130, result.output
     assert "interrupted (Ctrl-C)" in result.stderr

@@ -26,9 +26,11 @@ from pathlib import Path
 import pytest
 
 PROC = Path("/proc")
-#: options of a solve that does not stop by itself: --tol 0 in float64 (the float32
-#: default stops at its rounding floor whatever --tol)
+#: options of a solve that does not stop by itself: the flow to the steady state, --tol 0
+#: in float64 (the float32 default stops at its rounding floor whatever --tol)
 LONG_SOLVE = [
+    "--flow-time",
+    "steady",
     "--nz",
     "64",
     "--nh",
