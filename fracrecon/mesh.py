@@ -18,9 +18,11 @@ for. The two differ by ``diag(-1, -1, 1)``, a half turn about z (determinant +1)
 faces keep their winding and the enclosed volume its sign. Every file
 :func:`write_mesh` writes declares its frame as Slicer's writers do: ``SPACE=LPS`` at
 the start of a binary STL's 80-byte header, a first line ``# SPACE=LPS`` in OBJ, a
-header line ``comment SPACE=LPS`` in PLY. :func:`load_mesh` reads a declaration as
-Slicer reads it (``SPACE=RAS`` in the STL header or a comment line, else ``SPACE=LPS``)
-and takes a file without one as LPS, as Slicer does.
+header line ``comment SPACE=LPS`` in PLY, ``SPACE=LPS`` in the header line of a legacy
+VTK file and a FieldData string array ``SPACE`` holding ``LPS`` in a VTK XML PolyData
+file (:mod:`fracrecon.vtkfile`). :func:`load_mesh` reads a declaration as Slicer reads
+it (``SPACE=RAS`` in the STL header or a comment line, else ``SPACE=LPS``) and takes a
+file without one as LPS, as Slicer does.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from . import vtkfile
 from .errors import InputError, OutputError, ParameterError, SolverError
 from .io.atomic import atomic_output, full_suffix
 from .stack import SliceStack
@@ -658,14 +661,19 @@ class MeshFormat:
     Attributes
     ----------
     file_type : str
-        trimesh's name of the format, with which :func:`load_mesh` reads it.
+        The format's name: trimesh's, with which :func:`load_mesh` reads it, unless
+        ``read`` is given.
     write : callable
         ``write(mesh, path)``: the whole file at ``path`` (a temporary file beside the
         target, of the same suffix).
+    read : callable, optional
+        ``read(path) -> (vertices, faces, space)``: fracrecon's own reader (``space`` the
+        frame the file declares, or None), used instead of trimesh's.
     """
 
     file_type: str
     write: Callable[[trimesh.Trimesh, Path], None]
+    read: Callable[[Path], tuple[np.ndarray, np.ndarray, str | None]] | None = None
 
 
 def _declaration(mesh: trimesh.Trimesh) -> str:
@@ -693,14 +701,22 @@ def _export(mesh: trimesh.Trimesh, path: Path, *, file_type: str) -> None:
         fh.write(data)
 
 
+def _write_vtk(mesh: trimesh.Trimesh, path: Path, *, xml: bool) -> None:
+    write = vtkfile.write_xml if xml else vtkfile.write_legacy
+    write(mesh.vertices, mesh.faces, path, space=mesh_space(mesh))
+
+
 #: The mesh formats by suffix (as trimesh's ``_mesh_exporters``): binary STL by
-#: :func:`_write_binary_stl`, OBJ and binary PLY by trimesh's export; each declares the
-#: mesh's frame (see the module docstring). A new format is a row here; the checks,
-#: :func:`write_mesh` and :func:`load_mesh` follow the table.
+#: :func:`_write_binary_stl`, OBJ and binary PLY by trimesh's export, binary legacy VTK
+#: and VTK XML PolyData by :mod:`fracrecon.vtkfile` (which reads them too); each
+#: declares the mesh's frame (see the module docstring). A new format is a row here; the
+#: checks, :func:`write_mesh` and :func:`load_mesh` follow the table.
 MESH_FORMATS: dict[str, MeshFormat] = {
     ".stl": MeshFormat("stl", _write_stl),
     ".obj": MeshFormat("obj", functools.partial(_export, file_type="obj")),
     ".ply": MeshFormat("ply", functools.partial(_export, file_type="ply")),
+    ".vtk": MeshFormat("vtk", functools.partial(_write_vtk, xml=False), vtkfile.read_legacy),
+    ".vtp": MeshFormat("vtp", functools.partial(_write_vtk, xml=True), vtkfile.read_xml),
 }
 
 #: Suffix -> trimesh file type, a view of :data:`MESH_FORMATS` made at import.
@@ -733,7 +749,8 @@ def is_mesh_path(path: str | os.PathLike) -> bool:
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
-    """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``), atomically.
+    """Write ``mesh`` by suffix (binary ``.stl``, ``.obj``, binary ``.ply``, binary legacy
+    ``.vtk``, ``.vtp``), atomically.
 
     The file declares the mesh's frame (:func:`mesh_space`: LPS for a mesh that does not
     say, the frame a file without a declaration is read in)."""
@@ -813,6 +830,8 @@ def read_space(path: str | os.PathLike) -> str | None:
     if fmt is None:
         raise InputError(f"{str(path)!r} is not a mesh file; use one of {', '.join(MESH_FORMATS)}")
     try:
+        if fmt.read is not None:  # the frame is read with the mesh
+            return fmt.read(path)[2]
         text = _header_text(path, fmt.file_type)
     except OSError as exc:
         raise InputError(f"cannot read the mesh {str(path)!r}: {exc.strerror or exc}") from exc
@@ -835,7 +854,8 @@ def load_mesh(
     Parameters
     ----------
     path : path-like
-        A ``.stl``, ``.obj`` or ``.ply`` file (read as its row's trimesh file type).
+        A ``.stl``, ``.obj`` or ``.ply`` file (read as its row's trimesh file type), or a
+        ``.vtk`` or ``.vtp`` one (read by :mod:`fracrecon.vtkfile`).
     purpose : str
         What the mesh is for, ending the message about a file without triangles
         (``mesh 'x.stl' has no triangles to draw``).
@@ -861,8 +881,9 @@ def load_mesh(
     InputError
         The suffix is not a mesh format's, the file is missing, unreadable or corrupt
         (a binary STL whose size does not match its triangle count), it holds no
-        triangles, a vertex coordinate is NaN or infinite, an OBJ face has index 0, or a
-        PLY header declares more faces than the file holds.
+        triangles, a vertex coordinate is NaN or infinite, an OBJ face has index 0, a
+        PLY header declares more faces than the file holds, or a VTK file's counts do
+        not fit its size or its arrays (:mod:`fracrecon.vtkfile`).
     ResourceError
         Its faces need more memory than ``memory_limit`` (or than is available).
     """
@@ -885,12 +906,19 @@ def load_mesh(
         purpose=purpose,
         bytes_per_face=bytes_per_face,
     )
+    declared = None
     try:
         import trimesh
 
-        # unprocessed first: processing drops NaN vertices with their triangles
-        with np.errstate(all="ignore"):  # a NaN vertex is refused below, not warned of
-            mesh = trimesh.load(str(path), file_type=fmt.file_type, force="mesh", process=False)
+        if fmt.read is not None:
+            vertices, faces, declared = fmt.read(path)
+            mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        else:
+            # unprocessed first: processing drops NaN vertices with their triangles
+            with np.errstate(all="ignore"):  # a NaN vertex is refused below, not warned of
+                mesh = trimesh.load(str(path), file_type=fmt.file_type, force="mesh", process=False)
+    except InputError:
+        raise
     except Exception as exc:  # trimesh raises many kinds on a corrupt file
         # an ImportError is trimesh falling back on a text decoder it lacks: not text
         detail = "it is corrupt or not text" if isinstance(exc, ImportError) else exc
@@ -905,7 +933,8 @@ def load_mesh(
             f"{len(mesh.vertices)} vertices: the file is corrupt"
         )
     mesh = mesh.process()  # what trimesh.load does by default: merge duplicate vertices
-    declared = read_space(path)
+    if fmt.read is None:
+        declared = read_space(path)
     mesh.metadata[SPACE] = declared or DEFAULT_SPACE
     mesh.metadata[SPACE_DECLARED] = declared is not None
     return mesh if space is None else to_space(mesh, space)

@@ -8,7 +8,10 @@ available now) is a :class:`~fracrecon.errors.ResourceError`, raised before any 
 is read.
 
 The face count comes from the header where there is one: the uint32 at byte 80 of a
-binary STL, ``element face N`` of a PLY. An OBJ or an ASCII STL has none; its size
+binary STL, ``element face N`` of a PLY, the ``POLYGONS`` line of a binary legacy VTK
+file (found by stepping over the blocks before it), ``NumberOfPolys`` of a VTP's Piece
+(:func:`fracrecon.vtkfile.face_count`). An OBJ, an ASCII STL or an ASCII VTK file has
+none in front; its size
 stands for it (:data:`FILE_BYTES_PER_FACE`, a little less than trimesh writes, so the
 count is over- rather than underestimated). Polygons of more than three corners become
 several triangles, which a header count does not see.
@@ -26,7 +29,15 @@ binary STL              756 B       756 B                 50 B
 ASCII STL               2015 B      2012 B                298 B (trimesh's)
 OBJ                     272 B       470 B                 42 B (trimesh's)
 PLY (binary)            254 B       478 B                 19 B
+VTK (binary legacy)     165 B       474 B                 22 B
+VTK (ASCII legacy)      182 B       474 B                 35 B (VTK's)
+VTP (appended raw)      165 B       474 B                 38 B
+VTP (ASCII)             212 B       474 B                 50 B (VTK's)
 ======================  ==========  ====================  ==================
+
+(The VTK rows: a 328k-face icosphere, tracemalloc, trimesh 5.2, numpy 2.4, VTK 9.7's
+writers for the ASCII files; read by :mod:`fracrecon.vtkfile`. A zlib-compressed VTP
+peaks as its uncompressed one.)
 
 ``fracrecon compare`` of two such meshes peaked at 1510 (OBJ) to 1880 (binary STL)
 bytes per face of the pair, so :data:`COMPARE_BYTES_PER_FACE` counts 950 bytes for each
@@ -62,12 +73,15 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: Peak bytes a face costs to load and preview, by kind of file (see the module notes).
-BYTES_PER_FACE = {"stl": 760, "ascii stl": 2020, "obj": 480, "ply": 480}
+BYTES_PER_FACE = {
+    "stl": 760, "ascii stl": 2020, "obj": 480, "ply": 480,
+    "vtk": 480, "ascii vtk": 480, "vtp": 480,
+}  # fmt: skip
 #: Peak bytes each face of each of the two meshes costs ``fracrecon compare``.
 COMPARE_BYTES_PER_FACE = 950
 #: Bytes a face takes at least in a file without a face count (trimesh writes 42 in an
 #: OBJ of a million faces, 298 in an ASCII STL): the size over this is the face count.
-FILE_BYTES_PER_FACE = {"obj": 30, "ascii stl": 250}
+FILE_BYTES_PER_FACE = {"obj": 30, "ascii stl": 250, "ascii vtk": 16}
 
 _STL_HEADER = 84
 _STL_FACET_BYTES = 50
@@ -93,7 +107,7 @@ class MeshSize:
     ----------
     faces : int
         The face count (triangles), from the header or estimated from the size.
-    kind : {'stl', 'ascii stl', 'obj', 'ply'}
+    kind : {'stl', 'ascii stl', 'obj', 'ply', 'vtk', 'ascii vtk', 'vtp'}
         The kind of file, the row of :data:`BYTES_PER_FACE`.
     source : str
         ``'its header'``, or ``'estimated from its size of 600 MiB'``.
@@ -110,7 +124,8 @@ class MeshSize:
 
 def mesh_size(path: str | os.PathLike, file_type: str) -> MeshSize | None:
     """The faces of the mesh file ``path`` of trimesh's ``file_type``, read from its
-    header (binary STL, PLY) or estimated from its size (OBJ, ASCII STL); None for a
+    header (binary STL, PLY, binary VTK, VTP) or estimated from its size (OBJ, ASCII STL,
+    ASCII VTK); None for a
     header this cannot read (trimesh then says what is wrong).
 
     Raises
@@ -131,6 +146,13 @@ def mesh_size(path: str | os.PathLike, file_type: str) -> MeshSize | None:
         return _by_size(size, "obj")
     if file_type == "ply":
         return _ply_size(path, size)
+    if file_type in ("vtk", "vtp"):
+        from .vtkfile import face_count
+
+        counts = face_count(path, file_type)
+        if counts.from_header:
+            return MeshSize(counts.faces, counts.kind, "its header")
+        return _by_size(size, counts.kind)
     return None
 
 

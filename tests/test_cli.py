@@ -153,7 +153,7 @@ def test_existing_output_needs_force(cli, sample_pair, tmp_path):
 
 
 def test_unknown_mesh_suffix_is_refused_before_work(cli, sample_pair, tmp_path):
-    result = cli("run", *sample_pair("cylinder"), "-o", tmp_path / "x.vtk")
+    result = cli("run", *sample_pair("cylinder"), "-o", tmp_path / "x.off")
     assert result.exit_code == 1 and ".stl" in result.stderr
 
 

@@ -477,8 +477,8 @@ def test_bad_spacing_exits_2_before_reading(cli, out, png_pair, monkeypatch, val
 
 def test_unknown_mesh_suffix_is_refused_before_any_work(cli, out, png_pair, monkeypatch):
     monkeypatch.setattr(fracrecon.io, "read_stack", _must_not_run("read_stack"))
-    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.vtk"))
-    assert ".stl, .obj, .ply" in line
+    line = _one_error_line(cli("run", *png_pair, "-o", out / "x.off"))
+    assert ".stl, .obj, .ply, .vtk, .vtp" in line
 
 
 # ================================ an output folder that is missing or read-only

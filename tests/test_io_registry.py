@@ -266,8 +266,10 @@ def test_a_new_volume_row_is_checked_and_dispatched(tmp_path, monkeypatch):
 
 
 def test_the_mesh_table_views():
-    assert MESH_FORMAT_NAMES == ("stl", "obj", "ply")
-    assert MESH_SUFFIXES == {".stl": "stl", ".obj": "obj", ".ply": "ply"}
+    assert MESH_FORMAT_NAMES == ("stl", "obj", "ply", "vtk", "vtp")
+    assert MESH_SUFFIXES == {
+        ".stl": "stl", ".obj": "obj", ".ply": "ply", ".vtk": "vtk", ".vtp": "vtp"
+    }  # fmt: skip
     assert all(is_mesh_path(f"a{s.upper()}") for s in MESH_FORMATS)
     assert not is_mesh_path("a.nii")
 

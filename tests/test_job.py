@@ -79,7 +79,7 @@ def test_an_output_reached_through_a_link_is_still_the_input(tmp_path):
 
 def test_check_job_outputs_checks_the_formats_first(tmp_path):
     with pytest.raises(OutputError, match="unknown suffix"):
-        check_job_outputs([Outputs(mesh=tmp_path / "x.vtk")])
+        check_job_outputs([Outputs(mesh=tmp_path / "x.off")])
     with pytest.raises(OutputError, match=r"--volume .*use a \.nii, \.nii\.gz, \.nrrd"):
         check_job_outputs([Outputs(mesh=tmp_path / "x.stl", volume=tmp_path / "v.mha")])
     with pytest.raises(OutputError, match=r"--label-map .*use a \.nii, \.nii\.gz, \.nrrd"):

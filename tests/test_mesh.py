@@ -118,8 +118,8 @@ def test_written_mesh_reads_back_with_the_same_volume(tmp_path, suffix):
 
 def test_bad_outputs_are_refused(tmp_path):
     mesh = trimesh.creation.box()
-    with pytest.raises(OutputError, match=r"\.stl, \.obj, \.ply"):
-        write_mesh(mesh, tmp_path / "out.vtk")
+    with pytest.raises(OutputError, match=r"\.stl, \.obj, \.ply, \.vtk, \.vtp"):
+        write_mesh(mesh, tmp_path / "out.off")
     with pytest.raises(OutputError, match="does not exist"):
         write_mesh(mesh, tmp_path / "missing" / "out.stl")
     with pytest.raises(SolverError, match="nothing to mesh"):
