@@ -20,9 +20,10 @@ Rules (:func:`match_parts`; the constants below were chosen on the rib-cage prob
 - the pair's shift is the :func:`fracrecon.baselines.overlap_shift` of the two parts'
   masks alone, cropped to a box round them; the pair is accepted when that shift is at
   most ``R`` and the overlap after it (at the shift rounded to whole pixels) is at least
-  ``MIN_OVERLAP`` of the smaller part and ``MIN_OVERLAP_LARGER`` of the larger one;
-- a pair's score is the overlap fraction of the smaller part less
-  ``SHIFT_PENALTY * |shift| / R`` (so, in practice, the shorter shift wins); one-to-one
+  ``MIN_OVERLAP`` of the smaller part;
+- a pair's score is the overlap as a fraction of the larger part (so a speck does not
+  take an organ's partner) less ``SHIFT_PENALTY * |shift| / R`` (so, between parts of
+  one size, the shorter shift wins: a neighbour is further away); one-to-one
   pairs are taken greedily, best score first, each when neither part is taken yet; a
   pair left over is kept when one of its parts is still free and the two overlap
   without a shift (a split or a merge), not when they only overlap after a shift (a
@@ -52,7 +53,6 @@ __all__ = [
     "GAP_RADIUS",
     "MARGIN",
     "MIN_OVERLAP",
-    "MIN_OVERLAP_LARGER",
     "MIN_RADIUS",
     "SHIFT_PENALTY",
     "SIZE_RADIUS",
@@ -72,10 +72,8 @@ SIZE_RADIUS = 1.5
 GAP_RADIUS = 2.0
 #: Overlap after the shift, as a fraction of the smaller part, for a pair to be accepted.
 MIN_OVERLAP = 0.5
-#: The same as a fraction of the larger part (a speck is not matched to an organ).
-MIN_OVERLAP_LARGER = 0.1
 #: How much a longer shift lowers a pair's score (at the full search radius).
-SHIFT_PENALTY = 4.0
+SHIFT_PENALTY = 0.1
 #: Pixels round a piece's parts in the box it is blended in. Beyond it the piece is
 #: at least this far outside, where the start's interface profile is flat.
 MARGIN = 8
@@ -170,10 +168,9 @@ def _candidates(bottom: tuple, top: tuple, gap_px: float) -> list[_Candidate]:
         if length > radius[i, j]:
             continue
         overlap = _overlap_at(a, b, round(dy), round(dx))
-        small = overlap / min(b_areas[i], t_areas[j])
-        if small < MIN_OVERLAP or overlap < MIN_OVERLAP_LARGER * max(b_areas[i], t_areas[j]):
+        if overlap < MIN_OVERLAP * min(b_areas[i], t_areas[j]):
             continue
-        score = small - SHIFT_PENALTY * length / radius[i, j]
+        score = overlap / max(b_areas[i], t_areas[j]) - SHIFT_PENALTY * length / radius[i, j]
         found.append(_Candidate(int(i), int(j), (dy, dx), float(score), bool((a & b).any())))
     return found
 
@@ -368,7 +365,9 @@ def part_blend(
     Returns
     -------
     (nh + 1, Y, X) float ndarray
-        Positive inside; planes 0 and ``nh`` are the slices' own signed distances.
+        Positive inside; planes 0 and ``nh`` are the slices' own signed distances
+        (:func:`fracrecon.baselines.signed_distance`), but for an empty slice next to a
+        partial one, which holds the end rule's constant as in ``sdf_blend``.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
@@ -388,9 +387,9 @@ def part_blend(
     pieces = list(_pieces(match, nh, spacing, end_depth))
     for window, _ in pieces:
         covered[window] = True
+    ends = plain[0].copy(), plain[nh].copy()  # the slices' own signed distances
     plain[:, covered] = -np.inf
     for window, planes in pieces:
         np.maximum(plain[(slice(None), *window)], planes, out=plain[(slice(None), *window)])
-    plain[0] = signed_distance(bottom, spacing)
-    plain[nh] = signed_distance(top, spacing)
+    plain[0], plain[nh] = ends
     return plain

@@ -4,6 +4,7 @@ Run from the repository root::
 
     python tools/parts_probe.py           # the table (about a minute)
     python tools/parts_probe.py --time    # and part_blend's time on a 512x512 slice
+    python tools/parts_probe.py --seed 7  # another draw of the ribs' angles and sizes
 
 The rib cage: 12 curved tubes (6 a side, 4-8 mm thick) on 1 mm pixels, 128x128
 slices, 161 slices 1 mm apart. Each rib is an arc of an ellipse round the chest's axis
@@ -145,8 +146,9 @@ def timing(
 
 
 def main(argv: list[str]) -> None:
-    truth = rib_cage()
-    print(f"rib cage {truth.shape}, {truth.sum()} voxels")
+    seed = int(argv[argv.index("--seed") + 1]) if "--seed" in argv else 3
+    truth = rib_cage(seed=seed)
+    print(f"rib cage {truth.shape}, seed {seed}, {truth.sum()} voxels")
     print("| gap | method | held-out Dice | mid-plane Dice | volume error % |")
     print("| --- | --- | --- | --- | --- |")
     for step in (10, 20):
