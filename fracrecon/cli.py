@@ -18,7 +18,7 @@ from pathlib import Path
 
 import click
 
-from . import __version__, io
+from . import __version__, io, pipe
 from . import progress as progress_display
 from .cli_options import (
     AXIS,
@@ -43,6 +43,7 @@ from .cli_options import (
     parse_settings,
     spacing_option,
     split_list,
+    stdout_mesh,
     talk,
     usage_error,
 )
@@ -80,14 +81,29 @@ def _emit_json(report: dict, json_path: str | None) -> None:
         try:
             click.echo(json.dumps(report, indent=2))
         except OSError as exc:
-            with contextlib.suppress(OSError, ValueError):  # what it holds must not fail at exit
-                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            _stdout_to_devnull()
             raise OutputError(
                 f"cannot write the JSON report to stdout: {exc.strerror or exc}; make room "
                 "where stdout goes, or give --json a file name"
             ) from exc
     elif json_path is not None:
         write_json(report, json_path)
+
+
+def _stdout_to_devnull() -> None:
+    """After a write to stdout failed: stdout onto /dev/null, so that what it still holds
+    does not fail again at exit (a second error, a traceback)."""
+    with contextlib.suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
+def _send_mesh(path: Path) -> None:
+    """``run -o -``: the finished mesh file's bytes to stdout (:func:`fracrecon.pipe.send`)."""
+    try:
+        pipe.send(path, click.get_binary_stream("stdout"))
+    except OutputError:
+        _stdout_to_devnull()
+        raise
 
 
 def _gap_workers(stack, opts: dict) -> int:
@@ -168,7 +184,9 @@ Examples:
 )
 @options(READING, EXECUTION, talk())
 @click.pass_context
-def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_map, **opts) -> None:
+def run(
+    ctx: click.Context, inputs, output, mesh_format, volume, json_path, preview, label_map, **opts
+) -> None:
     """Reconstruct a closed surface from INPUTS and write it to --output.
 
     INPUTS is two or more image files (PNG, TIFF, JPEG, BMP, DICOM), stacked in the order
@@ -178,9 +196,26 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
     """
     settings = parse_settings(opts)
     each = settings.label == "each"
-    wanted = Outputs(mesh=output, volume=volume, preview=preview, label_map=label_map)
+    terminal = sys.stdout.isatty()
+    piped = stdout_mesh(
+        output, mesh_format, json_path=json_path, label=settings.label, terminal=terminal
+    )
+    to_stderr = json_path == "-" or piped is not None  # stdout is the report's or the mesh's
 
-    def body() -> None:
+    def body(mesh: Path) -> None:
+        records, jobs = solve(Outputs(mesh, volume, preview, label_map=label_map))
+        if piped:
+            records[0]["output"] = pipe.STDOUT
+        # the report before the lines: a report that cannot be written fails the run
+        # before any line says what was written
+        _emit_json(run_report(inputs, jobs[0].stack, jobs[0].params, records), json_path)
+        if not opts["quiet"]:
+            for r in records:
+                for record in r["gaps"]:
+                    click.echo(gap_line(record), err=to_stderr)
+                click.echo(mesh_line(r["output"], r["mesh"]), err=to_stderr)
+
+    def solve(wanted: Outputs) -> tuple[list[dict], list]:
         # a missing or read-only output folder stops the run before reading the input
         force = opts["force"]
         check_job_outputs([wanted], json_path=json_path, inputs=inputs, force=force or each)
@@ -203,16 +238,13 @@ def run(ctx: click.Context, inputs, output, volume, json_path, preview, label_ma
                     )
                 records.append(finished.record)
                 del finished  # one label's volume and mesh at a time
-        # the report first: a report that cannot be written fails the run before any
-        # line says what was written
-        _emit_json(run_report(inputs, jobs[0].stack, jobs[0].params, records), json_path)
-        if not opts["quiet"]:
-            for r in records:
-                for record in r["gaps"]:
-                    click.echo(gap_line(record), err=json_path == "-")
-                click.echo(mesh_line(r["output"], r["mesh"]), err=json_path == "-")
+        return records, jobs
 
-    _guard(ctx, body, quiet=opts["quiet"], verbose=opts["verbose"], transaction=True)
+    talk = {"quiet": opts["quiet"], "verbose": opts["verbose"]}
+    with pipe.stream_path(piped) if piped else contextlib.nullcontext(output) as mesh:
+        _guard(ctx, lambda: body(mesh), **talk, transaction=True)
+        if piped:  # the run done and its files placed: only now the mesh goes out
+            _guard(ctx, lambda: _send_mesh(mesh), **talk)
 
 
 # ---- fracrecon fill -----------------------------------------------------------------

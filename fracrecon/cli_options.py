@@ -23,7 +23,8 @@ from .errors import ParameterError
 from .io._common import check_spacing
 from .io.registry import reader_for
 from .job import Job, Outputs
-from .mesh import DEFAULT_SPACE, SPACES
+from .mesh import DEFAULT_SPACE, MESH_FORMAT_NAMES, SPACES
+from .pipe import DEFAULT_FORMAT, is_stream
 from .pipeline import DEFAULT_CROP_MARGIN, METHODS, resolve_steps
 from .presets import DEFAULTS, PRESETS
 from .redistance import MESH_FIELDS
@@ -779,6 +780,30 @@ JSON_REPORT = click.option(
     help="Write the report as JSON to PATH, or to stdout with '-'.",
 )
 
+def stdout_mesh(
+    output, mesh_format: str | None, *, json_path: str | None, label, terminal: bool
+) -> str | None:
+    """The format ``run -o -`` sends its mesh to stdout in, or None for a file output;
+    a usage error (exit 2) for a terminal stdout, ``--json -`` (stdout is the mesh's),
+    ``--label each`` (one mesh a label) or ``--format`` with a file."""
+    if not is_stream(output):
+        if mesh_format is not None:
+            raise click.UsageError(
+                "--format is the mesh type of -o - (stdout); a file's suffix names its own"
+            )
+        return None
+    if terminal:
+        raise click.UsageError(
+            "-o - writes a binary mesh to stdout, which is a terminal here; pipe it "
+            "(fracrecon run ... -o - | ...) or give -o a file name"
+        )
+    if json_path == "-":
+        raise click.UsageError("-o - and --json - both want stdout; give --json a file name")
+    if label == "each":
+        raise click.UsageError("-o - sends one mesh; --label each writes one a label to files")
+    return mesh_format or DEFAULT_FORMAT
+
+
 #: ``fracrecon run``'s outputs besides --label-map: -o, --volume, --json, --preview
 RUN_OUTPUTS = (
     click.option(
@@ -786,7 +811,15 @@ RUN_OUTPUTS = (
         "--output",
         required=True,
         type=click.Path(path_type=Path),
-        help="Mesh to write: .stl (binary), .obj or .ply.",
+        help="Mesh to write: .stl (binary), .obj, .ply, .vtk or .vtp; '-': a binary STL "
+        "(or --format) to stdout, which must not be a terminal.",
+    ),
+    click.option(
+        "--format",
+        "mesh_format",
+        type=click.Choice(MESH_FORMAT_NAMES),
+        default=None,
+        help="Mesh type sent to stdout by -o - [default: stl] (a file's suffix names its own).",
     ),
     click.option(
         "--volume",
