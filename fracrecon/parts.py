@@ -29,7 +29,9 @@ Rules (:func:`match_parts`; the constants below were chosen on the rib-cage prob
   without a shift (a split or a merge), not when they only overlap after a shift (a
   neighbour);
 - the kept pairs link parts into groups: a group of one bottom and one top part is
-  carried along its shift; a larger group (one part to many) keeps the whole-slice rule,
+  carried along its shift (the rule of :func:`fracrecon.baselines.aligned_blend` on the
+  pair alone: the moved blend united with the pair's own plain blend); a larger group
+  (one part to many) keeps the whole-slice rule,
   :func:`fracrecon.baselines.aligned_blend` of the group's parts alone; a part in no
   group ends inside the gap as a dome (the end rule of
   :func:`fracrecon.baselines.sdf_blend` applied to that part alone), united with the
@@ -65,8 +67,9 @@ __all__ = [
 CONNECTIVITY = np.ones((3, 3), dtype=bool)
 #: The search radius is never below this many pixels.
 MIN_RADIUS = 3.0
-#: The search radius in units of the larger part's equivalent diameter.
-SIZE_RADIUS = 1.5
+#: The search radius in units of the larger part's equivalent diameter (the
+#: ``moving_disk`` phantom's section moves 2.3 diameters a gap at every 2nd slice).
+SIZE_RADIUS = 3.0
 #: The search radius in units of the gap's length in pixels (a section of a tube at 45
 #: degrees to the slices moves one gap length).
 GAP_RADIUS = 2.0
@@ -287,7 +290,9 @@ def _pieces(match: PartMatch, nh: int, spacing: tuple, end_depth: float):
         window = _window([box(b_boxes[i - 1]), box(t_boxes[j - 1])], shape, MARGIN)
         d_bottom = signed_distance(b_labels[window] == i, spacing)
         d_top = signed_distance(t_labels[window] == j, spacing)
-        yield window, _moved_pair(d_bottom, d_top, nh, (dy, dx))
+        planes = _moved_pair(d_bottom, d_top, nh, (dy, dx))
+        np.maximum(planes, _moved_pair(d_bottom, d_top, nh, (0.0, 0.0)), out=planes)
+        yield window, planes
     for bottom_ids, top_ids in match.groups:
         boxes = [box(b_boxes[i - 1]) for i in bottom_ids] + [box(t_boxes[j - 1]) for j in top_ids]
         window = _window(boxes, shape, MARGIN)
@@ -332,7 +337,9 @@ def part_blend(
     is blended along its own shift, from its own distance maps (computed on the pair
     alone, so the other parts do not pull on it): plane ``theta`` is the bottom part's
     distance moved by ``theta * D`` blended with the top part's moved back by
-    ``(1 - theta) * D``. A group that splits or merges is the
+    ``(1 - theta) * D``, united with the pair's own plain blend (for a section that only
+    slides the plain blend lies inside the moved one; where it changes shape as it
+    slides, the union keeps what either holds). A group that splits or merges is the
     :func:`fracrecon.baselines.aligned_blend` of its parts alone (today's union rule).
     A part with no partner closes as a dome at ``1 / (1 + end_depth)`` of the gap
     (the end rule of :func:`fracrecon.baselines.sdf_blend`, with the part's own
@@ -340,9 +347,10 @@ def part_blend(
     overlaps, if any. The planes are the union (the larger distance) of all of these;
     each is computed in a box :data:`MARGIN` pixels round its parts, and away from every
     box the planes are the plain blend of the two slices (there at least ``MARGIN``
-    pixels outside). The plain blend is not united in inside the boxes: two parts that
-    do not overlap and are not matched would there close half-way, the loss this
-    function exists to undo.
+    pixels outside). The whole-slice plain blend is not united in inside the boxes: it
+    blends each part with the nearest part of the other slice, whichever pair that
+    belongs to, and so leaves a stub of a carried part behind, cut off from it, and
+    closes parts that do not overlap half-way, the losses this function exists to undo.
 
     With one slice empty every part of the other closes as its own dome (one part:
     exactly :func:`fracrecon.baselines.sdf_blend`); with a slice full, or both empty, it

@@ -65,17 +65,10 @@ def test_a_sliding_disk_is_carried_along_aligned_blends_shift(shift):
         assert cy == pytest.approx(30 + k / nh * dy, abs=0.25)
         assert cx == pytest.approx(30 + k / nh * dx, abs=0.25)
         assert radius == pytest.approx(slice_radius, abs=0.5)
-    # near the surface (5 px either side) the field is the moved blend, value for value
-    d_bottom, d_top = signed_distance(bottom), signed_distance(top)
-    for k in range(1, nh):
-        theta = k / nh
-        moved = (1 - theta) * ndimage.shift(
-            d_bottom, (theta * dy, theta * dx), order=1, mode="nearest"
-        ) + theta * ndimage.shift(
-            d_top, ((theta - 1) * dy, (theta - 1) * dx), order=1, mode="nearest"
-        )
-        band = np.abs(moved) < 5.0
-        np.testing.assert_allclose(out[k][band], moved[band], atol=1e-9)
+    # near the surface (5 px either side) the field is aligned_blend's, value for value:
+    # for one part the pair's rule is the whole slice's
+    band = np.abs(reference) < 5.0
+    np.testing.assert_allclose(out[band], reference[band], atol=1e-9)
     ((ry, rx, _),) = parts_of(reference[nh // 2])
     ((cy, cx, _),) = parts_of(out[nh // 2])
     assert (cy, cx) == pytest.approx((ry, rx), abs=0.25)
@@ -176,6 +169,15 @@ def test_with_one_slice_empty_every_part_closes_as_its_own_dome():
     # sdf_blend closes the small part with the big one's depth: long before 2/3
     plain = sdf_blend(big | small, np.zeros(SHAPE, dtype=bool), nh, end_depth=0.5)
     assert not (plain[6][:, 48:] > 0).any() and (out[7][:, 48:] > 0).any()
+
+
+def test_a_small_part_moving_two_diameters_in_a_short_gap_is_carried():
+    # the moving_disk phantom at every 2nd slice: the radius comes from the part's size
+    bottom, top = disk(32, 30, 3), disk(32, 44, 3)
+    match = match_parts(bottom, top, gap_px=3)
+    assert [p[:2] for p in match.pairs] == [(1, 1)]
+    out = part_blend(bottom, top, 3)
+    assert [len(parts_of(plane)) for plane in out] == [1, 1, 1, 1]
 
 
 def test_a_part_moving_beyond_the_search_radius_is_two_domes():
