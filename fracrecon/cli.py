@@ -512,9 +512,9 @@ def preview(
 ) -> None:
     """Render a mesh, or the reconstruction of slice INPUTS, to a PNG (no display needed).
 
-    INPUTS is one mesh file (.stl, .obj, .ply), drawn as it is, or slice inputs as for
-    `fracrecon run`, reconstructed with run's defaults and the options below, and drawn
-    with their slices' contours (red) at their heights.
+    INPUTS is one mesh file (.stl, .obj, .ply, .vtk, .vtp), drawn as it is, or slice
+    inputs as for `fracrecon run`, reconstructed with run's defaults and the options
+    below, and drawn with their slices' contours (red) at their heights.
     """
     mesh_input = len(inputs) == 1 and is_mesh_path(inputs[0])
     if mesh_input and contours:

@@ -328,7 +328,7 @@ def _binary_cells(f: _BinaryFile, found: _Sections, key: bytes, words: list[byte
             offsets = offsets[1:] - offsets[0]
     else:
         f.fh.seek(peek)
-        records = f.block(total, np.dtype(">i4"), f"{n} cells of {total} numbers")
+        records = f.block(total, np.dtype(">i4"), f"{_cells(n)} of {total} numbers")
         cells = n
         offsets, connectivity = (None, None) if records is None else _records(path, records, n)
     if key == b"POLYGONS":
@@ -363,6 +363,10 @@ def _skip_binary_string(f: _BinaryFile) -> None:
         raise _corrupt(f.path, "VTK", "its FIELD data is cut short: it is truncated or corrupt")
     length = int.from_bytes(raw, "big") & ((1 << (8 * width - 2)) - 1)
     f.block(length, np.dtype("u1"), f"a string of {length} bytes")
+
+
+def _cells(n: int) -> str:
+    return "1 cell" if n == 1 else f"{n} cells"
 
 
 def _records(path: Path, records: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -485,7 +489,7 @@ def _ascii_sections(path: Path, text: bytes) -> _Sections:
             )  # fmt: skip
             cells, pair = max(n - 1, 0), (offsets[1:] - offsets[:1], connectivity)
         else:
-            records = _numbers(path, body, total, "i8", f"{n} cells of {total} numbers")
+            records = _numbers(path, body, total, "i8", f"{_cells(n)} of {total} numbers")
             cells, pair = n, _records(path, records, n)
         if key == b"POLYGONS":
             found.polygons, (found.offsets, found.connectivity) = cells, pair
