@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python tools/parts_probe.py           # the table (about a minute)
+    python tools/parts_probe.py           # the table (a few seconds)
     python tools/parts_probe.py --time    # and part_blend's time on a 512x512 slice
     python tools/parts_probe.py --seed 7  # another draw of the ribs' angles and sizes
 
