@@ -553,8 +553,10 @@ RECONSTRUCTION = (
         default=DEFAULTS["init"],
         show_default=True,
         help="Start of the fch iteration: the paper's linear blend of the slices, the blend "
-        "of their signed distance maps, or that blend carried along the shift that lays one "
-        "slice onto the other (oblique vessels stay joined).",
+        "of their signed distance maps, that blend carried along the shift that lays one "
+        "slice onto the other (oblique vessels stay joined), or each connected part carried "
+        "along its own shift (ribs, vessels that move their own way; parts with no partner "
+        "end in the gap as domes).",
     ),
     click.option(
         "--flow-time",

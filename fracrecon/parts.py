@@ -48,7 +48,13 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .baselines import aligned_blend, overlap_shift, sdf_blend, signed_distance
+from .baselines import (
+    aligned_blend,
+    limited_cubic_blend,
+    overlap_shift,
+    sdf_blend,
+    signed_distance,
+)
 from .errors import ParameterError
 
 __all__ = [
@@ -276,8 +282,36 @@ def _dome(distance: np.ndarray, nh: int, end_depth: float, at_top: bool) -> np.n
     return weight * distance[None] - (1.0 - weight) * end_depth * float(distance.max())
 
 
-def _pieces(match: PartMatch, nh: int, spacing: tuple, end_depth: float):
-    """``(window, planes)`` of every pair, group and part with no partner."""
+#: A pair whose shift is at most this many pixels does not move: with the slices beyond
+#: the gap given (``outer``), its plain blend is the four-slice limited cubic
+#: (:func:`fracrecon.baselines.limited_cubic_blend`). A part that moves keeps the line:
+#: the cubic through slices where it is elsewhere would carry it on past its path.
+STILL = 1.0
+
+
+def _outer_distances(outer: tuple | None, spacing: tuple) -> tuple | None:
+    """The signed distances of the slices beyond the gap, or None where they are not given
+    or one is empty or full (the four-slice start's fallback to the line)."""
+    if outer is None:
+        return None
+    below, above = (np.asarray(m, dtype=bool) for m in outer[:2])
+    if any(m.all() or not m.any() for m in (below, above)):
+        return None
+    return signed_distance(below, spacing), signed_distance(above, spacing), outer[2], outer[3]
+
+
+def _plain_pair(d_bottom, d_top, nh: int, shift: tuple, window: tuple, far) -> np.ndarray:
+    """A pair's own plain blend: the line, or the four-slice limited cubic for a pair that
+    does not move when the slices beyond the gap are given (``far``)."""
+    if far is None or math.hypot(*shift) > STILL:
+        return _moved_pair(d_bottom, d_top, nh, (0.0, 0.0))
+    below, above, t_below, t_above = far
+    return limited_cubic_blend(below[window], d_bottom, d_top, above[window], nh, t_below, t_above)
+
+
+def _pieces(match: PartMatch, nh: int, spacing: tuple, end_depth: float, far=None):
+    """``(window, planes)`` of every pair, group and part with no partner (``far``: the
+    outer slices' distances, :func:`_outer_distances`)."""
     b_labels, t_labels = match.bottom_labels, match.top_labels
     shape = b_labels.shape
     b_boxes = ndimage.find_objects(b_labels)
@@ -291,7 +325,7 @@ def _pieces(match: PartMatch, nh: int, spacing: tuple, end_depth: float):
         d_bottom = signed_distance(b_labels[window] == i, spacing)
         d_top = signed_distance(t_labels[window] == j, spacing)
         planes = _moved_pair(d_bottom, d_top, nh, (dy, dx))
-        np.maximum(planes, _moved_pair(d_bottom, d_top, nh, (0.0, 0.0)), out=planes)
+        np.maximum(planes, _plain_pair(d_bottom, d_top, nh, (dy, dx), window, far), out=planes)
         yield window, planes
     for bottom_ids, top_ids in match.groups:
         boxes = [box(b_boxes[i - 1]) for i in bottom_ids] + [box(t_boxes[j - 1]) for j in top_ids]
@@ -330,6 +364,7 @@ def part_blend(
     *,
     end_depth: float = 0.5,
     gap: float | None = None,
+    outer: tuple | None = None,
 ) -> np.ndarray:
     """``(nh + 1, Y, X)`` signed distances across a gap, each part carried its own way.
 
@@ -369,6 +404,12 @@ def part_blend(
     gap : float, optional
         The gap's length in the units of ``spacing``, for the matching radius; by
         default ``nh * min(spacing)`` (cubic cells, the pipeline's ``--nh auto``).
+    outer : tuple, optional
+        ``(below, above, t_below, t_above)``: the masks of the slices beyond the gap and
+        their positions in gap lengths. A pair that does not move (shift at most
+        :data:`STILL` pixels) then has the four-slice limited cubic as its plain blend
+        (:func:`fracrecon.baselines.limited_cubic_blend`, the outer slices' distances
+        taken over the whole slice); everything else is as without it.
 
     Returns
     -------
@@ -392,7 +433,7 @@ def part_blend(
         return plain
     match = match_parts(bottom, top, gap_px=gap_px)
     covered = np.zeros(bottom.shape, dtype=bool)
-    pieces = list(_pieces(match, nh, spacing, end_depth))
+    pieces = list(_pieces(match, nh, spacing, end_depth, _outer_distances(outer, spacing)))
     for window, _ in pieces:
         covered[window] = True
     ends = plain[0].copy(), plain[nh].copy()  # the slices' own signed distances

@@ -346,19 +346,23 @@ def solve_one_gap(
     workers: int | None = None,
     progress: Callable[[int, float], None] | None = None,
     outer: tuple | None = None,
+    gap: float | None = None,
 ) -> tuple[np.ndarray, GapReport]:
     """Planes ``(nh + 1, Y, X)`` and report of one gap, by ``method``.
 
     ``bottom`` and ``top`` are +1/-1 phases; ``spacing`` (dy, dx) in mm is used by the
     distance-based baselines; ``outer`` (the slices beyond the gap, for the four-slice
-    start) by the fch solve only (:func:`fracrecon.solver.solve_gap`).
+    start) and ``gap`` (its length in pixels, for the parts start) by the fch solve only
+    (:func:`fracrecon.solver.solve_gap`).
     """
     started = time.perf_counter()
     if _is_constant_gap(bottom, top):
         planes = np.broadcast_to(bottom, (params.nh + 1, *bottom.shape))
         return planes, _direct_report(planes, "constant", time.perf_counter() - started)
     if method == "fch":
-        solution = solve_gap(bottom, top, params, workers=workers, progress=progress, outer=outer)
+        solution = solve_gap(
+            bottom, top, params, workers=workers, progress=progress, outer=outer, gap=gap
+        )
         return solution.phase, solution.report
     planes = interpolate_gap(bottom > 0, top > 0, params.nh, method=method, spacing=spacing)
     return planes, _direct_report(planes, "direct", time.perf_counter() - started)
@@ -372,6 +376,7 @@ def _solve_task(
     method: str,
     spacing: tuple[float, float],
     outer: tuple | None = None,
+    gap: float | None = None,
     workers: int | None = 1,
     progress: Callable[[int, float], None] | None = None,
 ) -> tuple[int, np.ndarray, GapReport]:
@@ -386,6 +391,7 @@ def _solve_task(
         workers=workers,
         progress=progress,
         outer=outer,
+        gap=gap,
     )
     return index, np.ascontiguousarray(planes), report
 
@@ -459,7 +465,8 @@ def _gap_tasks(
         bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
         top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
         outer = _outer_slices(mask, stack.positions, i, window, params) if method == "fch" else None
-        yield i, bottom, top, params, method, stack.spacing, outer
+        gap = float(stack.positions[i + 1] - stack.positions[i]) / min(stack.spacing)
+        yield i, bottom, top, params, method, stack.spacing, outer, gap
 
 
 def _run_here(tasks, on_result, *, workers, progress: Progress | None, count: int) -> None:

@@ -51,6 +51,7 @@ import scipy.fft
 
 from .baselines import aligned_blend, sdf_blend, signed_distance
 from .errors import ParameterError
+from .parts import part_blend
 
 __all__ = [
     "PAPER_CELL",
@@ -76,7 +77,7 @@ __all__ = [
 PAPER_CELL = 1.0 / 64.0
 
 #: Starts of the iteration.
-INITS = ("linear", "sdf", "aligned")
+INITS = ("linear", "sdf", "aligned", "parts")
 
 #: Slices a signed-distance start interpolates through: the gap's two, or those and
 #: their outer neighbours (the limited cubic, :func:`~fracrecon.baselines.limited_cubic_blend`).
@@ -629,6 +630,7 @@ def initial_phase(
     nh: int,
     params: SolverParameters | None = None,
     outer: tuple | None = None,
+    gap: float | None = None,
 ) -> np.ndarray:
     """Start of the iteration over the gap, ``(nh + 1, Y, X)``.
 
@@ -638,7 +640,10 @@ def initial_phase(
     carried along the shift that lays one slice onto the other
     (:func:`fracrecon.baselines.aligned_blend`). ``outer``: ``(below, above, t_below,
     t_above)``, the masks beyond the gap and their positions in gap lengths, for the
-    four-slice start (``params.start_slices == 4``; ignored otherwise).
+    four-slice start (``params.start_slices == 4``; ignored otherwise). ``init='parts'``:
+    each connected part carried along its own shift (:func:`fracrecon.parts.part_blend`;
+    ``gap``, the gap's length in pixels, sets its search radius; with four start slices
+    a part that does not move takes the four-slice cubic).
     """
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
     if params is None or params.init == "linear":
@@ -647,7 +652,11 @@ def initial_phase(
         outer = (np.asarray(outer[0]) > 0, np.asarray(outer[1]) > 0, outer[2], outer[3])
     else:
         outer = None
-    if params.init == "aligned":
+    if params.init == "parts":
+        distance = part_blend(
+            bottom > 0, top > 0, nh, end_depth=START_END_DEPTH, gap=gap, outer=outer
+        )
+    elif params.init == "aligned":
         distance = aligned_blend(bottom > 0, top > 0, nh, end_depth=START_END_DEPTH, outer=outer)
     else:
         distance = sdf_blend(bottom > 0, top > 0, nh, outer=outer)
@@ -803,6 +812,7 @@ def solve_gap(
     progress: Callable[[int, float], None] | None = None,
     progress_every: int = 50,
     outer: tuple | None = None,
+    gap: float | None = None,
 ) -> GapSolution:
     """Reconstruct the gap between two slice phases.
 
@@ -813,13 +823,12 @@ def solve_gap(
         are allowed).
     params : SolverParameters, optional
     workers : int, optional
-        Threads for scipy.fft; None picks 1 for boxes under 2**20 cells (threads cost
-        more than they give there) and every core above.
+        Threads for scipy.fft; None: 1 for boxes under 2**20 cells, every core above.
     progress : callable, optional
         Called as ``progress(iteration, update)`` every ``progress_every`` steps and at
         the end; it must not raise.
-    outer : tuple, optional
-        The slices beyond the gap, for the four-slice start (:func:`initial_phase`).
+    outer, gap : optional
+        For the start (:func:`initial_phase`).
 
     Returns
     -------
@@ -845,7 +854,7 @@ def solve_gap(
     ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
 
     phi = np.empty(shape, dtype=dtype)
-    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params, outer)
+    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params, outer, gap)
     phi[:kb] = phi[kb]
     phi[kt + 1 :] = phi[kt]
     data_bottom = (params.alpha * bottom).astype(dtype)
