@@ -154,7 +154,7 @@ class VtkCounts:
 
 #: bytes a face takes at least in an ASCII legacy file (``3 a b c`` and half a point)
 ASCII_BYTES_PER_FACE = 16
-_HEAD = 2**16  # bytes of an XML file searched for its Piece
+_HEAD = 2**20  # bytes of an XML file searched for its Piece (after any FieldData)
 
 
 def face_count(path: str | os.PathLike, file_type: str) -> VtkCounts:
@@ -200,7 +200,6 @@ _LEGACY_TYPES = {
     "float": "f4",
     "double": "f8",
 }
-_CELLS = ("VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS")
 _LINE = 1024
 
 

@@ -101,8 +101,8 @@ def test_a_flag_of_run_is_evaluates_with_the_same_default():
 
     own = named(evaluate)
     # the options evaluate takes as lists (or with more values) have their own names
-    shared = set(named(run)) - {"method", "s", "nz", "output", "volume", "json_path",
-                                "preview", "label_map", "label", "volume_index",
+    shared = set(named(run)) - {"method", "s", "nz", "output", "mesh_format", "volume",
+                                "json_path", "preview", "label_map", "label", "volume_index",
                                 "nan_as_background"}  # fmt: skip
     assert shared - set(own) == set(), "options of run missing from evaluate"
     for name in shared:
