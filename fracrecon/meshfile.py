@@ -10,7 +10,8 @@ is read.
 The face count comes from the header where there is one: the uint32 at byte 80 of a
 binary STL, ``element face N`` of a PLY, the ``POLYGONS`` line of a binary legacy VTK
 file (found by stepping over the blocks before it), ``NumberOfPolys`` of a VTP's Piece
-(:func:`fracrecon.vtkfile.face_count`). An OBJ, an ASCII STL or an ASCII VTK file has
+(a compressed one's: or a third of ``NumberOfPoints``, whichever is more;
+:func:`fracrecon.vtkfile.face_count`). An OBJ, an ASCII STL or an ASCII VTK file has
 none in front; its size
 stands for it (:data:`FILE_BYTES_PER_FACE`, a little less than trimesh writes, so the
 count is over- rather than underestimated). Polygons of more than three corners become

@@ -568,7 +568,8 @@ def _xml_counts(path: Path, size: int) -> VtkCounts:
     polys = _piece_count(path, piece, "NumberOfPolys")
     # uncompressed, a point takes at least 6 bytes (3 ASCII digits and blanks) and a
     # polygon 4 (3 corners and an offset, one byte each); compressed data: unknown
-    least = 0 if b"compressor=" in head else 6 * points + 4 * polys
+    compressed = b"compressor=" in head
+    least = 0 if compressed else 6 * points + 4 * polys
     if least > size:
         raise _corrupt(
             path,
@@ -576,7 +577,10 @@ def _xml_counts(path: Path, size: int) -> VtkCounts:
             f"it declares {points} points and {polys} polygons, which take at least {least} "
             f"bytes, but the file has {size} bytes: it is truncated or corrupt",
         )
-    return VtkCounts(polys, "vtp", True)
+    # compressed, the size bounds neither count: the points are counted too (a third of
+    # a face each at least, so a surface's points, about half its faces, change nothing)
+    # and inflating never outgrows the memory check
+    return VtkCounts(max(polys, -(-points // 3)) if compressed else polys, "vtp", True)
 
 
 @dataclass

@@ -324,3 +324,30 @@ def test_a_zlib_bomb_header_is_refused(tmp_path):
     path.write_bytes(data)
     with pytest.raises(InputError, match=r"3 points \(36 bytes\) but the array holds 1000000000"):
         load_mesh(path)
+
+
+def test_a_compressed_vtp_declaring_too_many_points_is_refused_before_inflating(tmp_path):
+    """Compressed, the size bounds nothing: 3e9 points (a consistent block header, a few
+    bytes of zlib) count as 1e9 faces for the memory check, before any inflating."""
+    import base64
+    import zlib
+
+    block = zlib.compress(b"\0" * 1024)
+    header = struct.pack("<4Q", 1, 36 * 10**9, 36 * 10**9, len(block))
+    data = (
+        _vtp_bytes()
+        .replace(
+            b'byte_order="LittleEndian"',
+            b'byte_order="LittleEndian" header_type="UInt64" compressor="vtkZLibDataCompressor"',
+        )
+        .replace(b'NumberOfPoints="3"', b'NumberOfPoints="3000000000"')
+    )
+    data = data.replace(
+        b'NumberOfComponents="3" format="ascii">0 0 0 1 0 0 0 1 0\n',
+        b'NumberOfComponents="3" format="binary">' + base64.b64encode(header)
+        + base64.b64encode(block),
+    )  # fmt: skip
+    path = tmp_path / "many.vtp"
+    path.write_bytes(data)
+    with pytest.raises(ResourceError, match="1000000000 faces"):
+        load_mesh(path, memory_limit=2**30)
