@@ -323,8 +323,8 @@ def command_args(module: Module, values: Mapping[str, object]) -> list[str]:
     """The ``fracrecon`` arguments of one call of ``module``: its command, the input,
     ``-o`` the output, and each value that differs from its declared default as its
     option (a boolean: the option alone). Slicer's output is a temporary file of its
-    own: ``--force`` replaces it, ``--quiet`` keeps stderr for errors (Slicer reports a
-    run that writes there as completed with errors)."""
+    own: ``--force`` replaces it, ``--quiet`` keeps stderr for errors (Slicer logs all a
+    module writes there as an error; a non-zero exit is "completed with errors")."""
     source, target = (str(values[p.name]) for p in module.files())
     args = [module.command, source, "-o", target]
     for p in module.parameters:

@@ -230,7 +230,7 @@ def test_surface_called_as_slicer_calls_it_gives_runs_model(tmp_path, cli):
                              "label": "3", "jobs": "1"})  # fmt: skip
     done = _call("fracrecon-slicer-surface", argv)
     assert done.returncode == 0, done.stderr
-    assert done.stderr == ""  # Slicer reports a run that writes to stderr as with errors
+    assert done.stderr == ""  # Slicer logs all a module writes to stderr as an error
     reference = tmp_path / "run.vtp"
     result = cli("run", source, "--label", "3", "--jobs", "1", "-o", reference)
     assert result.exit_code == 0, result.output
