@@ -196,8 +196,10 @@ def main(quick: bool) -> str:
         "label, a label absent from one ending in the gap before it by the end rule (the "
         "start's dome). Nothing is filled beyond a label's first and last annotated slice.",
         "- **The same reconstruction as `run`.** Each label's annotated slices go through "
-        "`job.solve_job`, the path `run` takes, with its defaults (solver, aligned start, "
-        "end rule); `--mesh` writes each label's mesh through `run`'s mesh path.",
+        "`job.solve_job`, the path `run` takes, with its defaults (solver, the aligned "
+        "start through four slices, a flow of time 1, the end rule; docs/flow-study.md "
+        "measures the last two on these tissue maps); `--mesh` writes each label's mesh "
+        "through `run`'s mesh path.",
         "- **On the input's own slices.** The field `run` meshes (a signed-distance profile, "
         "> 0 inside, the same for every label) is taken at the input's slices. When every "
         "gap of a label spans the same number K of slices, the solve uses `nh = K x "
@@ -269,6 +271,11 @@ def main(quick: bool) -> str:
         "",
         "- A real 3D Slicer segmentation in this table (the MNI tissue maps are the real "
         "anatomy here).",
+        "- Two code-made rows where MCI is ahead: the oblique vessels at K = 5, label 1 "
+        "(the short flow keeps less of the tube mid-gap than the steady state did: 0.9087 "
+        "with the steady flow and the two-slice start), and the tiling labels at K = 5, "
+        "label 1. `--init parts` (each part carried its own way) is the start for "
+        "separate thin parts such as ribs (docs/flow-study.md).",
         "",
     ]
     return "\n".join(lines)
