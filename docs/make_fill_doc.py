@@ -267,6 +267,10 @@ def main(quick: bool) -> str:
         ]
     lines += [
         "",
+        "At full size (256x256x200, 3 labels, every 5th slice drawn) `fill` against MCI, "
+        "time and peak memory: [fill-benchmark.md](fill-benchmark.md) "
+        "(`python benchmarks/bench_fill.py --docs docs/fill-benchmark.md`).",
+        "",
         "## Not yet",
         "",
         "- A real 3D Slicer segmentation in this table (the MNI tissue maps are the real "
