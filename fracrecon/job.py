@@ -730,6 +730,8 @@ def gap_line(record: dict) -> str:
     state = "converged" if record["converged"] else "hit the iteration cap"
     if record["stopped_by"] == "flow_time":
         state = "ran its flow time"
+    elif record["stopped_by"] == "start":
+        state = "kept its start"
     return (
         f"gap {record['gap']} ({record['bottom']} -> {record['top']}): "
         f"{record['iterations']} iterations, {state} (stopped by {record['stopped_by']}), "

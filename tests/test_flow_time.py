@@ -78,3 +78,10 @@ def test_the_gap_line_says_the_flow_ran_its_time():
     report = solve_gap(bottom, top, replace(BASE, flow_time=1.0)).report
     record = {"gap": 0, "bottom": "a", "top": "b", **report.to_dict()}
     assert "ran its flow time" in gap_line(record)
+
+
+def test_the_gap_line_says_a_gap_kept_its_start():
+    bottom, top = _slices()
+    report = solve_gap(bottom, top, replace(BASE, max_iter=0)).report
+    record = {"gap": 0, "bottom": "a", "top": "b", **report.to_dict()}
+    assert "kept its start (stopped by start)" in gap_line(record)
