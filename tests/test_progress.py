@@ -177,8 +177,8 @@ def test_run_jobs_2_off_a_terminal_writes_one_line_per_gap_as_it_finishes(tmp_pa
     # --tol 0: every gap runs its 600 steps (about a second), so the run is still going
     # when the first gap's line arrives
     command = _command(
-        "run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 600, "--flow-time", "steady",
-        "--dtype", "float64",  # float32 would stop at its rounding floor whatever --tol
+        "run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 600,
+        "--flow-time", "steady", "--dtype", "float64",  # float32: its floor, whatever --tol
     )  # fmt: skip
     proc = subprocess.Popen(
         [*command, "-o", tmp_path / "x.stl"],
@@ -262,8 +262,8 @@ def test_run_jobs_2_on_a_terminal_draws_a_tqdm_bar_that_never_goes_back(
 ):
     pytest.importorskip("tqdm")
     command = _command(
-        "run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 300, "--flow-time", "steady",
-        "--dtype", "float64",  # float32 would stop at its rounding floor whatever --tol
+        "run", *disk_pngs(tmp_path), "--jobs", "2", "--tol", "0", "--max-iter", 300,
+        "--flow-time", "steady", "--dtype", "float64",  # float32: its floor, whatever --tol
     )  # fmt: skip
     code, drawn = _on_a_terminal([*command, "-o", tmp_path / "x.stl"], columns)
     assert code == 0, drawn
