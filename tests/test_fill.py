@@ -280,6 +280,19 @@ def test_nrrd_and_segmentations_keep_their_header(cli, tmp_path, suffix):
         assert head_after["Segment1_Extent"] == box
 
 
+def test_an_nrrd_s_data_is_read_once(cli, tmp_path, monkeypatch):
+    # the writer takes the input's header, sizes and type from its header alone
+    import fracrecon.io.nrrd as nrrd_io
+
+    loads = []
+    real = nrrd_io._load
+    monkeypatch.setattr(nrrd_io, "_load", lambda *a, **k: loads.append(a[0]) or real(*a, **k))
+    path = _nrrd_fixture(tmp_path, ".nrrd")
+    result = cli("fill", path, "-o", tmp_path / "filled.nrrd", "--jobs", 1, "-q")
+    assert result.exit_code == 0, result.output
+    assert len(loads) == 1
+
+
 # ---- refusals ---------------------------------------------------------------------------------
 
 

@@ -757,6 +757,23 @@ def _data(fh, layout: _Layout, limit: int | None) -> np.ndarray:
     return flat.reshape(layout.sizes[::-1]).T
 
 
+def _load_header(path: Path) -> tuple[dict, tuple[int, ...], np.dtype]:
+    """The header, the sizes (file order, fastest first) and the dtype of an NRRD file,
+    from its header alone (its data is not read); failures are InputErrors."""
+    nrrd = _pynrrd()
+    try:
+        with warnings_logged(path, logger), open(path, "rb") as fh:
+            lines, fields = _header_text(fh, path)
+            layout = _byte_order(_layout(path, fields), fields)
+            header = nrrd.read_header(lines)
+    except (InputError, ResourceError):
+        raise
+    except Exception as exc:  # pynrrd raises its own types
+        raise InputError(f"cannot read {str(path)!r} as NRRD: {_reason(exc)}") from exc
+    header["sizes"] = np.array(layout.sizes, dtype=np.int64)
+    return header, tuple(layout.sizes), layout.dtype
+
+
 def _load(path: Path, memory_limit: int | None) -> tuple[np.ndarray, dict]:
     """The data (file axis order, fastest first) and the header; failures are InputErrors.
 

@@ -158,16 +158,16 @@ def _write_nrrd(source: Path, output: Path, data: np.ndarray, memory_limit) -> N
     from . import nrrd as nrrd_io
 
     nrrd = nrrd_io._pynrrd()
-    original, header = nrrd_io._load(source, memory_limit)
-    if original.shape != data.shape:
+    header, sizes, dtype = nrrd_io._load_header(source)  # its data was read once already
+    if sizes != data.shape:
         raise InputError(
-            f"{str(source)!r} has sizes {tuple(int(n) for n in original.shape)}; fill writes "
+            f"{str(source)!r} has sizes {tuple(int(n) for n in sizes)}; fill writes "
             f"3D label volumes of its sizes {data.shape}"
         )
     header = {k: v for k, v in header.items() if k not in _DATA_KEYS}
     if header.get("encoding") not in ("raw", "gzip", "gz", "bzip2", "bz2"):
         header["encoding"] = "gzip"  # ascii/text: written compressed
-    data = np.asarray(data, dtype=original.dtype)
+    data = np.asarray(data, dtype=dtype)
     if full_suffix(output) == ".seg.nrrd":
         _, list_axis = segmentation_layers(source)
         layers = data if list_axis is None else np.moveaxis(data, list_axis, 0)
