@@ -20,7 +20,9 @@ Rules (:func:`match_parts`; the constants below were chosen on the rib-cage prob
 - the pair's shift is the :func:`fracrecon.baselines.overlap_shift` of the two parts'
   masks alone, cropped to a box round them; the pair is accepted when that shift is at
   most ``R`` and the overlap after it (at the shift rounded to whole pixels) is at least
-  ``MIN_OVERLAP`` of the smaller part;
+  ``MIN_OVERLAP`` of the smaller part; only a pair whose overlap also covers
+  ``MIN_OVERLAP`` of the larger part (two sections alike) may be taken one to one, so a
+  speck or a half that splits from a larger part is joined as a split, not matched;
 - a pair's score is the overlap as a fraction of the larger part (so a speck does not
   take an organ's partner) less ``SHIFT_PENALTY * |shift| / R`` (so, between parts of
   one size, the shorter shift wins: a neighbour is further away); one-to-one
@@ -120,6 +122,7 @@ class _Candidate:
     shift: tuple[float, float]
     score: float
     touching: bool  # the parts overlap without a shift
+    alike: bool  # the overlap after the shift covers MIN_OVERLAP of the larger part too
 
 
 def _label(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -180,24 +183,28 @@ def _candidates(bottom: tuple, top: tuple, gap_px: float) -> list[_Candidate]:
         if overlap < MIN_OVERLAP * min(b_areas[i], t_areas[j]):
             continue
         score = overlap / max(b_areas[i], t_areas[j]) - SHIFT_PENALTY * length / radius[i, j]
-        found.append(_Candidate(int(i), int(j), (dy, dx), float(score), bool((a & b).any())))
+        alike = overlap >= MIN_OVERLAP * max(b_areas[i], t_areas[j])
+        found.append(
+            _Candidate(int(i), int(j), (dy, dx), float(score), bool((a & b).any()), bool(alike))
+        )
     return found
 
 
 def _kept(candidates: list[_Candidate]) -> list[_Candidate]:
     """One-to-one pairs, best score first, then the splits and merges.
 
-    Greedy: the pairs in order of score (ties to the lower labels), each kept when
-    neither of its parts is taken yet. Then a pair left over is kept when one of its
-    parts is still free and the two overlap without a shift: the free part splits from
-    or merges into the taken one, and the pair's parts become one group.
+    Greedy: the pairs of like parts (``alike``) in order of score (ties to the lower
+    labels), each kept when neither of its parts is taken yet. Then a pair left over is
+    kept when one of its parts is still free and the two overlap without a shift: the
+    free part splits from or merges into the taken one, and the pair's parts become one
+    group.
     """
     order = sorted(candidates, key=lambda c: (-c.score, c.bottom, c.top))
     taken_bottom: set[int] = set()
     taken_top: set[int] = set()
     kept = []
     for c in order:
-        if c.bottom not in taken_bottom and c.top not in taken_top:
+        if c.alike and c.bottom not in taken_bottom and c.top not in taken_top:
             kept.append(c)
             taken_bottom.add(c.bottom)
             taken_top.add(c.top)

@@ -260,3 +260,23 @@ def test_it_is_deterministic():
 def test_bad_arguments_are_refused_with_the_value(bottom, top, nh, kwargs, message):
     with pytest.raises(ParameterError, match=message):
         part_blend(bottom, top, nh, **kwargs)
+
+
+def test_a_speck_does_not_take_a_half_that_splits_from_a_larger_part():
+    # bottom: two lobes joined by a bridge, and a speck on the right lobe's edge; top: the
+    # two lobes apart. The right lobe is a split from the joined part (a group, kept by
+    # the union rule), not the partner of the speck it also overlaps: a pair needs the
+    # overlap to cover half of the larger part too.
+    n = 80
+    y, x = np.mgrid[:n, :n]
+    left = (y - 40) ** 2 + (x - 22) ** 2 <= 12**2
+    right = (y - 40) ** 2 + (x - 58) ** 2 <= 12**2
+    bridge = (abs(y - 40) <= 3) & (x > 22) & (x < 58)
+    speck = (abs(y - 40) <= 1) & (abs(x - 71) <= 1)
+    bottom = (left | right | bridge) & ~((abs(y - 40) <= 2) & (abs(x - 69) <= 2)) | speck
+    top = left | right
+    match = match_parts(bottom, top, gap_px=4)
+    speck_label = int(match.bottom_labels[40, 71])
+    assert not any(i == speck_label for i, _, _, _ in match.pairs)
+    mid = part_blend(bottom, top, 4, gap=4)[2] > 0
+    assert np.count_nonzero(mid & right) >= 0.9 * np.count_nonzero(right)
