@@ -1,7 +1,7 @@
 """Per-part correspondence between two slices, for the start of the solve.
 
-The whole-slice starts (:func:`fracrecon.baselines.sdf_blend`,
-:func:`fracrecon.baselines.aligned_blend`) move every part of a slice by one offset. Thin
+The whole-slice starts (:func:`fracrecon.start.sdf_blend`,
+:func:`fracrecon.start.aligned_blend`) move every part of a slice by one offset. Thin
 parts that move their own way between slices (ribs, vessels, the branches of a fork) are
 then blended with nothing that overlaps them and close half-way, and a part that ends
 inside the gap is never closed by the end rule, which applies only to a whole empty slice.
@@ -17,7 +17,7 @@ Rules (:func:`match_parts`; the constants below were chosen on the rib-cage prob
   lie within the search radius ``R = max(MIN_RADIUS, SIZE_RADIUS * diameter,
   GAP_RADIUS * gap)`` of each other (pixels; ``diameter`` the larger part's equivalent
   diameter ``2 sqrt(area / pi)``, ``gap`` the gap's length in pixels);
-- the pair's shift is the :func:`fracrecon.baselines.overlap_shift` of the two parts'
+- the pair's shift is the :func:`fracrecon.start.overlap_shift` of the two parts'
   masks alone, cropped to a box round them; the pair is accepted when that shift is at
   most ``R`` and the overlap after it (at the shift rounded to whole pixels) is at least
   ``MIN_OVERLAP`` of the smaller part; only a pair whose overlap also covers
@@ -31,12 +31,12 @@ Rules (:func:`match_parts`; the constants below were chosen on the rib-cage prob
   without a shift (a split or a merge), not when they only overlap after a shift (a
   neighbour);
 - the kept pairs link parts into groups: a group of one bottom and one top part is
-  carried along its shift (the rule of :func:`fracrecon.baselines.aligned_blend` on the
+  carried along its shift (the rule of :func:`fracrecon.start.aligned_blend` on the
   pair alone: the moved blend united with the pair's own plain blend); a larger group
   (one part to many) keeps the whole-slice rule,
-  :func:`fracrecon.baselines.aligned_blend` of the group's parts alone; a part in no
+  :func:`fracrecon.start.aligned_blend` of the group's parts alone; a part in no
   group ends inside the gap as a dome (the end rule of
-  :func:`fracrecon.baselines.sdf_blend` applied to that part alone), united with the
+  :func:`fracrecon.start.sdf_blend` applied to that part alone), united with the
   plain blend of it and the other slice's parts it overlaps without a shift, if any.
 """
 
@@ -50,14 +50,14 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .baselines import (
+from .errors import ParameterError
+from .start import (
     aligned_blend,
     limited_cubic_blend,
     overlap_shift,
     sdf_blend,
     signed_distance,
 )
-from .errors import ParameterError
 
 __all__ = [
     "GAP_RADIUS",
@@ -291,7 +291,7 @@ def _dome(distance: np.ndarray, nh: int, end_depth: float, at_top: bool) -> np.n
 
 #: A pair whose shift is at most this many pixels does not move: with the slices beyond
 #: the gap given (``outer``), its plain blend is the four-slice limited cubic
-#: (:func:`fracrecon.baselines.limited_cubic_blend`). A part that moves keeps the line:
+#: (:func:`fracrecon.start.limited_cubic_blend`). A part that moves keeps the line:
 #: the cubic through slices where it is elsewhere would carry it on past its path.
 STILL = 1.0
 
@@ -382,9 +382,9 @@ def part_blend(
     ``(1 - theta) * D``, united with the pair's own plain blend (for a section that only
     slides the plain blend lies inside the moved one; where it changes shape as it
     slides, the union keeps what either holds). A group that splits or merges is the
-    :func:`fracrecon.baselines.aligned_blend` of its parts alone (today's union rule).
+    :func:`fracrecon.start.aligned_blend` of its parts alone (today's union rule).
     A part with no partner closes as a dome at ``1 / (1 + end_depth)`` of the gap
-    (the end rule of :func:`fracrecon.baselines.sdf_blend`, with the part's own
+    (the end rule of :func:`fracrecon.start.sdf_blend`, with the part's own
     maximum distance), united with its plain blend with the other slice's parts it
     overlaps, if any. The planes are the union (the larger distance) of all of these;
     each is computed in a box :data:`MARGIN` pixels round its parts, and away from every
@@ -395,8 +395,8 @@ def part_blend(
     closes parts that do not overlap half-way, the losses this function exists to undo.
 
     With one slice empty every part of the other closes as its own dome (one part:
-    exactly :func:`fracrecon.baselines.sdf_blend`); with a slice full, or both empty, it
-    is :func:`fracrecon.baselines.sdf_blend`.
+    exactly :func:`fracrecon.start.sdf_blend`); with a slice full, or both empty, it
+    is :func:`fracrecon.start.sdf_blend`.
 
     Parameters
     ----------
@@ -407,7 +407,7 @@ def part_blend(
     spacing : (dy, dx)
         Pixel spacing; the distances are in its units.
     end_depth : float
-        The end rule's depth (``fracrecon.solver.START_END_DEPTH`` is 0.5).
+        The end rule's depth (``fracrecon.start.START_END_DEPTH`` is 0.5).
     gap : float, optional
         The gap's length in the units of ``spacing``, for the matching radius; by
         default ``nh * min(spacing)`` (cubic cells, the pipeline's ``--nh auto``).
@@ -415,14 +415,14 @@ def part_blend(
         ``(below, above, t_below, t_above)``: the masks of the slices beyond the gap and
         their positions in gap lengths. A pair that does not move (shift at most
         :data:`STILL` pixels) then has the four-slice limited cubic as its plain blend
-        (:func:`fracrecon.baselines.limited_cubic_blend`, the outer slices' distances
+        (:func:`fracrecon.start.limited_cubic_blend`, the outer slices' distances
         taken over the whole slice); everything else is as without it.
 
     Returns
     -------
     (nh + 1, Y, X) float ndarray
         Positive inside; planes 0 and ``nh`` are the slices' own signed distances
-        (:func:`fracrecon.baselines.signed_distance`), but for an empty slice next to a
+        (:func:`fracrecon.start.signed_distance`), but for an empty slice next to a
         partial one, which holds the end rule's constant as in ``sdf_blend``.
     """
     bottom = np.asarray(bottom, dtype=bool)

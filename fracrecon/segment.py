@@ -598,7 +598,7 @@ def resolve_segment(
 def upsample_masks(masks: SliceStack, factor: int) -> SliceStack:
     """The slice masks of ``masks`` on a grid ``factor`` times finer in the plane.
 
-    Each slice's signed distance (:func:`fracrecon.baselines.signed_distance`, zero
+    Each slice's signed distance (:func:`fracrecon.start.signed_distance`, zero
     halfway between boundary pixels) is interpolated with a cubic spline onto pixels
     ``factor`` times smaller that tile the same area (``grid_mode``: fine pixel ``j``'s
     centre is coarse coordinate ``(j + 0.5) / factor - 0.5``), and the new mask is where
@@ -625,7 +625,7 @@ def upsample_masks(masks: SliceStack, factor: int) -> SliceStack:
 
     from scipy import ndimage
 
-    from .baselines import signed_distance
+    from .start import signed_distance
 
     if not isinstance(factor, numbers.Integral) or not 1 <= factor <= MAX_UPSAMPLE:
         raise ParameterError(f"upsample must be an integer 1..{MAX_UPSAMPLE}, got {factor!r}")

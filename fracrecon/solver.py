@@ -49,9 +49,8 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import scipy.fft
 
-from .baselines import aligned_blend, sdf_blend, signed_distance
 from .errors import ParameterError
-from .parts import part_blend
+from .start import START_END_DEPTH, START_SLICES, STARTS, signed_distance  # noqa: F401 (re-export)
 
 __all__ = [
     "PAPER_CELL",
@@ -76,17 +75,11 @@ __all__ = [
 #: The paper's cell: the unit square with 64 cells a side.
 PAPER_CELL = 1.0 / 64.0
 
-#: Starts of the iteration.
-INITS = ("linear", "sdf", "aligned", "parts")
-
-#: Slices a signed-distance start interpolates through: the gap's two, or those and
-#: their outer neighbours (the limited cubic, :func:`~fracrecon.baselines.limited_cubic_blend`).
-START_SLICES = (2, 4)
-
-#: ``end_depth`` of the aligned start where the shape ends in a gap (one slice empty): it
-#: closes two thirds of the way, as a dome (:func:`~fracrecon.baselines.sdf_blend`;
-#: the measurement is in docs/surface-study.md).
-START_END_DEPTH = 0.5
+#: Starts of the iteration: the names of :data:`fracrecon.start.STARTS`. The slices a
+#: start interpolates through (:data:`~fracrecon.start.START_SLICES`) and the depth of
+#: its dome where the shape ends (:data:`~fracrecon.start.START_END_DEPTH`) are the
+#: start module's too.
+INITS = tuple(STARTS)
 
 #: What a gap where the shape ends (one slice empty or full) gets: the flow, as between
 #: any two slices (the paper), or its start as it is.
@@ -231,10 +224,13 @@ class SolverParameters:
         Side of a grid cell in box units, ``> 0``; the paper's ``1/64``.
     dtype : {'float64', 'float32'}
         Floating point type of the solve.
-    init : {'linear', 'sdf'}
-        Start of the iteration: the paper's linear blend of the two +1/-1 phases, or the
-        linear blend of the two slices' signed distance maps (in cells) mapped to the
-        equilibrium profile ``tanh(d h / (sqrt(2) eps))`` of the interface.
+    init : {'linear', 'sdf', 'aligned', 'parts'}
+        Start of the iteration, a row of :data:`fracrecon.start.STARTS`: the paper's
+        linear blend of the two +1/-1 phases, or the linear blend of the two slices'
+        signed distance maps (in cells) mapped to the equilibrium profile
+        ``tanh(d h / (sqrt(2) eps))`` of the interface, that blend carried along the
+        shift that lays one slice onto the other, or each connected part carried along
+        its own (:func:`initial_phase`).
     interface : float or None
         Width in cells of the equilibrium interface at order ``s``; when set it decides
         ``eps`` (:func:`interface_eps`, recomputed for every ``s``). None: ``eps`` as
@@ -263,7 +259,7 @@ class SolverParameters:
     start_slices : {2, 4}
         Slices the ``'sdf'`` and ``'aligned'`` starts interpolate through in z: the gap's
         two (a line), or those and the slices beyond them (a cubic limited to the two
-        slices' range, :func:`~fracrecon.baselines.limited_cubic_blend`). The first and
+        slices' range, :func:`~fracrecon.start.limited_cubic_blend`). The first and
         last gap of a stack, and a gap next to an empty slice, use the two.
     """
 
@@ -614,7 +610,7 @@ def slice_phase(mask: np.ndarray, params: SolverParameters) -> np.ndarray:
     """The phase a slice plane holds: ``params.slice_profile`` of a (Y, X) mask.
 
     ``'hard'``: +1 inside, -1 outside. ``'sdf'``: ``tanh(d h / (sqrt(2) eps))`` of the
-    mask's signed distance ``d`` in cells (:func:`fracrecon.baselines.signed_distance`,
+    mask's signed distance ``d`` in cells (:func:`fracrecon.start.signed_distance`,
     zero halfway between boundary pixels): the equilibrium profile of the interface, with
     its zero level on the slice's contour. An empty or a full mask is -1 or +1.
     """
@@ -634,33 +630,28 @@ def initial_phase(
 ) -> np.ndarray:
     """Start of the iteration over the gap, ``(nh + 1, Y, X)``.
 
-    ``init='linear'`` (the paper): ``(1 - theta) bottom + theta top``. ``init='sdf'``:
-    the same blend of the slices' signed distances ``d`` (in cells), mapped to the
-    interface profile ``tanh(d h / (sqrt(2) eps))``. ``init='aligned'``: that blend
-    carried along the shift that lays one slice onto the other
-    (:func:`fracrecon.baselines.aligned_blend`). ``outer``: ``(below, above, t_below,
+    The row ``params.init`` of :data:`fracrecon.start.STARTS` (None: the paper's
+    ``'linear'``). ``init='linear'`` (the paper): ``(1 - theta) bottom + theta top``.
+    ``init='sdf'``: the same blend of the slices' signed distances ``d`` (in cells),
+    mapped to the interface profile ``tanh(d h / (sqrt(2) eps))``. ``init='aligned'``:
+    that blend carried along the shift that lays one slice onto the other
+    (:func:`fracrecon.start.aligned_blend`). ``outer``: ``(below, above, t_below,
     t_above)``, the masks beyond the gap and their positions in gap lengths, for the
     four-slice start (``params.start_slices == 4``; ignored otherwise). ``init='parts'``:
     each connected part carried along its own shift (:func:`fracrecon.parts.part_blend`;
     ``gap``, the gap's length in pixels, sets its search radius; with four start slices
     a part that does not move takes the four-slice cubic).
     """
-    theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
-    if params is None or params.init == "linear":
-        return (1.0 - theta) * bottom[None] + theta * top[None]
-    if outer is not None and params.start_slices == 4:
-        outer = (np.asarray(outer[0]) > 0, np.asarray(outer[1]) > 0, outer[2], outer[3])
-    else:
-        outer = None
-    if params.init == "parts":
-        distance = part_blend(
-            bottom > 0, top > 0, nh, end_depth=START_END_DEPTH, gap=gap, outer=outer
-        )
-    elif params.init == "aligned":
-        distance = aligned_blend(bottom > 0, top > 0, nh, end_depth=START_END_DEPTH, outer=outer)
-    else:
-        distance = sdf_blend(bottom > 0, top > 0, nh, outer=outer)
-    return np.tanh(distance * params.cell / (math.sqrt(2.0) * params.eps))
+    params = params or SolverParameters()
+    return STARTS[params.init](
+        bottom,
+        top,
+        nh,
+        cell=params.cell,
+        eps=params.eps,  # type: ignore[arg-type]
+        outer=outer if params.start_slices == 4 else None,
+        gap=gap,
+    )
 
 
 #: The arrays :func:`solve_gap` holds at its peak, by kind (calibrated with tracemalloc:

@@ -1,48 +1,21 @@
-"""Baselines and the signed-distance start against hand-computed truth."""
+"""The baselines against hand-computed truth (the starts' blends: tests/test_start.py)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from fracrecon.baselines import (
-    aligned_blend,
-    interpolate_gap,
-    overlap_shift,
-    sdf_blend,
-    signed_distance,
-)
+from fracrecon.baselines import interpolate_gap
 from fracrecon.errors import ParameterError
 from fracrecon.pipeline import reconstruct
-from fracrecon.solver import SolverParameters, initial_phase
+from fracrecon.solver import SolverParameters
 from fracrecon.stack import SliceStack
+from fracrecon.start import signed_distance
 
 
 def _disk(n, centre, radius):
     y, x = np.indices((n, n), dtype=float)
     return np.hypot(x - centre[0], y - centre[1]) < radius
-
-
-def test_signed_distance_of_a_half_plane_is_exact():
-    mask = np.zeros((6, 10), dtype=bool)
-    mask[:, :5] = True  # columns 0..4 inside
-    d = signed_distance(mask, spacing=(2.0, 0.5))
-    # inside column j: 0.5 mm per column to column 5; outside: minus the distance to column 4
-    expected = np.where(np.arange(10) <= 4, (5 - np.arange(10)) * 0.5, (4 - np.arange(10)) * 0.5)
-    np.testing.assert_allclose(d, np.broadcast_to(expected, d.shape))
-
-
-def test_signed_distance_of_a_disk_is_radial_within_a_pixel():
-    mask = _disk(64, (31.5, 31.5), 20.0)
-    d = signed_distance(mask)
-    y, x = np.indices(mask.shape)
-    exact = 20.0 - np.hypot(x - 31.5, y - 31.5)
-    assert np.abs(d - exact).max() < 1.0
-
-
-def test_empty_and_full_masks_have_constant_distance():
-    assert np.all(signed_distance(np.zeros((4, 3), bool)) == -5.0)
-    assert np.all(signed_distance(np.ones((4, 3), bool), spacing=(1.0, 1.0)) == 5.0)
 
 
 def test_sdf_blend_of_concentric_disks_has_the_mean_radius():
@@ -66,19 +39,6 @@ def test_nearest_copies_the_closer_slice_lower_at_a_tie():
 def test_unknown_method_is_refused():
     with pytest.raises(ParameterError, match="nearest, sdf"):
         interpolate_gap(np.ones((3, 3), bool), np.ones((3, 3), bool), 2, method="spline")
-
-
-def test_sdf_start_is_the_tanh_profile_of_the_distance_blend():
-    params = SolverParameters(init="sdf")
-    bottom = np.where(_disk(32, (12, 16), 6), 1.0, -1.0)
-    top = np.where(_disk(32, (20, 16), 8), 1.0, -1.0)
-    start = initial_phase(bottom, top, 4, params)
-    distance = sdf_blend(bottom > 0, top > 0, 4)
-    np.testing.assert_allclose(start, np.tanh(distance * params.cell / (math.sqrt(2) * params.eps)))
-    # the paper's eps makes the profile go from -0.9 to 0.9 over four cells
-    assert np.tanh(2 * params.cell / (math.sqrt(2) * params.eps)) == pytest.approx(0.9)
-    linear = initial_phase(bottom, top, 4)
-    np.testing.assert_allclose(linear[2], 0.5 * (bottom + top))
 
 
 def test_reconstruct_with_baselines_stitches_the_original_slices():
@@ -129,44 +89,3 @@ def test_sdf_closes_a_shape_at_the_middle_of_a_gap_to_an_empty_slice(empty_end):
     planes = interpolate_gap(disk, full, nh, method="sdf")
     assert np.all(planes[nh // 2 + 1 :] > 0) and np.any(planes[nh // 2 - 1] <= 0)
     assert (planes[nh // 2] <= 0).sum() <= 4
-
-
-@pytest.mark.parametrize("shift", [(0.0, 0.0), (7.0, -12.0), (3.4, 5.6)])
-def test_overlap_shift_finds_the_translation_of_a_disk(shift):
-    bottom = _disk(80, (30.0, 34.0), 8.0)
-    top = _disk(80, (30.0 + shift[1], 34.0 + shift[0]), 8.0)
-    dy, dx = overlap_shift(bottom, top)
-    # a rasterized disk moves in whole pixels at its edge: the shift to within half a pixel
-    assert abs(dy - shift[0]) <= 0.5 and abs(dx - shift[1]) <= 0.5
-
-
-def test_overlap_shift_of_an_empty_slice_is_zero():
-    assert overlap_shift(np.zeros((20, 20), bool), _disk(20, (9.5, 9.5), 4.0)) == (0.0, 0.0)
-
-
-def test_aligned_blend_carries_a_disk_that_moves_more_than_its_diameter():
-    # a disk of radius 5 moves 16 pixels: the plain blend cuts it, the aligned one moves it
-    bottom, top = _disk(64, (20.0, 24.0), 5.0), _disk(64, (36.0, 24.0), 5.0)
-    nh = 4
-    aligned = aligned_blend(bottom, top, nh)
-    assert np.array_equal(aligned[0], signed_distance(bottom))
-    assert np.array_equal(aligned[nh], signed_distance(top))
-    for k in range(nh + 1):
-        inside = aligned[k] > 0
-        assert inside.sum() == pytest.approx(bottom.sum(), rel=0.05)
-        ys, xs = np.nonzero(inside)
-        assert xs.mean() == pytest.approx(20.0 + 16.0 * k / nh, abs=0.5)
-    plain = sdf_blend(bottom, top, nh)
-    assert not (plain[nh // 2] > 0).any()  # the plain blend has nothing at mid-gap
-
-
-def test_aligned_blend_keeps_the_join_of_a_part_the_shift_does_not_fit():
-    # a big disk slides 10 pixels, a small one stays put: the shift fits the big one; the
-    # small one keeps the plain blend's join instead of being carried off
-    bottom = _disk(80, (20.0, 40.0), 9.0) | _disk(80, (56.0, 40.0), 5.0)
-    top = _disk(80, (30.0, 40.0), 9.0) | _disk(80, (56.0, 40.0), 5.0)
-    assert overlap_shift(bottom, top) == pytest.approx((0.0, 10.0), abs=0.5)
-    mid = aligned_blend(bottom, top, 4)[2]
-    assert mid[40, 56] > 0  # the small disk's centre, inside at every plane
-    assert mid[40, 25] > 0  # the big disk half-way along its path
-    assert np.all(mid >= sdf_blend(bottom, top, 4)[2])  # the union of the two blends

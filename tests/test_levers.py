@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from fracrecon.baselines import signed_distance
 from fracrecon.mesh import smooth_mesh
 from fracrecon.pipeline import cubic_steps, reconstruct, resolve_steps
 from fracrecon.solver import SolverParameters, slice_phase
 from fracrecon.stack import SliceStack
+from fracrecon.start import signed_distance
 
 
 def _disk(n, centre, radius):
@@ -137,7 +137,8 @@ def test_ends_start_keeps_the_start_where_the_shape_ends_and_flows_elsewhere():
 
 
 def test_the_aligned_start_closes_an_ending_shape_two_thirds_of_the_way():
-    from fracrecon.solver import START_END_DEPTH, initial_phase
+    from fracrecon.solver import initial_phase
+    from fracrecon.start import START_END_DEPTH
 
     disk = _disk(40, (20, 20), 10)
     nh = 5  # no plane exactly where it closes

@@ -9,9 +9,9 @@ import pytest
 from scipy import ndimage
 from skimage import measure
 
-from fracrecon.baselines import aligned_blend, overlap_shift, sdf_blend, signed_distance
 from fracrecon.errors import ParameterError
 from fracrecon.parts import match_parts, part_blend
+from fracrecon.start import aligned_blend, overlap_shift, sdf_blend, signed_distance
 
 SHAPE = (64, 96)
 

@@ -10,8 +10,9 @@ import numpy as np
 
 from fracrecon.parts import part_blend
 from fracrecon.pipeline import _gap_tasks, reconstruct
-from fracrecon.solver import START_END_DEPTH, SolverParameters, initial_phase
+from fracrecon.solver import SolverParameters, initial_phase
 from fracrecon.stack import SliceStack
+from fracrecon.start import START_END_DEPTH
 
 
 def _disks(n: int, centres, r: float) -> np.ndarray:
@@ -71,7 +72,7 @@ def test_a_still_part_takes_the_four_slice_cubic_and_a_moving_one_does_not():
     curved = part_blend(still[1], still[2], 4, gap=4.0, outer=(still[0], still[3], -1.0, 2.0))
     assert curved[2].max() > flat[2].max() - 1e-9 and not np.array_equal(flat, curved)
     # held to the two slices' range: never beyond the larger of them
-    from fracrecon.baselines import signed_distance
+    from fracrecon.start import signed_distance
 
     high = np.maximum(signed_distance(still[1]), signed_distance(still[2]))
     assert np.all(curved[1:-1] <= high + 1e-9)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from fracrecon.baselines import cubic_weights, limited_cubic_blend
 from fracrecon.cli import main
 from fracrecon.errors import ParameterError
 from fracrecon.metrics import dice
@@ -17,6 +16,7 @@ from fracrecon.pipeline import _outer_slices, reconstruct
 from fracrecon.presets import PRESETS
 from fracrecon.solver import SolverParameters, initial_phase
 from fracrecon.stack import SliceStack
+from fracrecon.start import cubic_weights, limited_cubic_blend
 
 
 @pytest.mark.parametrize("nodes", [(-1.0, 2.0), (-0.5, 3.0), (-2.5, 1.25)])

@@ -32,9 +32,8 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fracrecon.baselines import aligned_blend, sdf_blend  # noqa: E402
 from fracrecon.parts import match_parts, part_blend  # noqa: E402
-from fracrecon.solver import START_END_DEPTH  # noqa: E402
+from fracrecon.start import START_END_DEPTH, aligned_blend, sdf_blend  # noqa: E402
 
 SHAPE = (161, 128, 128)  # z, y, x in mm (1 mm voxels)
 
