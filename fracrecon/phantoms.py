@@ -29,7 +29,17 @@ name                   what it tests                                     volume
                        the same disk, flat ends between slices
 ``moving_disk``        a steeply slanted tube: its disk moves sideways   ``pi r^2 h``
                        by more than its diameter from slice to slice     (Cavalieri)
+``rib_cage``           8 curved tubes 4.6-7.6 mm thick round the stack,  ``pi r^2 R theta +
+                       each crossing the slices at its own angle (30-54  4/3 pi r^3`` a rib
+                       degrees): separate parts that slide sideways      (Pappus, round ends)
+``vessel_tree``        a trunk and branches, oblique to the stack, whose the capsules' less
+                       four ends lie between slices (mid-gap at K = 4    their overlaps
+                       and 8 at the surface study's 1 mm slices)         (quadrature)
 ====================== ================================================= ======================
+
+The rib cage (96 pixels) and the vessel tree (48) are laid out in mm at the surface
+study's 1 mm pixels; like every shape they scale with the field of view, so at the
+default 0.9 mm columns they are 0.9 of that size.
 
 The surface: level functions
 ----------------------------
@@ -48,6 +58,12 @@ equals it near smooth parts where the level is a signed distance:
 - ``branching_tube``, ``moving_disk``: the in-plane signed distance to each slice's
   circle, divided by ``sqrt(1 + slope^2)`` (``slope`` the sideways motion per mm along
   the stack), combined with the end planes by ``max`` and the branches by ``min``.
+- ``rib_cage``: the smallest of the ribs' ``|p - c| - r``, ``c`` the nearest point of
+  the rib's arc (its polar angle clipped to the span): the exact signed distance, since
+  the tubes are apart (3 mm or more) and thinner than their bend.
+- ``vessel_tree``: the smallest of the capsules' ``|p - c| - r``, ``c`` the nearest point
+  of the capsule's segment: exact outside, a lower bound of the distance inside where
+  two capsules overlap.
 
 Square roots are written as ``(Q - r^2) / (sqrt(Q) + r)``, which is ``sqrt(Q) - r``
 with the sign of ``Q - r^2`` exactly, so ``level < 0`` gives the very masks of the
@@ -56,10 +72,11 @@ former ``Q < r^2`` tests.
 Distance to the true surface
 ----------------------------
 :meth:`Phantom.truth_distance` is exact where a closed form or a safe numerical one
-exists (:attr:`Phantom.exact_distance`): ``|level|`` for ``sphere``, ``torus`` and
-``straight_cylinder``, a one-dimensional minimisation for ``moving_disk`` (exact to
-about 1e-9 mm). For ``oblique_ellipsoid``, ``bent_tube``, ``branching_tube`` and
-``touching_blobs`` it is the distance to a **reference surface**: the marching-cubes
+exists (:attr:`Phantom.exact_distance`): ``|level|`` for ``sphere``, ``torus``,
+``straight_cylinder`` and ``rib_cage``, a one-dimensional minimisation for
+``moving_disk`` (exact to about 1e-9 mm). For ``oblique_ellipsoid``, ``bent_tube``,
+``branching_tube``, ``touching_blobs`` and ``vessel_tree`` it is the distance to a
+**reference surface**: the marching-cubes
 surface of the level function on a cubic grid of step ``REFERENCE_STEP = 0.2`` mm
 (:meth:`Phantom.reference_surface`), with the exact point-to-triangle distance to its
 triangles near each query point (:meth:`Phantom.reference_distance`).
@@ -70,10 +87,12 @@ How far the reference is from the truth was measured against the exact distance 
 - **Smooth parts**: the sphere of radius 12.96 mm: at most 0.0011 mm (RMS 0.0006 mm);
   a sphere of 4.32 mm: 0.0034 mm; the torus: 0.0032 mm. The error is about
   ``0.4 step^2 / rho``, ``rho`` the smallest radius of curvature: at most 0.006 mm on
-  the phantoms that use the reference (``rho`` 2.65 mm on the ellipsoid, 2.8 mm or more
-  on the tubes). ``REFERENCE_TOLERANCE = 0.0015`` mm is the bound the tests hold the
-  default sphere to. The reference's area is within 0.02% there (the ellipsoid's
-  against Legendre's formula: -0.019%).
+  the phantoms of issue 12 that use the reference (``rho`` 2.65 mm on the ellipsoid,
+  2.8 mm or more on the tubes), 0.0105 mm on the vessel tree (``rho`` 1.53 mm, its
+  thinnest vessel; 0.0087 mm measured along the vessels' normals).
+  ``REFERENCE_TOLERANCE = 0.0015`` mm is the bound the tests hold the default sphere
+  to. The reference's area is within 0.02% there (the ellipsoid's against Legendre's
+  formula: -0.019%).
 - **Sharp edges**: marching cubes cuts a 90-degree edge by about half a step. On the
   straight cylinder the reference distance is off by up to 0.11 mm (0.57 step) for the
   points whose nearest surface point is within about a step of a rim, which includes
@@ -81,7 +100,7 @@ How far the reference is from the truth was measured against the exact distance 
   surface point is 0.5 mm or more from a rim, the smooth bound holds (0.001 mm). RMS
   over all points 0.009 mm; the area is 0.5% short. ``REFERENCE_EDGE_TOLERANCE = 0.12``
   mm. The flat ends of ``bent_tube`` and ``branching_tube`` have such rims;
-  ``touching_blobs`` and the fork have creases.
+  ``touching_blobs``, the fork and the vessel tree's joints have creases.
 - A thin or acute shape is beyond it: ``moving_disk``'s side is a ribbon 1.26 mm
   thick whose edges have a 0.13 mm radius of curvature, and its ends meet the side at
   12 degrees; there the reference is off by up to 0.7 mm, which is why it has an exact
@@ -90,10 +109,25 @@ How far the reference is from the truth was measured against the exact distance 
 Halving the step quarters the smooth error and halves the edge error, at eight times
 the grid (a step of 0.1 mm moves the ellipsoid's reference by at most 0.0044 mm and the
 bent tube's, at its rims, by 0.084 mm).
+
+The vessel tree's volume
+------------------------
+The union of overlapping capsules has no closed form. Its volume is the sum of the
+capsules' ``pi r^2 l + 4/3 pi r^3`` less what the sum counts twice or more, the
+integral over the plane of ``sum L_i - L``, with ``L_i`` the length of the vertical
+chord through capsule ``i`` and ``L`` that of the union (both exact: a capsule is convex,
+its chord the hull of the chords through its end balls and its cylinder). The
+integrand is zero but over the overlaps; the midpoint rule integrates it on a lattice of
+``0.04 r`` (``r`` the thinnest radius) over the boxes common to two capsules. Its
+error: -0.010 mm^3 on two capsules end to end, whose overlap is exactly their joint's
+ball (33.5 mm^3 at ``r = 2`` mm); 0.006 mm^3 on the default tree (against a lattice 16
+times finer; overlap 309 mm^3 of a 1910 mm^3 tree at 1 mm pixels): 3e-6 of the volume.
+A 0.25 mm voxel count of the tree is within 0.03% of it.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -125,6 +159,8 @@ __all__ = [
     "sphere",
     "straight_cylinder",
     "moving_disk",
+    "rib_cage",
+    "vessel_tree",
 ]
 
 logger = logging.getLogger(__name__)
@@ -214,12 +250,15 @@ class Phantom:
         the phantom's x, y, z axes are the stack's column, row and stacking axes.
     true_area : float or None
         Analytic surface area, mm^2, where it is known in closed form (elliptic
-        integrals included); None for ``branching_tube``.
+        integrals included); None for ``branching_tube`` and ``vessel_tree``.
     exact_distance : callable or None
         ``exact_distance(x, y, z)``: the exact unsigned distance (mm) from frame points to
         the surface, where it is known: ``|level|`` where the level is the signed
         distance, a numerical minimisation for ``moving_disk``; None where
         :meth:`truth_distance` falls back on the reference surface.
+    bodies : int
+        Number of connected pieces of the solid (the ribs of ``rib_cage``; 1 for the
+        others), to check a mesh's body count against.
     """
 
     name: str
@@ -230,6 +269,7 @@ class Phantom:
     centre: np.ndarray = field(repr=False, compare=False)
     true_area: float | None = None
     exact_distance: Level | None = field(default=None, repr=False, compare=False)
+    bodies: int = 1
     _references: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -422,6 +462,17 @@ def _unsigned(level: Level) -> Level:
     return distance
 
 
+def _check_sampling(size: int, spacing: tuple[float, float], slice_spacing: float) -> None:
+    """Refuse a sampling that cannot hold a phantom."""
+    if not isinstance(size, int) or size < 8:
+        raise ParameterError(f"size must be an integer >= 8 pixels, got {size!r}")
+    dy, dx = (float(v) for v in spacing)
+    if not (dy > 0 and dx > 0 and slice_spacing > 0):
+        raise ParameterError(
+            f"spacing and slice_spacing must be positive, got {spacing}, {slice_spacing}"
+        )
+
+
 def _sample(
     name: str,
     level: Level,
@@ -434,19 +485,15 @@ def _sample(
     slice_spacing: float,
     true_area: float | None = None,
     exact_distance: Level | None = None,
+    bodies: int = 1,
 ) -> Phantom:
     """Sample ``level(x, y, z) < 0`` (mm, centred on the origin) on a stack of slices.
 
     The slices run from below ``-half_height`` to above ``+half_height``, with one
     empty slice beyond each end of the shape.
     """
-    if not isinstance(size, int) or size < 8:
-        raise ParameterError(f"size must be an integer >= 8 pixels, got {size!r}")
+    _check_sampling(size, spacing, slice_spacing)
     dy, dx = (float(v) for v in spacing)
-    if not (dy > 0 and dx > 0 and slice_spacing > 0):
-        raise ParameterError(
-            f"spacing and slice_spacing must be positive, got {spacing}, {slice_spacing}"
-        )
     count = 2 * int(math.floor(half_height / slice_spacing)) + 3
     z = (np.arange(count) - (count - 1) / 2) * slice_spacing
     x = (np.arange(size) - (size - 1) / 2) * dx
@@ -473,6 +520,7 @@ def _sample(
         centre=centre,
         true_area=None if true_area is None else float(true_area),
         exact_distance=exact_distance,
+        bodies=bodies,
     )
 
 
@@ -920,6 +968,343 @@ def moving_disk(
     )
 
 
+#: The ribs of :func:`rib_cage`, bottom to top on each side: (side: -1 for -x, +1 for
+#: +x; tilt of the rib's plane against the slices, degrees; height of the arc's centre;
+#: bend radius; span, degrees; tube radius). Lengths in mm at the design field of view
+#: ``_RIB_FOV``, scaled with the field of view like every phantom's.
+_RIBS = (
+    (-1, 30.0, -31.75, 38.0, 110.0, 2.4),
+    (-1, 37.0, -15.75, 40.0, 104.0, 3.6),
+    (-1, 44.0, 0.25, 39.0, 112.0, 2.8),
+    (-1, 51.0, 16.25, 36.0, 100.0, 3.2),
+    (1, 33.0, -23.75, 39.0, 106.0, 3.0),
+    (1, 40.0, -7.75, 37.0, 114.0, 2.3),
+    (1, 47.0, 8.25, 40.0, 102.0, 3.8),
+    (1, 54.0, 24.25, 35.0, 108.0, 2.6),
+)
+_RIB_FOV = 96.0
+
+
+def _arc_points(side: float, tilt: float, height: float, bend: float, span: float, step: float):
+    """Points every ``step`` (mm or less) along one rib's arc, in the phantom's frame."""
+    count = max(2, int(math.ceil(bend * span / step)) + 1)
+    psi = np.linspace(-span / 2, span / 2, count)
+    return np.column_stack(
+        [
+            side * bend * np.cos(psi),
+            bend * np.sin(psi) * math.cos(tilt),
+            height + bend * np.sin(psi) * math.sin(tilt),
+        ]
+    )
+
+
+def _check_ribs(ribs: list[tuple]) -> None:
+    """Refuse ribs that are not tubes of a simple arc, or that touch one another.
+
+    The arcs are sampled every ``0.01 r`` (``r`` the thinnest tube), so two tubes pass
+    when they are at least ``0.005 r`` apart: the volume is then the sum of theirs.
+    """
+    thinnest = min(rib[5] for rib in ribs)
+    for side, tilt, _, bend, span, radius in ribs:
+        if side not in (-1, 1) or not 0 <= tilt < math.pi / 2:
+            raise ParameterError(
+                f"a rib's side must be -1 or 1 and its tilt in [0, 90) degrees, got {side}, "
+                f"{math.degrees(tilt):g}"
+            )
+        if not (0 < radius < bend and 0 < span <= math.pi):
+            raise ParameterError(
+                "a rib needs 0 < tube radius < bend radius and a span in (0, 180] degrees, "
+                f"got radius {radius:.3g} mm, bend {bend:.3g} mm, span {math.degrees(span):g}"
+            )
+    arcs = [_arc_points(*rib[:5], 0.01 * thinnest) for rib in ribs]
+    for i, j in itertools.combinations(range(len(ribs)), 2):
+        gap = float(cKDTree(arcs[j]).query(arcs[i])[0].min()) - ribs[i][5] - ribs[j][5]
+        if gap <= 0:
+            raise ParameterError(f"ribs {i} and {j} overlap (gap {gap:.3g} mm); move them apart")
+
+
+def _rib_level(ribs: list[tuple]) -> Level:
+    """The smaller of the ribs' signed distances: each ``|p - c| - r``, ``c`` the nearest
+    point of its arc (the point at the polar angle of ``p`` in the rib's plane, clipped to
+    the span)."""
+
+    def level(x, y, z):
+        out = None
+        for side, tilt, height, bend, span, radius in ribs:
+            c, s = math.cos(tilt), math.sin(tilt)
+            u = side * x  # along the arc's middle, in its plane
+            v = y * c + (z - height) * s  # in the plane, across the chest
+            w = (z - height) * c - y * s  # normal to the plane
+            angle = np.clip(np.arctan2(v, u), -span / 2, span / 2)
+            square = (u - bend * np.cos(angle)) ** 2 + (v - bend * np.sin(angle)) ** 2 + w**2
+            rib = _root_minus(square, radius)
+            out = rib if out is None else np.minimum(out, rib)
+        return out
+
+    return level
+
+
+def rib_cage(
+    *,
+    size: int = 96,
+    spacing: tuple[float, float] = DEFAULT_SPACING,
+    slice_spacing: float = DEFAULT_SLICE_SPACING,
+    ribs: tuple[tuple, ...] = _RIBS,
+) -> Phantom:
+    """Curved tubes round the stacking axis, each crossing the slices at its own angle.
+
+    Each rib is a tube (radius ``r``) round a circular arc (radius ``R``, span
+    ``theta``) with rounded (hemispherical) ends. The arc's centre is on the stacking
+    axis at the rib's ``height``; its middle points along ``side`` x, and its plane is
+    the x-y plane turned ``tilt`` about the x axis, so the rib's section in a slice is a
+    blob that slides ``1 / tan(tilt)`` mm along y per mm up the stack. ``ribs`` holds
+    one ``(side, tilt, height, R, theta, r)`` per rib, angles in degrees and lengths in
+    mm at a 96 mm field of view (scaled with it). The default: 8 ribs, 4 a side, tilts
+    30 to 54 degrees (each its own), tubes 4.6 to 7.6 mm thick at the 96 pixels of 1 mm
+    of the surface study (0.9 of that at the default 0.9 mm columns), at least 3.4 mm
+    apart (3.0 mm at 0.9 mm), so 8 separate bodies.
+
+    Level: the smaller of the ribs' signed distances, ``|p - c| - r`` with ``c`` the
+    nearest point of the arc; the exact signed distance of the union, since the tubes
+    are apart and ``r < R``. Volume (Pappus, and a ball for the two ends):
+    ``sum(pi r^2 R theta + 4/3 pi r^3)``; area ``sum(2 pi r R theta + 4 pi r^2)``.
+    Ribs that touch are refused.
+    """
+    _check_sampling(size, spacing, slice_spacing)
+    scale = size * min(spacing) / _RIB_FOV
+    if not ribs:
+        raise ParameterError("the rib cage needs at least one rib")
+    tubes = [
+        (side, math.radians(tilt), height * scale, bend * scale, math.radians(span), r * scale)
+        for side, tilt, height, bend, span, r in ribs
+    ]
+    _check_ribs(tubes)
+    level = _rib_level(tubes)
+    half = max(
+        abs(height) + bend * math.sin(span / 2) * math.sin(tilt) + r
+        for _, tilt, height, bend, span, r in tubes
+    )
+    volume = sum(
+        math.pi * r**2 * bend * span + 4 / 3 * math.pi * r**3 for *_, bend, span, r in tubes
+    )
+    area = sum(2 * math.pi * r * bend * span + 4 * math.pi * r**2 for *_, bend, span, r in tubes)
+    radii = [t[5] for t in tubes]
+    return _sample(
+        "rib_cage",
+        level,
+        half,
+        volume,
+        f"{len(tubes)} curved tubes of radius {min(radii):.3g} to {max(radii):.3g} mm, "
+        f"tilted {min(ribs, key=lambda r: r[1])[1]:g} to {max(ribs, key=lambda r: r[1])[1]:g} "
+        "degrees against the slices",
+        size=size,
+        spacing=spacing,
+        slice_spacing=slice_spacing,
+        true_area=area,
+        exact_distance=_unsigned(level),
+        bodies=len(tubes),
+    )
+
+
+#: The vessels of :func:`vessel_tree`: (start, end, radius), mm at ``_TREE_FOV``.
+_VESSELS = (
+    ((-13.0, -6.0, -28.6), (-8.0, -2.0, -8.0), 2.9),  # trunk
+    ((-8.0, -2.0, -8.0), (-1.0, 2.0, 6.0), 2.6),  # trunk, on after a bend
+    ((-8.0, -2.0, -8.0), (7.0, -9.0, 0.0), 2.0),  # branch A, 64 degrees off the stack
+    ((7.0, -9.0, 0.0), (14.0, -15.0, 8.8), 1.7),  # A's end: top at 10.5
+    ((-1.0, 2.0, 6.0), (-14.0, 9.0, 17.7), 1.8),  # branch B: top at 19.5
+    ((-1.0, 2.0, 6.0), (5.0, 8.0, 15.0), 2.2),  # branch C
+    ((5.0, 8.0, 15.0), (13.0, 3.0, 19.8), 1.7),  # C's first end: top at 21.5
+    ((5.0, 8.0, 15.0), (2.0, 15.0, 28.8), 1.7),  # C's second end: top at 30.5
+)
+_TREE_FOV = 48.0
+#: Step of the overlap quadrature in :func:`_capsule_overlap`, in units of the thinnest
+#: radius (module docstring: its error).
+_OVERLAP_STEP = 0.04
+
+
+def _cylinder_chord(a, axis: np.ndarray, radius: float, x: np.ndarray, y: np.ndarray):
+    """Heights ``t0 < t1`` where the vertical lines through ``(x, y)`` cross the cylinder
+    of ``radius`` round the segment from ``a`` along ``axis``, between its end planes,
+    and whether they do.
+
+    With ``tau`` the height above ``a``, the squared distance to the axis line is the
+    quadratic ``(1 - u_z^2) tau^2 - 2 s0 u_z tau + (w^2 - s0^2)``, ``w`` the offset from
+    ``a`` in the plane and ``s0 = w . u``; the end planes bound ``s0 + tau u_z`` to
+    ``[0, length]``.
+    """
+    length = float(np.linalg.norm(axis))
+    u = axis / length
+    wx, wy = x - a[0], y - a[1]
+    s0 = wx * u[0] + wy * u[1]
+    rest = wx**2 + wy**2 - s0**2 - radius**2
+    steep = 1.0 - u[2] ** 2
+    if steep < 1e-12:  # along the stack: the whole slab or nothing
+        t0 = np.full(len(x), min(0.0, length * u[2]))
+        return a[2] + t0, a[2] + np.full(len(x), max(0.0, length * u[2])), rest < 0
+    disc = (s0 * u[2]) ** 2 - steep * rest  # a quarter of the discriminant
+    root = np.sqrt(np.maximum(disc, 0.0))
+    t0, t1 = (s0 * u[2] - root) / steep, (s0 * u[2] + root) / steep
+    if abs(u[2]) > 1e-12:
+        ends = (-s0 / u[2], (length - s0) / u[2])
+        low, high = ends if u[2] > 0 else ends[::-1]
+        t0, t1 = np.maximum(t0, low), np.minimum(t1, high)
+        hit = (disc > 0) & (t1 > t0)
+    else:  # across the stack: the slab is a band of lines
+        hit = (disc > 0) & (s0 >= 0) & (s0 <= length)
+    return a[2] + t0, a[2] + t1, hit
+
+
+def _capsule_chords(capsules: list[tuple], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``(N, C, 2)``: where the vertical lines through ``(x, y)`` enter and leave each
+    capsule (``(inf, -inf)`` where they miss it).
+
+    A capsule is convex, so a line meets it in one interval: the hull of where it meets
+    the two end balls and the cylinder between the end planes.
+    """
+    out = np.empty((len(x), len(capsules), 2))
+    for k, (a, b, r) in enumerate(capsules):
+        lo = np.full(len(x), np.inf)
+        hi = np.full(len(x), -np.inf)
+        pieces = [_cylinder_chord(a, np.subtract(b, a), r, x, y)]
+        for centre in (a, b):
+            room = r**2 - (x - centre[0]) ** 2 - (y - centre[1]) ** 2
+            half = np.sqrt(np.maximum(room, 0.0))
+            pieces.append((centre[2] - half, centre[2] + half, room > 0))
+        for t0, t1, hit in pieces:
+            lo = np.where(hit, np.minimum(lo, t0), lo)
+            hi = np.where(hit, np.maximum(hi, t1), hi)
+        out[:, k, 0], out[:, k, 1] = lo, hi
+    return out
+
+
+def _union_length(chords: np.ndarray) -> np.ndarray:
+    """``(N,)``: length of the union of each row's intervals ``chords`` ``(N, C, 2)``."""
+    order = np.argsort(chords[..., 0], axis=1)
+    lo = np.take_along_axis(chords[..., 0], order, axis=1)
+    hi = np.take_along_axis(chords[..., 1], order, axis=1)
+    reach = np.maximum.accumulate(hi, axis=1)  # the union's end so far
+    before = np.concatenate([np.full((len(lo), 1), -np.inf), reach[:, :-1]], axis=1)
+    with np.errstate(invalid="ignore"):  # a missed capsule: -inf - inf
+        new = hi - np.maximum(lo, before)
+    return np.where(np.isfinite(new) & (new > 0), new, 0.0).sum(axis=1)
+
+
+def _capsule_overlap(capsules: list[tuple], step: float) -> float:
+    """Volume counted twice or more by the capsules' sum: ``iint (sum L_i - L) dx dy``.
+
+    ``L_i`` is the length of the vertical chord through capsule ``i``, ``L`` that of the
+    union; the integrand is zero except over overlaps, which lie in the boxes common to
+    two capsules, so the midpoint rule runs on a lattice of ``step`` over those boxes
+    alone (each lattice point once).
+    """
+    boxes = [
+        (np.minimum(a, b) - r, np.maximum(a, b) + r)
+        for a, b, r in ((np.asarray(a, float), np.asarray(b, float), r) for a, b, r in capsules)
+    ]
+    lo = np.min([box[0] for box in boxes], axis=0)
+    hi = np.max([box[1] for box in boxes], axis=0)
+    count = np.ceil((hi[:2] - lo[:2]) / step).astype(int)
+    selected = np.zeros(tuple(count), dtype=bool)
+    for i, j in itertools.combinations(range(len(boxes)), 2):
+        low, high = np.maximum(boxes[i][0], boxes[j][0]), np.minimum(boxes[i][1], boxes[j][1])
+        if np.any(low >= high):
+            continue
+        first = np.floor((low[:2] - lo[:2]) / step).astype(int)
+        last = np.ceil((high[:2] - lo[:2]) / step).astype(int)
+        selected[first[0] : last[0], first[1] : last[1]] = True
+    ix, iy = np.nonzero(selected)
+    total = 0.0
+    for start in range(0, len(ix), 200_000):
+        x = lo[0] + (ix[start : start + 200_000] + 0.5) * step
+        y = lo[1] + (iy[start : start + 200_000] + 0.5) * step
+        chords = _capsule_chords(capsules, x, y)
+        each = np.clip(chords[..., 1] - chords[..., 0], 0.0, None).sum(axis=1)
+        total += float((each - _union_length(chords)).sum())
+    return total * step**2
+
+
+def _capsule_level(capsules: list[tuple]) -> Level:
+    """The smaller of the capsules' signed distances ``|p - c| - r``, ``c`` the nearest
+    point of the axis segment."""
+
+    def level(x, y, z):
+        out = None
+        for a, b, radius in capsules:
+            axis = np.subtract(b, a)
+            t = ((x - a[0]) * axis[0] + (y - a[1]) * axis[1] + (z - a[2]) * axis[2]) / (axis @ axis)
+            t = np.clip(t, 0.0, 1.0)
+            square = (
+                (x - a[0] - t * axis[0]) ** 2
+                + (y - a[1] - t * axis[1]) ** 2
+                + (z - a[2] - t * axis[2]) ** 2
+            )
+            vessel = _root_minus(square, radius)
+            out = vessel if out is None else np.minimum(out, vessel)
+        return out
+
+    return level
+
+
+def vessel_tree(
+    *,
+    size: int = 48,
+    spacing: tuple[float, float] = DEFAULT_SPACING,
+    slice_spacing: float = DEFAULT_SLICE_SPACING,
+    vessels: tuple[tuple, ...] = _VESSELS,
+) -> Phantom:
+    """A trunk with branches, oblique to the stack, whose ends lie between slices.
+
+    The vessels are capsules (a cylinder round a straight segment, rounded ends), one
+    ``(start, end, r)`` each in ``vessels``, lengths in mm at a 48 mm field of view
+    (scaled with it). The default: a trunk (radius 2.9 then 2.6 mm, bent at z = -8) that
+    gives off branch A (64 degrees from the stacking axis) and splits into B and C,
+    which splits again: four ends, radii 1.7 to 2.2 mm, at the 48 pixels of 1 mm of the
+    surface study (0.9 of that at the default 0.9 mm columns). There the slices are
+    1 mm apart at ``z = -32 ... 32`` and the ends' tops are at ``z = 10.5, 19.5, 21.5,
+    30.5``: between two slices of every 2nd, 4th and 8th slice kept (2.5, 3.5, 1.5 and
+    2.5 mm above a kept slice at K = 4; 2.5, 3.5, 5.5, 6.5 mm at K = 8), half-way
+    between slices at K = 1.
+
+    Level: the smaller of the capsules' signed distances (exact outside, a lower bound
+    of the distance inside where capsules overlap). Volume: the capsules'
+    ``pi r^2 l + 4/3 pi r^3``, minus what their overlaps count twice
+    (:func:`_capsule_overlap`: the exact chords along the stack, integrated by the
+    midpoint rule; module docstring). The area has no closed form (``true_area`` is
+    None): distances go to the reference surface.
+    """
+    _check_sampling(size, spacing, slice_spacing)
+    scale = size * min(spacing) / _TREE_FOV
+    if not vessels:
+        raise ParameterError("the vessel tree needs at least one vessel")
+    capsules = []
+    for start, end, radius in vessels:
+        a, b = np.asarray(start, float) * scale, np.asarray(end, float) * scale
+        if a.shape != (3,) or b.shape != (3,) or not radius > 0 or np.allclose(a, b):
+            raise ParameterError(
+                f"a vessel needs two distinct (x, y, z) ends and a positive radius, got "
+                f"{start}, {end}, {radius!r}"
+            )
+        capsules.append((a, b, float(radius) * scale))
+    thinnest = min(c[2] for c in capsules)
+    overlap = _capsule_overlap(capsules, _OVERLAP_STEP * thinnest)
+    volume = sum(
+        math.pi * r**2 * np.linalg.norm(b - a) + 4 / 3 * math.pi * r**3 for a, b, r in capsules
+    )
+    half = max(max(abs(a[2]), abs(b[2])) + r for a, b, r in capsules)
+    return _sample(
+        "vessel_tree",
+        _capsule_level(capsules),
+        half,
+        float(volume) - overlap,
+        f"tree of {len(capsules)} capsules of radius {thinnest:.3g} to "
+        f"{max(c[2] for c in capsules):.3g} mm",
+        size=size,
+        spacing=spacing,
+        slice_spacing=slice_spacing,
+    )
+
+
 #: Every phantom by name.
 PHANTOMS: dict[str, Callable[..., Phantom]] = {
     "oblique_ellipsoid": oblique_ellipsoid,
@@ -930,6 +1315,8 @@ PHANTOMS: dict[str, Callable[..., Phantom]] = {
     "sphere": sphere,
     "straight_cylinder": straight_cylinder,
     "moving_disk": moving_disk,
+    "rib_cage": rib_cage,
+    "vessel_tree": vessel_tree,
 }
 
 

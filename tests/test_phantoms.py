@@ -11,6 +11,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 from skimage.measure import euler_number
 
+from fracrecon import phantoms
 from fracrecon.errors import ParameterError
 from fracrecon.mesh import phase_to_mesh
 from fracrecon.metrics import surface_error
@@ -448,3 +449,267 @@ def test_reference_requests_are_checked():
         phantom.reference_surface(step=0.005)
     with pytest.raises(ParameterError, match=r"\(N, 3\)"):
         phantom.truth_distance(np.zeros((4, 2)))
+
+
+# --- issue 23: the rib cage and the vessel tree --------------------------------------------
+
+STUDY = {"spacing": (1.0, 1.0), "slice_spacing": 1.0}  # docs/make_surface_study.py's sampling
+
+
+def _ribs(phantom_fov):
+    """The default ribs in the frame of a phantom of field of view ``phantom_fov`` (mm):
+    (side, tilt, height, bend, span, radius), angles in radians."""
+    scale = phantom_fov / phantoms._RIB_FOV
+    return [
+        (side, math.radians(tilt), h * scale, bend * scale, math.radians(span), r * scale)
+        for side, tilt, h, bend, span, r in phantoms._RIBS
+    ]
+
+
+def _rib_surface(rib, n, rng):
+    """``n`` points on a rib's tube and ``n`` on its end caps, with their outward normals."""
+    side, tilt, height, bend, span, radius = rib
+    e1 = np.array([side, 0.0, 0.0])
+    e2 = np.array([0.0, math.cos(tilt), math.sin(tilt)])
+    normal = np.cross(e1, e2)
+    centre = np.array([0.0, 0.0, height])
+
+    def arc(psi):
+        return centre + bend * (np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2)
+
+    psi, phi = rng.uniform(-span / 2, span / 2, n), rng.uniform(0, 2 * np.pi, n)
+    radial = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2
+    tube_normal = np.cos(phi)[:, None] * radial + np.sin(phi)[:, None] * normal
+    tube = arc(psi) + radius * tube_normal
+    # caps: directions on the far side of each end's plane
+    ends = rng.choice([-1.0, 1.0], n) * span / 2
+    tangent = np.sign(ends)[:, None] * (
+        -np.sin(ends)[:, None] * e1 + np.cos(ends)[:, None] * e2
+    )  # pointing out of the arc
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    direction *= np.sign(np.einsum("ij,ij->i", direction, tangent))[:, None]
+    cap = arc(ends) + radius * direction
+    return np.vstack([tube, cap]), np.vstack([tube_normal, direction])
+
+
+def test_the_rib_cage_level_is_zero_on_its_tubes_and_an_exact_distance_off_them():
+    phantom = make_phantom("rib_cage")
+    rng = np.random.default_rng(11)
+    for rib in _ribs(96 * 0.9):
+        on, normal = _rib_surface(rib, 400, rng)
+        assert np.abs(phantom.level_at(phantom.centre + on)).max() < 1e-9
+        # along the normal, in by up to half the radius and out by up to 1.4 mm, less
+        # than half the gap to the next rib (3.07 mm or more)
+        t = rng.uniform(-rib[5] / 2, 1.4, len(on))
+        points = phantom.centre + on + t[:, None] * normal
+        np.testing.assert_allclose(phantom.level_at(points), t, atol=1e-9)
+        np.testing.assert_allclose(phantom.truth_distance(points), np.abs(t), atol=1e-9)
+
+
+def test_the_rib_cage_volume_and_area_are_pappus_plus_the_round_ends():
+    phantom = make_phantom("rib_cage")
+    ribs = _ribs(96 * 0.9)
+    volume = sum(math.pi * r**2 * R * t + 4 / 3 * math.pi * r**3 for *_, R, t, r in ribs)
+    assert phantom.volume == pytest.approx(volume, rel=1e-12)
+    # the sampling converges on it: -0.48% at the default sampling (the test above holds
+    # it to 1.5%), +0.013% measured on 0.6 mm voxels
+    fine = make_phantom("rib_cage", size=144, spacing=(0.6, 0.6), slice_spacing=0.6)
+    assert fine.voxel_volume == pytest.approx(fine.volume, rel=0.002)
+    # the area against a reference surface (0.15% short measured: tubes of 1.0 to 1.7 mm
+    # radius at this size, cut by marching cubes at 0.2 mm)
+    small = make_phantom("rib_cage", size=48)
+    assert small.reference_surface().area == pytest.approx(small.true_area, rel=3e-3)
+
+
+@pytest.mark.parametrize("options", [{}, STUDY], ids=["default", "study"])
+def test_the_ribs_are_separate_bodies_each_crossing_the_slices_at_its_own_angle(options):
+    phantom = make_phantom("rib_cage", **options)
+    labels, count = ndimage.label(phantom.mask)
+    assert count == len(phantoms._RIBS) == phantom.bodies
+    # each body is one rib: a blob whose centre slides 1 / tan(tilt) mm along y per mm up
+    dy, _ = phantom.stack.spacing
+    slopes = []
+    for body in range(1, count + 1):
+        z, y = [], []
+        for k in np.flatnonzero((labels == body).any(axis=(1, 2))):
+            z.append(phantom.stack.positions[k])
+            y.append(ndimage.center_of_mass(labels[k] == body)[0] * dy)
+        slopes.append(np.polyfit(z, y, 1)[0])
+    tilts = sorted(math.degrees(math.atan(1 / abs(s))) for s in slopes)
+    expected = sorted(rib[1] for rib in phantoms._RIBS)
+    np.testing.assert_allclose(tilts, expected, atol=1.5)
+    assert min(np.diff(expected)) >= 3  # each rib its own angle
+
+
+def test_the_ribs_are_apart_and_ribs_that_touch_are_refused():
+    ribs = _ribs(96.0)
+    arcs = [phantoms._arc_points(*rib[:5], 0.05) for rib in ribs]
+    gaps = [
+        cKDTree(arcs[j]).query(arcs[i])[0].min() - ribs[i][5] - ribs[j][5]
+        for i in range(len(ribs))
+        for j in range(i + 1, len(ribs))
+    ]
+    assert min(gaps) > 3.3  # mm, at the study's 96 mm field of view (3.41 measured)
+    close = ((-1, 30.0, 0.0, 38.0, 110.0, 3.0), (-1, 30.0, 5.0, 38.0, 110.0, 3.0))
+    with pytest.raises(ParameterError, match="overlap"):
+        phantoms.rib_cage(ribs=close)
+    apart = ((-1, 30.0, 0.0, 38.0, 110.0, 3.0), (-1, 30.0, 9.0, 38.0, 110.0, 3.0))
+    assert phantoms.rib_cage(ribs=apart).bodies == 2
+    with pytest.raises(ParameterError, match="bend radius"):
+        phantoms.rib_cage(ribs=((1, 30.0, 0.0, 2.0, 110.0, 3.0),))
+    with pytest.raises(ParameterError, match="at least one rib"):
+        phantoms.rib_cage(ribs=())
+
+
+def _vessels(phantom_fov):
+    scale = phantom_fov / phantoms._TREE_FOV
+    return [(np.array(a) * scale, np.array(b) * scale, r * scale) for a, b, r in phantoms._VESSELS]
+
+
+def _capsule_signed(points, capsule):
+    a, b, r = capsule
+    d = b - a
+    t = np.clip((points - a) @ d / (d @ d), 0.0, 1.0)
+    return np.linalg.norm(points - a - t[:, None] * d, axis=1) - r
+
+
+def _vessel_surface(capsules, n, rng):
+    """Points on the vessels' sides and ends that are on the tree's surface (outside every
+    other vessel by 0.5 mm), their outward normals, and each point's other vessels'
+    nearest signed distance."""
+    points, normals, clear = [], [], []
+    for i, (a, b, r) in enumerate(capsules):
+        d = b - a
+        u = d / np.linalg.norm(d)
+        e1 = np.cross(u, [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(u, e1)
+        phi = rng.uniform(0, 2 * np.pi, n)
+        side = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+        direction = rng.normal(size=(n, 3))
+        direction /= np.linalg.norm(direction, axis=1)[:, None]
+        towards = np.einsum("ij,j->i", direction, u)
+        end = np.where((towards > 0)[:, None], b, a)
+        on = np.vstack([a + rng.uniform(0, 1, (n, 1)) * d + r * side, end + r * direction])
+        normal = np.vstack([side, direction])
+        others = [c for j, c in enumerate(capsules) if j != i]
+        nearest = np.min([_capsule_signed(on, c) for c in others], axis=0)
+        keep = nearest > 0.5
+        points.append(on[keep])
+        normals.append(normal[keep])
+        clear.append(i * np.ones(keep.sum(), int))
+    return np.vstack(points), np.vstack(normals), np.concatenate(clear)
+
+
+def test_the_vessel_tree_level_is_zero_on_its_surface_and_its_truth_distance_is_right():
+    phantom = _default("vessel_tree")
+    capsules = _vessels(48 * 0.9)
+    rng = np.random.default_rng(12)
+    on, normal, owner = _vessel_surface(capsules, 800, rng)
+    assert len(on) > 5000
+    assert np.abs(phantom.level_at(phantom.centre + on)).max() < 1e-9
+    # along the normal: out by up to 1.5 mm, in by up to 0.4 of the radius, where the
+    # ball of that radius round the point meets no other vessel, so the distance is |t|
+    radii = np.array([capsules[i][2] for i in owner])
+    t = rng.uniform(-0.4, 1.0, len(on)) * np.where(rng.uniform(size=len(on)) < 0.5, radii, 1.5)
+    points = on + t[:, None] * normal
+    others = np.array(
+        [
+            min(_capsule_signed(p[None], c)[0] for j, c in enumerate(capsules) if j != i)
+            for p, i in zip(points, owner, strict=True)
+        ]
+    )
+    keep = others > np.abs(t) + 0.1
+    assert keep.sum() > 4000
+    got = phantom.truth_distance(phantom.centre + points[keep])
+    # the reference surface's error on smooth parts, 0.4 step^2 / rho, rho the thinnest
+    # radius (1.53 mm): 0.0105 mm (0.0087 measured)
+    tolerance = 0.4 * phantoms.REFERENCE_STEP**2 / min(c[2] for c in capsules)
+    assert np.abs(got - np.abs(t[keep])).max() <= tolerance
+    np.testing.assert_allclose(phantom.level_at(phantom.centre + points[keep]), t[keep], atol=1e-9)
+
+
+def test_the_vessel_tree_volume_is_the_capsules_less_their_overlaps():
+    phantom = make_phantom("vessel_tree", **STUDY)
+    capsules = _vessels(48.0)
+    alone = sum(
+        math.pi * r**2 * np.linalg.norm(b - a) + 4 / 3 * math.pi * r**3 for a, b, r in capsules
+    )
+    assert 0.1 * alone < alone - phantom.volume < 0.2 * alone  # the joints overlap
+    # the whole tree's chords integrated on a coarser lattice agree (2e-5 measured)
+    step = 0.05
+    x, y = (np.arange(-17, 17, step) + step / 2 for _ in range(2))
+    xx, yy = (v.ravel() for v in np.meshgrid(x, y, indexing="ij"))
+    union = phantoms._union_length(phantoms._capsule_chords(capsules, xx, yy)).sum() * step**2
+    assert union == pytest.approx(phantom.volume, rel=1e-4)
+    # and a 0.25 mm voxel count: -0.03% measured; the count's error falls as the voxel
+    # size squared (-0.15% at 0.5 mm), so 0.1% is three times what this grid should miss
+    fine = make_phantom("vessel_tree", size=192, spacing=(0.25, 0.25), slice_spacing=0.25)
+    assert fine.voxel_volume == pytest.approx(fine.volume, rel=1e-3)
+    assert fine.volume == pytest.approx(phantom.volume, rel=1e-9)
+
+
+def test_the_capsule_overlap_is_exact_where_it_is_known():
+    # two capsules end to end on one line overlap in the ball at their joint
+    a, b, c, r = np.array([0.0, 0, 0]), np.array([6.0, 3, 8]), np.array([12.0, 6, 16]), 2.0
+    overlap = phantoms._capsule_overlap([(a, b, r), (b, c, r)], phantoms._OVERLAP_STEP * r)
+    assert overlap == pytest.approx(4 / 3 * math.pi * r**3, abs=0.02)  # -0.010 measured
+    apart = phantoms._capsule_overlap([(a, b, r), (a + 10, b + 10, r)], 0.05)
+    assert apart == 0.0
+    # a capsule along the stack and one across it: their chords are still exact
+    for axis in ([0.0, 0, 5], [3.0, 4, 0]):
+        x = np.arange(-8, 12, 0.02) + 0.01
+        xx, yy = (v.ravel() for v in np.meshgrid(x, x, indexing="ij"))
+        chords = phantoms._capsule_chords([(a, a + np.array(axis), r)], xx, yy)
+        length = phantoms._union_length(chords).sum() * 0.02**2
+        assert length == pytest.approx(math.pi * r**2 * 5 + 4 / 3 * math.pi * r**3, rel=5e-4)
+
+
+@pytest.mark.parametrize(
+    ("keep", "heights"), [(4, [1.5, 2.5, 2.5, 3.5]), (8, [2.5, 3.5, 5.5, 6.5])]
+)
+def test_the_vessel_tree_is_one_body_whose_ends_lie_between_kept_slices(keep, heights):
+    phantom = make_phantom("vessel_tree", **STUDY)
+    mask = phantom.mask
+    assert ndimage.label(mask)[1] == 1 == phantom.bodies
+    z = phantom.stack.positions - phantom.stack.positions[-1] / 2  # the frame's heights
+    kept = z[::keep]  # every K-th slice from the first, as the study keeps them
+    starts = {tuple(a) for a, _, _ in phantoms._VESSELS}
+    tips = [(np.array(b), r) for _, b, r in phantoms._VESSELS if tuple(b) not in starts]
+    dy, dx = phantom.stack.spacing
+    rows, columns = np.indices(mask.shape[1:])
+    above = []
+    for end, radius in tips:
+        top = end[2] + radius
+        below = int(np.searchsorted(kept, top)) - 1
+        above.append(top - kept[below])
+        # the branch is in the kept slice below its top and not in the one above
+        near = (
+            np.hypot(
+                (columns - (mask.shape[2] - 1) / 2) * dx - end[0],
+                (rows - (mask.shape[1] - 1) / 2) * dy - end[1],
+            )
+            < 3 * radius
+        )
+        assert (mask[keep * below] & near).any()
+        assert not (mask[keep * (below + 1)] & near).any()
+    # every end strictly inside a gap, half-way between two of the 1 mm slices
+    np.testing.assert_allclose(sorted(above), heights, atol=1e-9)
+
+
+def test_the_vessel_tree_has_no_closed_form_area_and_refuses_bad_vessels():
+    phantom = _default("vessel_tree")
+    assert phantom.true_area is None and phantom.exact_distance is None
+    mesh = phantom.reference_surface()
+    assert mesh.is_watertight and mesh.body_count == 1
+    assert mesh.volume == pytest.approx(phantom.volume, rel=0.005)
+    with pytest.raises(ParameterError, match="distinct"):
+        phantoms.vessel_tree(vessels=(((0.0, 0, 0), (0.0, 0, 0), 2.0),))
+    with pytest.raises(ParameterError, match="at least one vessel"):
+        phantoms.vessel_tree(vessels=())
+    for name in ("vessel_tree", "rib_cage"):  # before any work on the shape
+        with pytest.raises(ParameterError, match="size"):
+            make_phantom(name, size=4)
+        with pytest.raises(ParameterError, match="positive"):
+            make_phantom(name, spacing=(1.0, 0.0))
