@@ -4,13 +4,26 @@ Run from the repository root::
 
     python docs/make_surface_study.py            # writes docs/surface-study.md
     python docs/make_surface_study.py --quick    # two shapes, K = 4 only (a smoke test)
+    python docs/make_surface_study.py --cases rib_cage,vessel_tree --ks 4 --out /tmp/s.md
 
 Every phantom of :mod:`fracrecon.phantoms` is sampled on 1 mm pixels and 1 mm slices;
 every K-th slice is kept (K = 2, 4, 8: gaps of K mm, as a radiologist's every-few-slices
 masks are) and the kept stack is rebuilt by each method. The mesh is scored against the
-phantom's true surface (:func:`fracrecon.metrics.surface_error`: RMS and 95th percentile
-of the distance from area-weighted mesh samples to the true surface, area error), and
-the phase at the removed slices against their truth (held-out Dice, pooled).
+phantom's true surface both ways, so that a dropped part costs as much as a bump:
+
+- mesh to truth (:func:`fracrecon.metrics.surface_error`): RMS and 95th percentile of
+  the distance from area-weighted mesh samples to the true surface, and the area error;
+- truth to mesh (:class:`TruthSamples`): RMS and 95th percentile of the distance from
+  the vertices of the phantom's reference surface (marching cubes of its level function
+  at 0.2 mm, :meth:`fracrecon.phantoms.Phantom.reference_surface`; each vertex weighted
+  by a third of the area of its triangles) to the mesh;
+- the volume error (the mesh's enclosed volume against the phantom's analytic one) and
+  the number of bodies of the mesh against the solid's (:attr:`Phantom.bodies`);
+- the phase at the removed slices against their truth (held-out Dice, pooled).
+
+The tables by K are means over the eight shapes of issue 12 (:data:`MEAN_SHAPES`), so
+their figures stay comparable as phantoms are added; the others (the rib cage and the
+vessel tree of issue 23) have a table each.
 
 Rows:
 
@@ -45,9 +58,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from fracrecon.baselines import BASELINES  # noqa: E402
+from fracrecon.compare import surface_samples  # noqa: E402
 from fracrecon.evaluate import phase_at  # noqa: E402
 from fracrecon.mesh import smooth_mesh  # noqa: E402
-from fracrecon.metrics import surface_error  # noqa: E402
+from fracrecon.metrics import surface_error, weighted_percentile  # noqa: E402
 from fracrecon.phantoms import PHANTOMS, make_phantom  # noqa: E402
 from fracrecon.pipeline import cubic_steps, reconstruct  # noqa: E402
 from fracrecon.presets import DEFAULTS, PRESETS, solver_values  # noqa: E402
@@ -59,6 +73,13 @@ KS = (2, 4, 8)
 #: every stack is padded with empty slices to a multiple of this plus one, so at every K
 #: its first and last kept slices are empty and every method closes the shape itself
 PAD_TO = 8
+#: the shapes the tables by K average over: the phantoms of issue 12
+MEAN_SHAPES = (
+    "oblique_ellipsoid", "torus", "bent_tube", "branching_tube", "touching_blobs", "sphere",
+    "straight_cylinder", "moving_disk",
+)  # fmt: skip
+#: nearest mesh samples whose triangles are measured to, per true-surface point
+NEIGHBOURS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,16 +203,71 @@ def slicer_surface(masks):
     return trimesh.Trimesh(vertices=masks.to_world(xyp), faces=cells, process=True)
 
 
+class TruthSamples:
+    """Area-weighted points of a phantom's true surface, to measure a mesh from.
+
+    The vertices of the phantom's reference surface (within about 0.01 mm of the true
+    surface on its smooth parts, 0.12 mm at sharp rims: :mod:`fracrecon.phantoms`), each
+    weighted by a third of the area of its triangles. The distance of a point to a mesh
+    is the exact point-to-triangle distance to the triangles of its ``NEIGHBOURS``
+    nearest samples of the mesh (:func:`fracrecon.compare.surface_samples`, a quarter
+    of the mean edge apart): never below the true distance, never above the distance to
+    the nearest sample, so within a quarter edge of it, and exact in practice.
+    """
+
+    def __init__(self, phantom) -> None:
+        reference = phantom.reference_surface()
+        self.points = np.asarray(reference.vertices, dtype=np.float64)
+        self.weights = np.zeros(len(self.points))
+        for corner in range(3):
+            np.add.at(self.weights, reference.faces[:, corner], reference.area_faces / 3)
+
+    def to_mesh(self, mesh) -> tuple[float, float]:
+        """RMS and 95th percentile (mm, area-weighted) of the distance to ``mesh``."""
+        from scipy.spatial import cKDTree
+        from trimesh.triangles import closest_point
+
+        spacing = float(np.mean(mesh.edges_unique_length)) / 4
+        samples, owners = surface_samples(mesh, spacing)
+        tree = cKDTree(samples, balanced_tree=False, compact_nodes=False)
+        near, index = tree.query(self.points, k=NEIGHBOURS, workers=-1)
+        triangles = np.asarray(mesh.triangles, dtype=np.float64)
+        best = near[:, 0].copy()
+        for column in range(NEIGHBOURS):
+            closest = closest_point(triangles[owners[index[:, column]]], self.points)
+            best = np.minimum(best, np.linalg.norm(closest - self.points, axis=1))
+        rms = math.sqrt(float(np.dot(self.weights, best**2) / self.weights.sum()))
+        return rms, weighted_percentile(best, self.weights, 95.0)
+
+
+_TRUTH: dict[str, TruthSamples] = {}
+
+
+def truth_samples(phantom) -> TruthSamples:
+    """The phantom's :class:`TruthSamples`, made once per shape."""
+    if phantom.name not in _TRUTH:
+        _TRUTH[phantom.name] = TruthSamples(phantom)
+    return _TRUTH[phantom.name]
+
+
 def _scores(mesh, phantom, *, dice: float, seconds: float, iterations: int) -> dict:
-    """One row's figures: the mesh against the true surface, and what the run cost."""
+    """One row's figures: the mesh against the true surface both ways, its volume and
+    bodies against the solid's, and what the run cost."""
     error = surface_error(mesh, phantom.truth_distance, true_area=phantom.true_area)
+    back_rms, back_p95 = truth_samples(phantom).to_mesh(mesh)
+    volume = float(mesh.volume)
     return {
         "rms": error.rms,
         "p95": error.p95,
+        "back_rms": back_rms,
+        "back_p95": back_p95,
         "area": error.area_error,
         "dice": dice,
         "bodies": int(mesh.body_count),
-        "volume": float(mesh.volume),
+        "true_bodies": int(phantom.bodies),
+        "bodies_right": float(int(mesh.body_count) == int(phantom.bodies)),
+        "volume": volume,
+        "volume_error": 100.0 * (volume / phantom.volume - 1.0),
         "seconds": seconds,
         "iterations": iterations,
     }
@@ -264,9 +340,9 @@ def fmt(value: float, spec: str) -> str:
     return "-" if missing else format(value, spec)
 
 
-def main() -> None:
+def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="sphere and torus at K = 4")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "surface-study.md")
     parser.add_argument(
         "--rows",
@@ -274,13 +350,64 @@ def main() -> None:
         help="only the rows whose names hold one of "
         "these comma-separated words (a probe; the doc needs them all)",
     )
+    parser.add_argument(
+        "--cases",
+        default="",
+        help="only these comma-separated phantoms (a probe; the doc needs them all): "
+        + ", ".join(PHANTOMS),
+    )
+    parser.add_argument(
+        "--ks", default="", help="only these comma-separated K (a probe; the doc needs 2,4,8)"
+    )
     args = parser.parse_args()
-    logging.getLogger("fracrecon").setLevel(logging.ERROR)
-    shapes = ("sphere", "torus") if args.quick else tuple(PHANTOMS)
-    ks = (4,) if args.quick else KS
-    rows = variants()
-    if args.rows:
-        rows = [v for v in rows if any(w in v.name for w in args.rows.split(","))]
+    if args.cases:
+        unknown = sorted(set(args.cases.split(",")) - set(PHANTOMS))
+        if unknown:
+            parser.error(
+                f"unknown phantoms {', '.join(unknown)}; choose from {', '.join(PHANTOMS)}"
+            )
+    return args
+
+
+_HEADERS = [
+    "RMS mm", "p95 mm", "truth→mesh RMS mm", "truth→mesh p95 mm", "area %", "volume %", "Dice",
+]  # fmt: skip
+
+
+def _cells(r: dict) -> list[str]:
+    """The figures every table shows, in the order of ``_HEADERS``."""
+    return [
+        fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"), fmt(r["back_rms"], ".3f"),
+        fmt(r["back_p95"], ".3f"), fmt(r["area"], "+.1f"), fmt(r["volume_error"], "+.1f"),
+        fmt(r["dice"], ".3f"),
+    ]  # fmt: skip
+
+
+def _mean_table(names: list[str], results: dict, shapes: list[str], k: int) -> list[str]:
+    """Means over ``shapes`` at K, one row per method (bodies: the shapes it got right)."""
+    body = []
+    for name in names:
+        cells = [results[(name, s, k)] for s in shapes if (name, s, k) in results]
+        if not cells:
+            continue
+        mean = {key: _mean([c[key] for c in cells]) for key in cells[0]}
+        right = sum(int(c["bodies_right"]) for c in cells)
+        body.append([name, *_cells(mean), f"{right}/{len(cells)}", f"{mean['seconds']:.2f}"])
+    return table(["method", *_HEADERS, "bodies right", "s per case"], body)
+
+
+def _shape_table(names: list[str], results: dict, shape: str, k: int) -> list[str]:
+    """One shape at K, one row per method."""
+    body = []
+    for name in names:
+        r = results.get((name, shape, k))
+        if r is not None:
+            bodies = f"{r['bodies']}/{r['true_bodies']}"
+            body.append([name, *_cells(r), bodies, r["iterations"], f"{r['seconds']:.2f}"])
+    return table(["method", *_HEADERS, "bodies (mesh/truth)", "steps", "s"], body)
+
+
+def _run(shapes: tuple[str, ...], ks: tuple[int, ...], rows: list[Variant]) -> dict:
     started = time.perf_counter()
     results: dict[tuple[str, str, int], dict] = {}
     for shape in shapes:
@@ -292,37 +419,12 @@ def main() -> None:
             if slicer is not None:
                 results[("slicer (raw label map, windowed sinc)", shape, k)] = slicer
             print(f"{shape} K={k} done ({time.perf_counter() - started:.0f} s)", flush=True)
-    names = [v.name for v in rows] + sorted({n for n, _, _ in results} - {v.name for v in rows})
-    out = [
-        "# Surface study (issue 12)",
-        "",
-        f"Generated by `python docs/make_surface_study.py`{' --quick' if args.quick else ''}; "
-        f"do not edit by hand. Machine: {platform.machine()}, CPython "
-        f"{platform.python_version()}, numpy {np.__version__}; "
-        f"{time.perf_counter() - started:.0f} s in all.",
-        "",
-        "Each phantom on 1 mm pixels and 1 mm slices, every K-th slice kept (K mm gaps); "
-        "the mesh against the true surface (RMS and 95th percentile of the distance from "
-        "area-weighted mesh samples, mm; area error %), the phase at the removed slices "
-        "against their truth (held-out Dice). Means over the shapes: " + ", ".join(shapes) + ".",
-        "",
-    ]
-    for k in ks:
-        body = []
-        for name in names:
-            cells = [results[(name, s, k)] for s in shapes if (name, s, k) in results]
-            if not cells:
-                continue
-            mean = {key: _mean([c[key] for c in cells]) for key in cells[0]}
-            body.append([
-                name, fmt(mean["rms"], ".3f"), fmt(mean["p95"], ".3f"),
-                fmt(mean["area"], "+.1f"), fmt(mean["dice"], ".3f"),
-                f"{mean['seconds']:.2f}",
-            ])  # fmt: skip
-        out += [f"## K = {k} (gaps of {k} mm)", ""]
-        out += table(["method", "RMS mm", "p95 mm", "area %", "Dice", "s per case"], body)
-        out += [""]
-    out += ["## The acceptance checks of issue 12", ""]
+    return results
+
+
+def _checks(results: dict, ks: tuple[int, ...]) -> list[str]:
+    """The acceptance checks of issue 12."""
+    out = ["## The acceptance checks of issue 12", ""]
     checks = []
     cylinder = make_phantom("straight_cylinder", spacing=SPACING, slice_spacing=1.0)
     cylinder_volume = cylinder.volume  # pi r^2 h
@@ -338,16 +440,63 @@ def main() -> None:
          "default's cross-section area error %", "whole straight cylinder (ends in the gaps "
          "beyond its end slices): default's volume error %"], checks,
     )  # fmt: skip
-    out += [""]
+    return out + [""]
+
+
+def main() -> None:
+    args = _arguments()
+    logging.getLogger("fracrecon").setLevel(logging.ERROR)
+    shapes = ("sphere", "torus") if args.quick else tuple(PHANTOMS)
+    if args.cases:
+        shapes = tuple(s for s in PHANTOMS if s in args.cases.split(","))
+    ks = (4,) if args.quick else KS
+    if args.ks:
+        ks = tuple(int(k) for k in args.ks.split(","))
+    rows = variants()
+    if args.rows:
+        rows = [v for v in rows if any(w in v.name for w in args.rows.split(","))]
+    started = time.perf_counter()
+    results = _run(shapes, ks, rows)
+    names = [v.name for v in rows] + sorted({n for n, _, _ in results} - {v.name for v in rows})
+    averaged = [s for s in shapes if s in MEAN_SHAPES]
+    others = [s for s in shapes if s not in MEAN_SHAPES]
+    flags = " ".join(
+        [*(["--quick"] if args.quick else [])]
+        + [f"--{key} {getattr(args, key)}" for key in ("cases", "ks", "rows") if getattr(args, key)]
+    )
+    out = [
+        "# Surface study (issue 12)",
+        "",
+        f"Generated by `python docs/make_surface_study.py{' ' + flags if flags else ''}`; "
+        f"do not edit by hand. Machine: {platform.machine()}, CPython "
+        f"{platform.python_version()}, numpy {np.__version__}; "
+        f"{time.perf_counter() - started:.0f} s in all.",
+        "",
+        "Each phantom on 1 mm pixels and 1 mm slices, every K-th slice kept (K mm gaps). "
+        "The mesh against the true surface both ways, so that a dropped part costs as much "
+        "as a bump: RMS and 95th percentile (mm) of the distance from area-weighted mesh "
+        "samples to the true surface (RMS, p95) and from area-weighted samples of the true "
+        "surface to the mesh (truth→mesh); area and volume error %; the phase at the "
+        "removed slices against their truth (held-out Dice); the mesh's bodies against the "
+        "solid's. Means over the shapes: " + ", ".join(averaged or ["none run"]) + "; "
+        + (", ".join(others) if others else "no other shapes") + " in tables of their own.",
+        "",
+    ]  # fmt: skip
+    for k in ks:
+        out += [f"## K = {k} (gaps of {k} mm)", ""]
+        if averaged:
+            out += _mean_table(names, results, averaged, k) + [""]
+        for shape in others:
+            phantom = make_phantom(shape, spacing=SPACING, slice_spacing=1.0)
+            out += [f"### {shape} at K = {k}", "", f"{phantom.description}.", ""]
+            out += _shape_table(names, results, shape, k) + [""]
+    out += _checks(results, ks)
     out += ["## Every case", ""]
     body = []
     for (name, shape, k), r in results.items():
-        body.append([
-            shape, k, name, fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"), fmt(r["area"], "+.1f"),
-            fmt(r["dice"], ".3f"), r["bodies"], r["iterations"],
-        ])  # fmt: skip
-    headers = ["shape", "K", "method", "RMS mm", "p95 mm", "area %", "Dice", "bodies", "steps"]
-    out += table(headers, body)
+        body.append([shape, k, name, *_cells(r), f"{r['bodies']}/{r['true_bodies']}",
+                     r["iterations"]])  # fmt: skip
+    out += table(["shape", "K", "method", *_HEADERS, "bodies (mesh/truth)", "steps"], body)
     args.out.write_text("\n".join(out) + "\n")
     print(f"wrote {args.out}")
 
