@@ -15,7 +15,8 @@ slices") through the same path when it is installed.
 A second table fills a code-made rib cage (``tools/parts_probe.py``: 12 curved tubes
 4-8 mm thick crossing 1 mm slices obliquely, each at its own angle) from every 10th
 and every 20th slice, where each rib's section moves its own way, more than its width,
-between the kept slices: the case of ``--init parts``.
+between the kept slices: the case of ``--init parts``, which ``--init auto`` (the
+default) takes there.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ K = 4
 #: (row name, start slices, flow time: 0 the start, None the steady state, method; an
 #: ``init`` other than the default's after a colon)
 ROWS = [
-    ("four-slice start, flow time 1 (the default)", 4, 1.0, "fch"),
+    ("the default (--init auto: the aligned four-slice start here), flow time 1", 4, 1.0, "fch"),
     ("parts start (--init parts), flow time 1", 2, 1.0, "fch:parts"),
     ("parts start alone", 2, 0, "fch:parts"),
     ("four-slice start alone (--max-iter 0)", 4, 0, "fch"),
@@ -89,7 +90,8 @@ def score(truth: np.ndarray, slices: int, flow_time, method: str) -> tuple[dict,
 
 
 RIB_ROWS = [
-    ("the default (aligned start)", 4, 1.0, "fch"),
+    ("the default (--init auto: it chooses parts here)", 4, 1.0, "fch"),
+    ("--init aligned (the default before --init auto)", 4, 1.0, "fch:aligned"),
     ("--init parts", 4, 1.0, "fch:parts"),
     ("--init parts, its start alone", 4, 0, "fch:parts"),
     ("sdf", 2, None, "sdf"),

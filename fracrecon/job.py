@@ -692,6 +692,7 @@ def result_report(solved: Solved, summary: MeshSummary) -> dict:
         "space": job.space,
         "converged": rec.converged,
         "wall_time": solved.wall_time,
+        "start": None if rec.start_choice is None else rec.start_choice.to_dict(),
         "gaps": rec.gap_records(),
         "mesh": summary.to_dict(),
     }

@@ -30,6 +30,7 @@ from .pool import run_tasks
 from .redistance import check_mesh_field, distance_field
 from .solver import GapReport, SolverParameters, slice_phase, solve_gap
 from .stack import SliceStack
+from .start import StartChoice, choose_start
 
 if TYPE_CHECKING:
     import trimesh
@@ -110,6 +111,9 @@ class Reconstruction:
         Seconds for the solves and stitching (the job's report adds segmentation).
     method : str
         How the gaps were filled (see :data:`METHODS`).
+    start_choice : StartChoice or None
+        With ``init='auto'``: the start :func:`fracrecon.start.choose_start` chose for
+        the stack (``params.init`` is then that start) and its scores; None otherwise.
     """
 
     window_phase: np.ndarray
@@ -121,6 +125,7 @@ class Reconstruction:
     gap_windows: tuple[tuple[int, int, int, int] | None, ...]
     wall_time: float
     method: str = "fch"
+    start_choice: StartChoice | None = None
 
     @property
     def converged(self) -> bool:
@@ -442,6 +447,21 @@ def _outer_slices(
     )
 
 
+def _resolve_start(
+    params: SolverParameters, method: str, mask: np.ndarray, stack: SliceStack
+) -> tuple[SolverParameters, StartChoice | None]:
+    """``params`` with ``init='auto'`` replaced by the start
+    :func:`fracrecon.start.choose_start` takes for the stack, and that choice (None when
+    there was nothing to choose)."""
+    if method != "fch" or params.init != "auto":
+        return params, None
+    choice = choose_start(mask, stack.positions, stack.spacing)
+    scores = ", ".join(f"{k} {v:.3f}" for k, v in choice.scores.items())
+    logger.info("start: %s (each of %d slices predicted from its neighbours, Dice %s)",
+                choice.chosen, choice.slices, scores or "none tried")  # fmt: skip
+    return dataclasses.replace(params, init=choice.chosen), choice
+
+
 def _gap_tasks(
     mask: np.ndarray,
     gap_windows: list,
@@ -533,13 +553,12 @@ def reconstruct(
         At least two slices, sorted by position, whose images are the slice masks: 0/1
         integers, as :func:`fracrecon.segment.segment_to_mask_stack` gives.
     params : SolverParameters, optional
+        ``init='auto'``: the start is chosen for the stack first (:func:`_resolve_start`).
     method : {'fch', 'nearest', 'sdf'}
-        ``'fch'``: the fractional Cahn–Hilliard solve (its start is ``params.init``);
-        the others are the baselines of :mod:`fracrecon.baselines`.
+        ``'fch'``: the fractional Cahn–Hilliard solve; else a baseline (:mod:`.baselines`).
     crop_margin : float or None
-        Solve each gap on the bounding box of its two slices' foreground grown by this
-        many interface widths (:func:`crop_cells`) and rounded up to fast FFT
-        sizes; None solves every gap on the whole slice.
+        Solve each gap on the box of its two slices' foreground grown by this many
+        interface widths (:func:`crop_cells`), at fast FFT sizes; None: the whole slice.
     jobs : int
         Gaps solved at once, in worker processes with one FFT thread each (1: in this
         process). Results do not depend on it.
@@ -565,17 +584,17 @@ def reconstruct(
     -------
     Reconstruction
     """
-    params = params or SolverParameters()
     _check_options(method, crop_margin, jobs, masks)
     started = time.perf_counter()
     mask = _mask_of(masks)
+    params, choice = _resolve_start(params or SolverParameters(), method, mask, masks)
     nh, count = params.nh, len(masks) - 1
     margin = None if crop_margin is None else crop_cells(params, crop_margin)
     window = crop_window(mask, margin, fast=False)
     if window is None:
         raise InputError("the slice masks hold no foreground: nothing to reconstruct")
-    gy0, gy1, gx0, gx1 = window
-    _check_memory_limit(masks, params, memory_limit, memory_held, jobs, (gy1 - gy0, gx1 - gx0))
+    (gy0, gy1, gx0, gx1), size = window, (window[1] - window[0], window[3] - window[2])
+    _check_memory_limit(masks, params, memory_limit, memory_held, jobs, size)
     # inside a border of -1 planes, rows and columns: meshing uses it as its padding
     padded = np.full((count * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32)
     volume = padded[1:-1, 1:-1, 1:-1]
@@ -611,4 +630,5 @@ def reconstruct(
         gap_windows=tuple(gap_windows),
         wall_time=time.perf_counter() - started,
         method=method,
+        start_choice=choice,
     )

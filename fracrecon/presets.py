@@ -31,7 +31,7 @@ DEFAULTS = {
     "s": 0.5,
     "nh": "auto",
     "interface": 0.75,
-    "init": "aligned",
+    "init": "auto",
     "start_slices": 4,
     "flow_time": 1.0,
     "slice_profile": "sdf",

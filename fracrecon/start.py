@@ -17,6 +17,11 @@ None for two slices) and the gap's length in pixels ``gap``. Each returns the
   :data:`START_END_DEPTH` where it ends in the gap.
 - ``parts``: the same profile of :func:`fracrecon.parts.part_blend` (each connected part
   carried along its own shift).
+- ``auto``: ``aligned`` or ``parts``, chosen once for a whole stack by
+  :func:`choose_start` (:func:`fracrecon.pipeline.reconstruct` does it before the
+  gaps are solved): whichever predicts each of the stack's own slices better from its
+  two neighbours, ``parts`` only when it wins by :data:`AUTO_MARGIN`. Called on one gap
+  alone, with no neighbours to choose by, it is ``aligned``.
 
 With ``outer`` given, the three signed-distance starts interpolate in z through four
 slices (:func:`limited_cubic_blend`) where none of the four is empty or full.
@@ -34,6 +39,7 @@ References
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -42,10 +48,16 @@ from scipy import ndimage
 from .errors import ParameterError
 
 __all__ = [
+    "AUTO_CHOICES",
+    "AUTO_MARGIN",
+    "AUTO_TRIPLES",
     "START_END_DEPTH",
     "START_SLICES",
     "STARTS",
     "Start",
+    "StartChoice",
+    "auto_start",
+    "choose_start",
     "aligned_blend",
     "aligned_start",
     "cubic_weights",
@@ -402,13 +414,147 @@ def parts_start(
     return _profile(distance, cell, eps)
 
 
+def auto_start(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    *,
+    cell: float,
+    eps: float,
+    outer: tuple | None = None,
+    gap: float | None = None,
+) -> np.ndarray:
+    """``init='auto'`` on one gap alone: :func:`aligned_start` (a stack chooses between
+    ``aligned`` and ``parts`` by :func:`choose_start` before its gaps are solved)."""
+    return aligned_start(bottom, top, nh, cell=cell, eps=eps, outer=outer, gap=gap)
+
+
 #: The starts by name (``SolverParameters.init``, ``--init``): adding a start adds a row.
 STARTS: dict[str, Start] = {
     "linear": linear_start,
     "sdf": sdf_start,
     "aligned": aligned_start,
     "parts": parts_start,
+    "auto": auto_start,
 }
+
+#: What ``init='auto'`` chooses between, the first unless another wins by
+#: :data:`AUTO_MARGIN`.
+AUTO_CHOICES = ("aligned", "parts")
+
+#: Leave-one-slice-out Dice a start must win by to replace ``aligned``. On the MNI tissue
+#: maps drawn every 4th slice aligned wins for every tissue (GM 0.804 against 0.803, WM
+#: 0.793 against 0.789, CSF 0.408 against 0.381); on the code-made rib cage parts wins by
+#: 0.11 to 0.23 (docs/method.md, "The defaults, and why").
+AUTO_MARGIN = 0.01
+
+#: At most this many slices (evenly spread over the stack) are predicted from their
+#: neighbours to choose the start.
+AUTO_TRIPLES = 16
+
+_AUTO_BORDER = 8  # pixels round a triple's foreground that its blends are computed on
+
+
+@dataclass(frozen=True)
+class StartChoice:
+    """What ``init='auto'`` chose for a stack, and why.
+
+    Attributes
+    ----------
+    chosen : str
+        The start the stack's gaps are solved from (a row of :data:`STARTS`).
+    scores : dict
+        Start name -> Dice of its predictions of the stack's own slices, each from the
+        slice before and the slice after it (the middle plane of the start across that
+        double gap), over all the slices tried; empty when none could be tried.
+    slices : int
+        How many slices were predicted.
+    """
+
+    chosen: str
+    scores: dict = field(default_factory=dict)
+    slices: int = 0
+
+    def to_dict(self) -> dict:
+        return {
+            "chosen": self.chosen,
+            "scores": {k: round(float(v), 6) for k, v in self.scores.items()},
+            "slices": self.slices,
+        }
+
+
+def _triples(masks: np.ndarray) -> list[int]:
+    """The middle slices tried: some foreground in the three, at most AUTO_TRIPLES."""
+    middles = [i for i in range(1, len(masks) - 1) if masks[i - 1 : i + 2].any()]
+    if len(middles) > AUTO_TRIPLES:
+        picks = np.linspace(0, len(middles) - 1, AUTO_TRIPLES).round().astype(int)
+        middles = [middles[p] for p in np.unique(picks)]
+    return middles
+
+
+def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
+    """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
+    nh = 2 if abs(theta - 0.5) < 1e-9 else 8
+    plane = min(max(int(round(theta * nh)), 1), nh - 1)
+    phases = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
+    return STARTS[name](*phases, nh, cell=1.0, eps=1.0, gap=gap)[plane] > 0
+
+
+def choose_start(
+    masks: np.ndarray,
+    positions: np.ndarray,
+    spacing: tuple[float, float] = (1.0, 1.0),
+    choices: tuple[str, ...] = AUTO_CHOICES,
+) -> StartChoice:
+    """The start ``init='auto'`` takes for a stack: the one that predicts its slices best.
+
+    Each slice ``i`` (at most :data:`AUTO_TRIPLES`, spread evenly over those with some
+    foreground in it or a neighbour) is predicted from slices ``i - 1`` and ``i + 1``:
+    the plane at its own position in each start's blend across that double gap (two
+    slices, the gap's length setting the per-part search radius), on the box round the
+    three slices' foreground. Each start's predictions are scored by one Dice over all
+    of them against the slices themselves. The first of ``choices`` is kept unless
+    another scores :data:`AUTO_MARGIN` more. Fewer than three slices: the first choice.
+
+    Parameters
+    ----------
+    masks : (Z, Y, X) bool ndarray
+        The slice masks, sorted by position.
+    positions : (Z,) ndarray
+        Their positions along the stack, strictly increasing.
+    spacing : (dy, dx)
+        Pixel spacing, in the units of ``positions``.
+    choices : tuple of str
+        Rows of :data:`STARTS` to choose between.
+    """
+    masks = np.asarray(masks, dtype=bool)
+    positions = np.asarray(positions, dtype=np.float64)
+    for name in choices:
+        start_for(name)
+    middles = _triples(masks)
+    if not middles:
+        return StartChoice(choices[0])
+    hits = dict.fromkeys(choices, 0)
+    totals = dict.fromkeys(choices, 0)
+    for i in middles:
+        three = masks[i - 1 : i + 2]
+        rows = np.flatnonzero(three.any(axis=(0, 2)))
+        cols = np.flatnonzero(three.any(axis=(0, 1)))
+        y0, x0 = max(rows[0] - _AUTO_BORDER, 0), max(cols[0] - _AUTO_BORDER, 0)
+        box = (slice(y0, rows[-1] + _AUTO_BORDER + 1), slice(x0, cols[-1] + _AUTO_BORDER + 1))
+        bottom, middle, top = (m[box] for m in three)
+        span = positions[i + 1] - positions[i - 1]
+        theta = (positions[i] - positions[i - 1]) / span
+        for name in choices:
+            got = _predicted(name, bottom, top, theta, span / min(spacing))
+            hits[name] += 2 * int(np.count_nonzero(got & middle))
+            totals[name] += int(np.count_nonzero(got)) + int(np.count_nonzero(middle))
+    scores = {n: (hits[n] / totals[n] if totals[n] else 1.0) for n in choices}
+    chosen = choices[0]
+    for name in choices[1:]:
+        if scores[name] > scores[chosen] + AUTO_MARGIN:
+            chosen = name
+    return StartChoice(chosen, scores, len(middles))
 
 
 def start_for(name: str) -> Start:

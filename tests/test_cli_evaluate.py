@@ -86,14 +86,14 @@ def test_cli_input_errors_exit_1(cli, tmp_path, tube):
 
 def test_cli_rows_default_to_run_s_options_first(cli, tube):
     """Without --method the first row is ``default``: run's own options (--nh auto:
-    cubic cells, the aligned start); --preset paper changes it as it changes run."""
+    cubic cells, the auto start); --preset paper changes it as it changes run."""
     result = cli("evaluate", tube, "--keep-every", "2", "--max-iter", "100", "--json", "-")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     methods = [r["method"] for r in report["records"]]
     assert methods == ["default", "fch", "fch-sdf", "nearest", "sdf"]
     default = report["records"][0]
-    assert default["init"] == "aligned" and default["s"] == 0.5
+    assert default["init"] == "auto" and default["s"] == 0.5
     assert report["run_parameters"]["slice_profile"] == "sdf"
     assert report["run_parameters"]["nh"] == default["nh"] == 3  # 3 mm gaps, 0.9 mm pixels
     paper = cli("evaluate", tube, "--keep-every", "2", "--preset", "paper", "--method",

@@ -74,7 +74,7 @@ def test_the_default_row_is_runs_label_map_at_the_removed_slices(cli, tmp_path, 
     record = _evaluate_record(cli, truth, 4)
     expected = _run_scores(cli, tmp_path, truth, kept[4], 4)
     assert record["nh"] == 4  # --nh auto: cubic cells, 4 mm gaps of 1 mm pixels
-    assert record["init"] == "aligned" and record["s"] == 0.5
+    assert record["init"] == "auto" and record["s"] == 0.5
     for name in SCORES:
         assert record[name] == pytest.approx(expected[name], abs=1e-9), name
     assert 0.8 < record["dice"] < 1.0

@@ -62,7 +62,7 @@ def _call(name, params, outer=OUTER):
 
 
 def test_the_registry_holds_every_init_the_solver_and_the_command_line_accept():
-    assert list(STARTS) == ["linear", "sdf", "aligned", "parts"]
+    assert list(STARTS) == ["linear", "sdf", "aligned", "parts", "auto"]
     assert INITS == tuple(STARTS)
     for name in STARTS:
         assert SolverParameters(init=name).init == name
@@ -78,9 +78,10 @@ def test_the_registry_holds_every_init_the_solver_and_the_command_line_accept():
 
 
 def test_an_unknown_start_is_refused_with_the_choices():
-    with pytest.raises(ParameterError, match="'linear' or 'sdf' or 'aligned' or 'parts'"):
+    with pytest.raises(ParameterError, match="'linear' or 'sdf' or 'aligned' or 'parts' or 'auto'"):
         SolverParameters(init="spline")
-    with pytest.raises(ParameterError, match="'linear', 'sdf', 'aligned', 'parts', got 'spline'"):
+    choices = "'linear', 'sdf', 'aligned', 'parts', 'auto'"
+    with pytest.raises(ParameterError, match=f"{choices}, got 'spline'"):
         start_for("spline")
     assert start_for("aligned") is STARTS["aligned"]
 
@@ -129,7 +130,8 @@ def test_each_row_is_its_formula(ending):
 
 
 def test_the_rows_differ_on_a_sliding_section():
-    fields = {name: _call(name, _params(name)) for name in STARTS}
+    # 'auto' on one gap alone is 'aligned' (tests/test_auto_start.py); a stack chooses
+    fields = {name: _call(name, _params(name)) for name in STARTS if name != "auto"}
     names = list(fields)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:

@@ -1,0 +1,122 @@
+"""``init='auto'``: a stack chooses between the aligned and the per-part start by how well
+each predicts the stack's own slices from their neighbours (fracrecon.start.choose_start)."""
+
+import dataclasses
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from fracrecon.pipeline import reconstruct
+from fracrecon.presets import DEFAULTS, PRESETS
+from fracrecon.solver import SolverParameters
+from fracrecon.stack import SliceStack
+from fracrecon.start import (
+    AUTO_CHOICES,
+    AUTO_MARGIN,
+    AUTO_TRIPLES,
+    STARTS,
+    StartChoice,
+    aligned_start,
+    auto_start,
+    choose_start,
+)
+
+N = 64
+
+
+def _disk(centre, radius, n=N):
+    y, x = np.mgrid[:n, :n]
+    return (y - centre[0]) ** 2 + (x - centre[1]) ** 2 < radius**2
+
+
+def _ribs(count=5):
+    """Two disks of radius 3 moving apart, each 8 px a slice (more than its diameter), in
+    opposite directions: no one shift lays a slice onto the next."""
+    return np.stack([_disk((20, 12 + 8 * k), 3) | _disk((44, 52 - 8 * k), 3) for k in range(count)])
+
+
+def _ball(count=7):
+    return np.stack([_disk((32, 32), 6 + 2 * min(k, count - 1 - k)) for k in range(count)])
+
+
+def test_ribs_choose_parts_and_a_ball_keeps_aligned():
+    ribs = choose_start(_ribs(), np.arange(5.0))
+    assert ribs.chosen == "parts" and ribs.slices == 3
+    assert ribs.scores["parts"] > ribs.scores["aligned"] + AUTO_MARGIN
+    ball = choose_start(_ball(), np.arange(7.0))
+    assert ball.chosen == "aligned" == AUTO_CHOICES[0]
+    assert abs(ball.scores["parts"] - ball.scores["aligned"]) <= AUTO_MARGIN
+
+
+def test_scores_are_the_dice_of_the_middle_plane():
+    # bottom and top the same square: both starts predict it; the middle slice is the
+    # square moved by 3 columns, so the Dice is 2 * overlap / (|A| + |M|) by hand
+    square = np.zeros((N, N), bool)
+    square[20:30, 20:30] = True
+    middle = np.roll(square, 3, axis=1)
+    choice = choose_start(np.stack([square, middle, square]), np.array([0.0, 1.0, 2.0]))
+    expected = 2 * 70 / (100 + 100)
+    assert choice.scores == {"aligned": pytest.approx(expected), "parts": pytest.approx(expected)}
+    assert choice.chosen == "aligned" and choice.slices == 1
+
+
+def test_uneven_positions_predict_at_the_slice_position():
+    # a disk whose radius grows linearly with position: the middle slice at 1/4 of the
+    # double gap has radius 8, which the blend at theta 1/4 predicts, not the one at 1/2
+    stack = np.stack([_disk((32, 32), 6), _disk((32, 32), 8), _disk((32, 32), 14)])
+    choice = choose_start(stack, np.array([0.0, 1.0, 4.0]))
+    assert choice.scores["aligned"] > 0.97
+    halfway = choose_start(stack, np.array([0.0, 2.0, 4.0]))
+    assert halfway.scores["aligned"] < choice.scores["aligned"] - 0.1
+
+
+def test_too_few_slices_or_nothing_to_try_keep_the_first_choice():
+    assert choose_start(_ribs(2), np.arange(2.0)) == StartChoice("aligned")
+    empty = np.zeros((4, N, N), bool)
+    assert choose_start(empty, np.arange(4.0)) == StartChoice("aligned")
+
+
+def test_at_most_auto_triples_slices_are_tried():
+    many = np.repeat(_ball(7), 6, axis=0)
+    choice = choose_start(many, np.arange(float(len(many))))
+    assert choice.slices == AUTO_TRIPLES < len(many) - 2
+
+
+def test_auto_on_one_gap_alone_is_aligned():
+    bottom, top = (np.where(m, 1.0, -1.0) for m in _ribs(2))
+    args = dict(cell=1.0, eps=0.5, gap=8.0)
+    assert np.array_equal(auto_start(bottom, top, 4, **args), aligned_start(bottom, top, 4, **args))
+    assert "auto" in STARTS
+
+
+@pytest.mark.parametrize("masks, chosen", [(_ribs(), "parts"), (_ball(), "aligned")])
+def test_reconstruct_with_auto_is_the_chosen_start_exactly(masks, chosen):
+    stack = SliceStack(masks.astype(np.uint8), positions=np.arange(float(len(masks))) * 4)
+    params = SolverParameters(nh=4, s=0.5, interface=0.75, init="auto", max_iter=10)
+    auto = reconstruct(stack, params)
+    assert auto.start_choice is not None and auto.start_choice.chosen == chosen
+    assert auto.params.init == chosen
+    fixed = reconstruct(stack, dataclasses.replace(params, init=chosen))
+    assert fixed.start_choice is None
+    assert np.array_equal(auto.window_phase, fixed.window_phase)
+
+
+def test_defaults_choose_and_the_paper_does_not():
+    assert DEFAULTS["init"] == "auto" and PRESETS["paper"]["init"] == "linear"
+
+
+def test_run_reports_the_choice(cli, tmp_path):
+    paths = []
+    for k, mask in enumerate(_ribs()):
+        paths.append(tmp_path / f"r{k}.png")
+        iio.imwrite(paths[-1], mask.astype(np.uint8) * np.uint8(255))
+    out = tmp_path / "ribs.stl"
+    result = cli("run", *paths, "-o", out, "--json", "-")
+    assert result.exit_code == 0, result.output
+    (res,) = json.loads(result.stdout)["results"]
+    assert res["start"]["chosen"] == "parts" and res["start"]["slices"] == 3
+    assert set(res["start"]["scores"]) == set(AUTO_CHOICES)
+    fixed = cli("run", *paths, "-o", tmp_path / "a.stl", "--init", "aligned", "--json", "-")
+    assert json.loads(fixed.stdout)["results"][0]["start"] is None
