@@ -109,6 +109,8 @@ def variants() -> list[Variant]:
         Variant("default with the two-slice start", options={"start_slices": 2}),
         Variant("two-slice start, steady flow (the old default)",
                 options={"start_slices": 2, "flow_time": None}),
+        Variant("default with the aligned start (--init aligned)", options={"init": "aligned"}),
+        Variant("default with the per-part start (--init parts)", options={"init": "parts"}),
         Variant("default with the plain sdf start", options={"init": "sdf"}),
         Variant("default with the linear start", options={"init": "linear"}),
         Variant("default with hard slice planes", options={"slice_profile": "hard"}),

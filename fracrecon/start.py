@@ -48,7 +48,9 @@ from scipy import ndimage
 from .errors import ParameterError
 
 __all__ = [
+    "AUTO_BODIES",
     "AUTO_CHOICES",
+    "AUTO_CLOSE",
     "AUTO_MARGIN",
     "AUTO_TRIPLES",
     "START_END_DEPTH",
@@ -262,6 +264,16 @@ def aligned_blend(
     The end planes are the slices' own distances; with no shift (and where the shape
     ends in the gap) it is :func:`sdf_blend` with its ``end_depth`` (and its ``outer``
     slices: the plain blend is then the four-slice cubic).
+
+    A part carried along ``D`` faster than its own width per plane, or one the shift
+    does not fit (a branch moving another way, whose moved blend fades out and in
+    again), leaves pieces of the moved blend in the middle of the gap that touch
+    neither slice: bodies no slice holds. Such a body (a 26-connected piece of the
+    inside that touches neither end plane) takes the plain blend's values, which are
+    outside there (the plain blend's inside always reaches a slice). On a vessel tree
+    drawn every 4th slice that takes 13-voxel pieces off the start and raises its
+    predictions of the slices (:func:`choose_start`) from 0.636 to 0.645; on the MNI
+    fill it moves CSF's Dice by 0.0001.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
@@ -269,6 +281,7 @@ def aligned_blend(
     dy, dx = overlap_shift(bottom, top)
     if dy == 0.0 and dx == 0.0:
         return out
+    plain = out.copy()
     d_bottom, d_top = out[0], out[nh]
     for k in range(1, nh):
         theta = k / nh
@@ -277,7 +290,22 @@ def aligned_blend(
             d_top, (-(1 - theta) * dy, -(1 - theta) * dx), order=1, mode="nearest"
         )
         np.maximum(out[k], (1.0 - theta) * moved_bottom + theta * moved_top, out=out[k])
+    floating = _floating(out > 0)
+    out[floating] = plain[floating]
     return out
+
+
+def _floating(inside: np.ndarray) -> np.ndarray:
+    """The voxels of ``inside`` (planes across a gap) in 26-connected pieces that touch
+    neither the first plane nor the last: bodies inside the gap that no slice holds."""
+    labels, count = ndimage.label(inside, structure=np.ones((3, 3, 3), dtype=bool))
+    if count == 0:
+        return np.zeros(inside.shape, dtype=bool)
+    held = np.zeros(count + 1, dtype=bool)
+    held[np.unique(labels[0])] = True
+    held[np.unique(labels[-1])] = True
+    held[0] = True  # the outside
+    return ~held[labels]
 
 
 def _end_distance(
@@ -452,6 +480,16 @@ AUTO_MARGIN = 0.01
 #: neighbours to choose the start.
 AUTO_TRIPLES = 16
 
+#: Where two starts predict the slices within :data:`AUTO_MARGIN` of each other, the
+#: other one is taken when the first breaks the stack into at least this fraction (and
+#: at least one) more 6-connected bodies (each gap's blend at its middle plane): a vessel
+#: tree drawn every 4th slice is one body by the per-part start and two by the aligned
+#: start, whose predictions score 0.629 and 0.636; the MNI white matter is 80 and 82.
+AUTO_BODIES = 0.1
+
+#: How close two starts' predictions must be for their bodies to decide.
+AUTO_CLOSE = 0.02
+
 _AUTO_BORDER = 8  # pixels round a triple's foreground that its blends are computed on
 
 
@@ -469,17 +507,22 @@ class StartChoice:
         double gap), over all the slices tried; empty when none could be tried.
     slices : int
         How many slices were predicted.
+    bodies : dict
+        Start name -> 6-connected bodies over the stack (:func:`choose_start`), for the
+        starts whose predictions were too close to call; empty otherwise.
     """
 
     chosen: str
     scores: dict = field(default_factory=dict)
     slices: int = 0
+    bodies: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
             "chosen": self.chosen,
             "scores": {k: round(float(v), 6) for k, v in self.scores.items()},
             "slices": self.slices,
+            "bodies": dict(self.bodies),
         }
 
 
@@ -514,7 +557,9 @@ def choose_start(
     slices, the gap's length setting the per-part search radius), on the box round the
     three slices' foreground. Each start's predictions are scored by one Dice over all
     of them against the slices themselves. The first of ``choices`` is kept unless
-    another scores :data:`AUTO_MARGIN` more. Fewer than three slices: the first choice.
+    another scores :data:`AUTO_MARGIN` more, or scores within that margin and makes
+    fewer bodies of the stack (:data:`AUTO_BODIES`). Fewer than three slices: the first
+    choice.
 
     Parameters
     ----------
@@ -554,7 +599,33 @@ def choose_start(
     for name in choices[1:]:
         if scores[name] > scores[chosen] + AUTO_MARGIN:
             chosen = name
-    return StartChoice(chosen, scores, len(middles))
+    bodies: dict = {}
+    close = [n for n in choices if n != chosen and scores[n] >= scores[chosen] - AUTO_CLOSE]
+    if close:  # too close to call by the predictions: the one that breaks fewer bodies
+        bodies = {n: _bodies(masks, positions, spacing, n) for n in (chosen, *close)}
+        for name in close:
+            if bodies[chosen] >= bodies[name] + max(1, AUTO_BODIES * bodies[name]):
+                chosen = name
+    return StartChoice(chosen, scores, len(middles), bodies)
+
+
+def _bodies(masks: np.ndarray, positions: np.ndarray, spacing: tuple, name: str) -> int:
+    """6-connected bodies of start ``name`` over the whole stack, each gap's blend at its
+    middle plane (two slices; on the box round the stack's foreground)."""
+    rows = np.flatnonzero(masks.any(axis=(0, 2)))
+    cols = np.flatnonzero(masks.any(axis=(0, 1)))
+    box = (
+        slice(max(rows[0] - _AUTO_BORDER, 0), rows[-1] + _AUTO_BORDER + 1),
+        slice(max(cols[0] - _AUTO_BORDER, 0), cols[-1] + _AUTO_BORDER + 1),
+    )
+    planes = np.zeros((2 * len(masks) - 1, *masks[0][box].shape), dtype=bool)
+    for i in range(len(masks) - 1):
+        bottom, top = masks[i][box], masks[i + 1][box]
+        planes[2 * i], planes[2 * i + 2] = bottom, top
+        if bottom.any() or top.any():
+            gap = (positions[i + 1] - positions[i]) / min(spacing)
+            planes[2 * i + 1] = _predicted(name, bottom, top, 0.5, gap)
+    return int(ndimage.label(planes)[1])
 
 
 def start_for(name: str) -> Start:

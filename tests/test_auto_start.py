@@ -120,3 +120,41 @@ def test_run_reports_the_choice(cli, tmp_path):
     assert set(res["start"]["scores"]) == set(AUTO_CHOICES)
     fixed = cli("run", *paths, "-o", tmp_path / "a.stl", "--init", "aligned", "--json", "-")
     assert json.loads(fixed.stdout)["results"][0]["start"] is None
+
+
+def test_a_vessel_tree_the_aligned_start_breaks_takes_the_per_part_start():
+    # drawn every 4th slice the two starts predict the slices within AUTO_CLOSE of each
+    # other; the aligned start's mid-gap planes break the tree into two bodies
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "docs"))
+    from make_surface_study import SPACING, kept_stack
+
+    from fracrecon.phantoms import make_phantom
+    from fracrecon.start import AUTO_CLOSE
+
+    stack, _ = kept_stack(make_phantom("vessel_tree", spacing=SPACING, slice_spacing=1.0), 4)
+    choice = choose_start(stack.images > 0, stack.positions)
+    assert abs(choice.scores["parts"] - choice.scores["aligned"]) <= AUTO_CLOSE
+    assert choice.bodies == {"aligned": 2, "parts": 1} and choice.chosen == "parts"
+
+
+def test_the_aligned_start_holds_no_body_that_neither_slice_holds():
+    # a big disk sets the shift (10 columns); a small disk of radius 1.5 moves with it,
+    # 5 columns a plane at nh = 2: its moved blend in the middle plane touches neither
+    # slice's disk, a body no slice holds, which takes the plain blend's (outside) values
+    from scipy import ndimage
+
+    from fracrecon.start import aligned_blend, sdf_blend
+
+    bottom = _disk((40, 16), 9) | _disk((10, 10), 1.5)
+    top = _disk((40, 26), 9) | _disk((10, 20), 1.5)
+    blend = aligned_blend(bottom, top, 2, end_depth=0.5)
+    labels, count = ndimage.label(blend > 0, structure=np.ones((3, 3, 3), bool))
+    held = set(np.unique(labels[0])) | set(np.unique(labels[-1]))
+    assert set(range(1, count + 1)) <= held
+    assert not (blend[1, 6:15, 12:19] > 0).any()  # the small disk's piece mid-gap
+    plain = sdf_blend(bottom, top, 2, end_depth=0.5)
+    assert not (plain[1, 6:15, 12:19] > 0).any()
+    assert (blend[1, 31:50, 12:40] > 0).sum() > 200  # the big disk is carried
