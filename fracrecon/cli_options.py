@@ -554,9 +554,10 @@ RECONSTRUCTION = (
         show_default=True,
         help="Start of the fch iteration: the paper's linear blend of the slices, the blend "
         "of their signed distance maps, that blend carried along the shift that lays one "
-        "slice onto the other (oblique vessels stay joined), or each connected part carried "
+        "slice onto the other (oblique vessels stay joined), each connected part carried "
         "along its own shift (ribs, vessels that move their own way; parts with no partner "
-        "end in the gap as domes).",
+        "end in the gap as domes), or auto: aligned or parts, whichever predicts the "
+        "stack's own slices from their neighbours better (reported in --json as 'start').",
     ),
     click.option(
         "--flow-time",
@@ -663,8 +664,10 @@ RECONSTRUCTION = (
         default=DEFAULTS["mesh_field"],
         show_default=True,
         help="What marching cubes meshes: every plane as a signed distance (one profile "
-        "across slice and solved planes, sub-pixel contours), or the phase as it is "
-        "(the paper).",
+        "across slice and solved planes, sub-pixel contours); that distance held to the "
+        "start's own surface wherever the flow moved it by less than half a pixel "
+        "(anchored: the flow's contour is pinned to the pixel grid there); or the phase "
+        "as it is (the paper).",
     ),
     click.option(
         "--ends",

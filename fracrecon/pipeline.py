@@ -27,8 +27,8 @@ from .baselines import BASELINES, interpolate_gap
 from .errors import InputError, ParameterError
 from .memory import check_memory
 from .pool import run_tasks
-from .redistance import check_mesh_field, distance_field
-from .solver import GapReport, SolverParameters, slice_phase, solve_gap
+from .redistance import anchor_planes, check_mesh_field, distance_field
+from .solver import GapReport, SolverParameters, initial_phase, slice_phase, solve_gap
 from .stack import SliceStack
 from .start import StartChoice, choose_start
 
@@ -161,8 +161,8 @@ class Reconstruction:
         from .mesh import phase_to_mesh
 
         check_mesh_field(field)
-        if field == "distance" and level != 0:
-            raise ParameterError(f"a distance field is meshed at level 0, got {level}")
+        if field != "phase" and level != 0:
+            raise ParameterError(f"a {field} field is meshed at level 0, got {level}")
         return phase_to_mesh(
             self.mesh_volume(field),
             self.plane_positions,
@@ -178,15 +178,46 @@ class Reconstruction:
         ``'phase'``: the phase itself; ``'distance'``:
         :func:`fracrecon.redistance.distance_field` of it on the planes the flow or a
         baseline filled (the others hold the slice profile already), the same profile on
-        every plane and for every reconstruction, so two labels' fields compare.
+        every plane and for every reconstruction, so two labels' fields compare;
+        ``'anchored'``: that field held to each flowed gap's start where the flow moved
+        the surface by less than :data:`fracrecon.redistance.ANCHOR` pixels
+        (:func:`fracrecon.redistance.anchor_planes`; the starts are computed again here,
+        from the slices, as the solve computed them). The linear start (the paper's) is
+        no signed distance to hold to: with it, and for the baselines, ``'anchored'`` is
+        ``'distance'``.
         """
         check_mesh_field(field)
         volume = self.window_phase
-        if field == "distance":
+        if field != "phase":
             filled = self._filled_planes()
             if filled.any():  # else the field is the phase itself: no copy to make
                 volume = distance_field(volume, filled)
+                if field == "anchored" and self.method == "fch" and self.params.init != "linear":
+                    self._anchor(volume)
         return volume
+
+    def _anchor(self, volume: np.ndarray) -> None:
+        """:func:`fracrecon.redistance.anchor_planes` on every gap the flow solved."""
+        params, mask = self.params, _mask_of(self.stack)
+        nh = params.nh
+        gy0, gy1, gx0, gx1 = self.window
+        scale = math.sqrt(2.0) * float(params.eps) / params.cell  # profile -> pixels
+        for i, report in enumerate(self.gaps):
+            window = self.gap_windows[i]
+            if window is None or report.stopped_by in ("start", "constant"):
+                continue
+            y0, y1, x0, x1 = window
+            bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
+            top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
+            outer = _outer_slices(mask, self.stack.positions, i, window, params)
+            gap = float(self.stack.positions[i + 1] - self.stack.positions[i])
+            start = initial_phase(bottom, top, nh, params, outer, gap / min(self.stack.spacing))
+            ya, yb, xa, xb = max(y0, gy0), min(y1, gy1), max(x0, gx0), min(x1, gx1)
+            start = start[1:nh, ya - y0 : yb - y0, xa - x0 : xb - x0]
+            region = (slice(i * nh + 1, (i + 1) * nh), slice(ya - gy0, yb - gy0),
+                      slice(xa - gx0, xb - gx0))  # fmt: skip
+            distance = scale * np.arctanh(np.clip(start, -1 + 1e-12, 1 - 1e-12))
+            anchor_planes(volume[region], self.window_phase[region], start, distance)
 
     def _filled_planes(self) -> np.ndarray:
         """(P,) bool: the planes inside a gap the flow or a baseline filled (not one that

@@ -40,16 +40,26 @@ from .baselines import signed_distance
 from .errors import ParameterError
 
 __all__ = [
+    "ANCHOR",
     "DISTANCE_SCALE",
     "MESH_FIELDS",
+    "anchor_planes",
     "check_mesh_field",
     "distance_field",
     "plane_distance",
 ]
 
-#: What a reconstruction is meshed from: ``'distance'`` (:func:`distance_field`) or
-#: ``'phase'`` (the phase itself, as the paper does).
-MESH_FIELDS = ("distance", "phase")
+#: What a reconstruction is meshed from: ``'distance'`` (:func:`distance_field`),
+#: ``'anchored'`` (that field held to the start's own surface wherever the flow moved it
+#: by less than :data:`ANCHOR` pixels, :func:`anchor_planes`) or ``'phase'`` (the phase
+#: itself, as the paper does).
+MESH_FIELDS = ("distance", "anchored", "phase")
+
+#: Pixels: ``'anchored'`` keeps the start's surface where the flow moved a voxel centre
+#: across it from less than this far. On the MNI white matter (1 mm, kept every 2nd or
+#: 4th slice) every voxel the flow moves across the start's surface lies within half a
+#: pixel of it; the flow's contour there is pinned to the pixel grid (docs/method.md).
+ANCHOR = 0.5
 
 #: Pixels: the field is ``tanh(d / DISTANCE_SCALE)``, nearly linear within 2 pixels of
 #: the surface (it is the slice profile of the default 0.75-cell interface at s = 0.5).
@@ -128,3 +138,33 @@ def distance_field(phase: np.ndarray, planes: np.ndarray | None = None) -> np.nd
         distance = plane_distance(phase[k]) if planes[k] else None
         field[k] = phase[k] if distance is None else np.tanh(distance / DISTANCE_SCALE)
     return field
+
+
+def anchor_planes(
+    field: np.ndarray, phase: np.ndarray, start: np.ndarray, start_distance: np.ndarray
+) -> None:
+    """Hold a gap's mesh field to its start where the flow moved the surface only a little.
+
+    Parameters
+    ----------
+    field : (K, Y, X) float32 ndarray
+        The gap's inner planes of :func:`distance_field` of the flow's phase; changed in
+        place.
+    phase : (K, Y, X) ndarray
+        The flow's phase on those planes (> 0 inside).
+    start : (K, Y, X) ndarray
+        The start's phase on them (> 0 inside).
+    start_distance : (K, Y, X) ndarray
+        The start's signed distance there, in pixels.
+
+    Every voxel takes ``tanh(start_distance / DISTANCE_SCALE)`` (the start's surface, to
+    a fraction of a pixel, in the profile of :func:`distance_field`) unless the flow put
+    it on the other side of the start's surface from :data:`ANCHOR` pixels or more: the
+    flow decides where the start is wrong by more than that (a waist it closes, a thin
+    part it keeps), and the start keeps its sub-pixel surface where the flow's
+    narrow interface would pin it to the pixel grid. The inside of the field is the
+    flow's everywhere but at the voxels it moved less than :data:`ANCHOR` across.
+    """
+    moved = ((phase > 0) != (start > 0)) & (np.abs(start_distance) >= ANCHOR)
+    kept = np.tanh(start_distance / DISTANCE_SCALE)
+    np.copyto(field, kept.astype(field.dtype), where=~moved)

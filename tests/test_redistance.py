@@ -100,7 +100,7 @@ def test_the_mesh_field_is_checked_before_any_work(cli, sample_pair, tmp_path):
     assert bad.exit_code == 2 and "--mesh-field" in bad.output
     assert not (tmp_path / "a.stl").exists()
     stack = SliceStack(np.zeros((2, 4, 4), np.uint8), np.array([0.0, 1.0]))
-    with pytest.raises(ParameterError, match="mesh_field must be one of distance, phase"):
+    with pytest.raises(ParameterError, match="mesh_field must be one of distance, anchored, phase"):
         Job(stack, mesh_field="level")
 
 

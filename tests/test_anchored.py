@@ -1,0 +1,85 @@
+"""``--mesh-field anchored``: the distance field held to the start's own surface wherever
+the flow moved it by less than half a pixel (fracrecon.redistance.anchor_planes)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fracrecon.errors import ParameterError
+from fracrecon.pipeline import reconstruct
+from fracrecon.presets import DEFAULTS, PRESETS
+from fracrecon.redistance import ANCHOR, DISTANCE_SCALE, MESH_FIELDS, anchor_planes
+from fracrecon.solver import SolverParameters
+from fracrecon.stack import SliceStack
+
+
+def test_anchor_planes_keeps_the_start_but_where_the_flow_moved_far():
+    field = np.full((1, 1, 5), 0.3, dtype=np.float32)
+    start_distance = np.array([[[-2.0, -0.4, 0.2, 0.6, 3.0]]])
+    start = np.tanh(start_distance / 2.0)  # any profile: only its sign is read
+    flow = np.array([[[-1.0, 0.5, -0.5, -0.7, 1.0]]])
+    anchor_planes(field, flow, start, start_distance)
+    kept = np.tanh(start_distance / DISTANCE_SCALE).astype(np.float32)
+    # voxels 0 and 4: the flow agrees; 1 and 2: it crossed from 0.4 and 0.2 px (kept);
+    # 3: it crossed from 0.6 px >= ANCHOR, so the flow's own field stays there
+    assert ANCHOR == 0.5
+    np.testing.assert_array_equal(field[0, 0, [0, 1, 2, 4]], kept[0, 0, [0, 1, 2, 4]])
+    assert field[0, 0, 3] == np.float32(0.3)
+
+
+def _stack():
+    y, x = np.mgrid[:40, :40]
+    radii = (6, 11, 13, 9, 5)  # a ball's sections, unevenly curved
+    masks = np.stack([(y - 20) ** 2 + (x - 20 - 2 * k) ** 2 < r**2 for k, r in enumerate(radii)])
+    return SliceStack(masks.astype(np.uint8), positions=np.arange(5) * 4.0)
+
+
+def _params(**changes):
+    values = dict(s=0.5, nh=4, interface=0.75, init="aligned", start_slices=4, flow_time=1.0)
+    return SolverParameters(**{**values, **changes})
+
+
+def test_the_anchored_field_is_the_start_where_the_flow_only_moved_a_little():
+    stack = _stack()
+    flow = reconstruct(stack, _params())
+    start = reconstruct(stack, _params(max_iter=0))
+    anchored = flow.mesh_volume("anchored")
+    distance = flow.mesh_volume("distance")
+    s = start.window_phase.astype(np.float64)
+    scale = math.sqrt(2.0) * flow.params.eps / flow.params.cell
+    d_start = scale * np.arctanh(np.clip(s, -1 + 1e-12, 1 - 1e-12))
+    gaps = np.zeros(len(s), bool)
+    for i in range(len(stack) - 1):
+        gaps[i * 4 + 1 : (i + 1) * 4] = True
+    moved = ((flow.window_phase > 0) != (s > 0)) & (np.abs(d_start) >= ANCHOR)
+    inner = gaps[:, None, None] & ~moved
+    np.testing.assert_allclose(
+        anchored[inner], np.tanh(d_start / DISTANCE_SCALE)[inner], rtol=0, atol=2e-6
+    )
+    np.testing.assert_array_equal(
+        anchored[gaps[:, None, None] & moved], distance[gaps[:, None, None] & moved]
+    )
+    np.testing.assert_array_equal(anchored[~gaps], distance[~gaps])  # slice planes as they are
+    # the flow did move voxels across the start's surface, all within half a pixel here
+    assert ((flow.window_phase > 0) != (s > 0))[gaps].any()
+    # a start kept as it is (no flow) is its own anchored field
+    np.testing.assert_array_equal(start.mesh_volume("anchored"), start.mesh_volume("distance"))
+
+
+def test_the_linear_start_and_the_baselines_have_nothing_to_hold_to():
+    stack = _stack()
+    linear = reconstruct(stack, _params(init="linear"))
+    np.testing.assert_array_equal(linear.mesh_volume("anchored"), linear.mesh_volume("distance"))
+    sdf = reconstruct(stack, _params(), method="sdf")
+    np.testing.assert_array_equal(sdf.mesh_volume("anchored"), sdf.mesh_volume("distance"))
+
+
+def test_the_anchored_mesh_is_closed_and_an_option():
+    rec = reconstruct(_stack(), _params())
+    mesh = rec.to_mesh(field="anchored")
+    assert mesh.is_watertight and mesh.volume > 0
+    with pytest.raises(ParameterError, match="anchored field is meshed at level 0"):
+        rec.to_mesh(field="anchored", level=0.5)
+    assert "anchored" in MESH_FIELDS
+    assert DEFAULTS["mesh_field"] == "distance" and PRESETS["paper"]["mesh_field"] == "phase"
