@@ -83,8 +83,8 @@ def variants() -> list[Variant]:
     rows = [
         Variant("fch default"),
         Variant("default's start (0 steps)", options={"max_iter": 0}),
-        Variant("default meshed as distances, not anchored (--mesh-field distance)",
-                options={"mesh_field": "distance"}),
+        Variant("default meshed anchored (--mesh-field anchored)",
+                options={"mesh_field": "anchored"}),
         Variant("default with --init aligned", options={"init": "aligned"}),
         Variant("default with the steady flow", options={"flow_time": None}),
         Variant("default with the two-slice start", options={"start_slices": 2}),

@@ -101,8 +101,8 @@ def variants() -> list[Variant]:
         Variant("default's start (0 steps)", options={"max_iter": 0}),
         Variant("default, unsmoothed", options={"smooth": 0}),
         Variant("default's start, unsmoothed", options={"max_iter": 0, "smooth": 0}),
-        Variant("default meshed as distances, not anchored (--mesh-field distance)",
-                options={"mesh_field": "distance"}),  # fmt: skip
+        Variant("default meshed anchored (--mesh-field anchored)",
+                options={"mesh_field": "anchored"}),  # fmt: skip
         Variant("default meshed from the phase", options=phase),
         Variant("default's start meshed from the phase", options={"max_iter": 0, **phase}),
         Variant("default with upsample 2", options={"upsample": 2}),
