@@ -535,6 +535,16 @@ def _triples(masks: np.ndarray) -> list[int]:
     return middles
 
 
+def _box(masks: np.ndarray) -> tuple[slice, slice]:
+    """The in-plane box round the foreground of ``masks`` (Z, Y, X), _AUTO_BORDER wider."""
+    rows = np.flatnonzero(masks.any(axis=(0, 2)))
+    cols = np.flatnonzero(masks.any(axis=(0, 1)))
+    return (
+        slice(max(rows[0] - _AUTO_BORDER, 0), rows[-1] + _AUTO_BORDER + 1),
+        slice(max(cols[0] - _AUTO_BORDER, 0), cols[-1] + _AUTO_BORDER + 1),
+    )
+
+
 def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
     """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
     nh = 2 if abs(theta - 0.5) < 1e-9 else 8
@@ -583,10 +593,7 @@ def choose_start(
     totals = dict.fromkeys(choices, 0)
     for i in middles:
         three = masks[i - 1 : i + 2]
-        rows = np.flatnonzero(three.any(axis=(0, 2)))
-        cols = np.flatnonzero(three.any(axis=(0, 1)))
-        y0, x0 = max(rows[0] - _AUTO_BORDER, 0), max(cols[0] - _AUTO_BORDER, 0)
-        box = (slice(y0, rows[-1] + _AUTO_BORDER + 1), slice(x0, cols[-1] + _AUTO_BORDER + 1))
+        box = _box(three)
         bottom, middle, top = (m[box] for m in three)
         span = positions[i + 1] - positions[i - 1]
         theta = (positions[i] - positions[i - 1]) / span
@@ -612,12 +619,7 @@ def choose_start(
 def _bodies(masks: np.ndarray, positions: np.ndarray, spacing: tuple, name: str) -> int:
     """6-connected bodies of start ``name`` over the whole stack, each gap's blend at its
     middle plane (two slices; on the box round the stack's foreground)."""
-    rows = np.flatnonzero(masks.any(axis=(0, 2)))
-    cols = np.flatnonzero(masks.any(axis=(0, 1)))
-    box = (
-        slice(max(rows[0] - _AUTO_BORDER, 0), rows[-1] + _AUTO_BORDER + 1),
-        slice(max(cols[0] - _AUTO_BORDER, 0), cols[-1] + _AUTO_BORDER + 1),
-    )
+    box = _box(masks)
     planes = np.zeros((2 * len(masks) - 1, *masks[0][box].shape), dtype=bool)
     for i in range(len(masks) - 1):
         bottom, top = masks[i][box], masks[i + 1][box]
