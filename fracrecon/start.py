@@ -607,7 +607,11 @@ def choose_start(
         if scores[name] > scores[chosen] + AUTO_MARGIN:
             chosen = name
     bodies: dict = {}
-    close = [n for n in choices if n != chosen and scores[n] >= scores[chosen] - AUTO_CLOSE]
+    close = [  # within AUTO_CLOSE, not the very same predictions (no evidence either way)
+        n
+        for n in choices
+        if n != chosen and scores[chosen] != scores[n] >= scores[chosen] - AUTO_CLOSE
+    ]
     if close:  # too close to call by the predictions: the one that breaks fewer bodies
         bodies = {n: _bodies(masks, positions, spacing, n) for n in (chosen, *close)}
         for name in close:
