@@ -89,6 +89,9 @@ class LabelFill:
         Grid steps per gap of its solve.
     wall_time : float
         Seconds of its solve.
+    start : str
+        The start its gaps were solved from (``--init auto`` chooses per label:
+        :func:`fracrecon.start.choose_start`).
     """
 
     label: int
@@ -97,6 +100,7 @@ class LabelFill:
     voxels_added: int
     nh: int
     wall_time: float
+    start: str = ""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -297,7 +301,7 @@ def fill_labels(
         return _timed_solve(job, display, jobs=jobs, executor=executor)
 
     fields: dict[int, tuple] = {}
-    solved_jobs, timing, steps = [], {}, {}
+    solved_jobs, timing, steps, starts = [], {}, {}, {}
     for lab in fillable:
         sub = stack.take(slices[lab])
         out = outputs(lab) if outputs is not None else Outputs()
@@ -305,7 +309,7 @@ def fill_labels(
         rec = solved.reconstruction
         fields[lab] = (rec, rec.mesh_volume("distance"))
         solved_jobs.append(solved)
-        timing[lab], steps[lab] = seconds, rec.params.nh
+        timing[lab], steps[lab], starts[lab] = seconds, rec.params.nh, rec.params.init
     background = np.array(sorted(set().union(*(slices[lab].tolist() for lab in fillable))))
     bg = None
     if len(fillable) > 1:
@@ -316,16 +320,17 @@ def fill_labels(
 
     filled = _assemble(images, stack.positions, slices, fields, bg)
     records = [
-        _record(lab, slices[lab], filled, images, steps[lab], timing[lab]) for lab in fillable
+        _record(lab, slices[lab], filled, images, steps[lab], timing[lab], starts[lab])
+        for lab in fillable
     ]
     return FillResult(filled, records, solved_jobs)
 
 
-def _record(label, indices, filled, images, nh, seconds) -> LabelFill:
+def _record(label, indices, filled, images, nh, seconds, start) -> LabelFill:
     """The :class:`LabelFill` of ``label``: its gaps with slices between, voxels added."""
     gaps = int(np.count_nonzero(np.diff(indices) > 1))
     added = int(np.count_nonzero((filled == label) & (images == 0)))
-    return LabelFill(label, indices.tolist(), gaps, added, int(nh), seconds)
+    return LabelFill(label, indices.tolist(), gaps, added, int(nh), seconds, start)
 
 
 def _label_images(stack: SliceStack) -> np.ndarray:
@@ -438,7 +443,7 @@ def fill_lines(report: dict) -> list[str]:
         lines.append(
             f"label {record['label']}: {count} annotated slices ({record['gaps']} {gaps} "
             f"filled), {record['voxels_added']} voxels added, nh {record['nh']}, "
-            f"{record['wall_time']:.2f} s"
+            f"{record['start']} start, {record['wall_time']:.2f} s"
         )
         if "mesh" in record:
             lines.append(mesh_line(record["mesh_path"], record["mesh"]))

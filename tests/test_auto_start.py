@@ -158,3 +158,20 @@ def test_the_aligned_start_holds_no_body_that_neither_slice_holds():
     plain = sdf_blend(bottom, top, 2, end_depth=0.5)
     assert not (plain[1, 6:15, 12:19] > 0).any()
     assert (blend[1, 31:50, 12:40] > 0).sum() > 200  # the big disk is carried
+
+
+def test_fill_chooses_the_start_per_label():
+    from fracrecon.fill import fill_labels
+    from fracrecon.presets import solver_values
+
+    ribs = _ribs()  # label 1: two small disks that move apart, on every 4th slice
+    images = np.zeros((17, N, N), np.uint8)
+    for k in range(5):
+        images[4 * k][ribs[k]] = 1
+        images[4 * k][_disk((50, 50), 6 + min(k, 4 - k))] = 2  # label 2: one round body
+    stack = SliceStack(images, positions=np.arange(17.0))
+    params = SolverParameters(**solver_values(DEFAULTS, nh=4))
+    result = fill_labels(stack, params=params, memory_limit=None)
+    starts = {record.label: record.start for record in result.labels}
+    assert starts == {1: "parts", 2: "aligned"}
+    assert result.labels[0].to_dict()["start"] == "parts"
