@@ -248,6 +248,7 @@ def aligned_blend(
     *,
     end_depth: float = 1.0,
     outer: tuple | None = None,
+    drop_floating: bool = True,
 ) -> np.ndarray:
     """:func:`sdf_blend` along the shift that lays one slice onto the other.
 
@@ -272,8 +273,10 @@ def aligned_blend(
     inside that touches neither end plane) takes the plain blend's values, which are
     outside there (the plain blend's inside always reaches a slice). On a vessel tree
     drawn every 4th slice that takes 13-voxel pieces off the start and raises its
-    predictions of the slices (:func:`choose_start`) from 0.636 to 0.645; on the MNI
-    fill it moves CSF's Dice by 0.0001.
+    predictions of the slices from 0.636 to 0.645 (:func:`choose_start` keeps them:
+    with two planes across a double gap they are mostly parts carried faster than their
+    width); on the MNI fill it moves CSF's Dice by 0.0001. ``drop_floating=False`` keeps
+    them.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
@@ -290,8 +293,9 @@ def aligned_blend(
             d_top, (-(1 - theta) * dy, -(1 - theta) * dx), order=1, mode="nearest"
         )
         np.maximum(out[k], (1.0 - theta) * moved_bottom + theta * moved_top, out=out[k])
-    floating = _floating(out > 0)
-    out[floating] = plain[floating]
+    if drop_floating:
+        floating = _floating(out > 0)
+        out[floating] = plain[floating]
     return out
 
 
@@ -480,12 +484,13 @@ AUTO_MARGIN = 0.01
 #: neighbours to choose the start.
 AUTO_TRIPLES = 16
 
-#: Where two starts predict the slices within :data:`AUTO_MARGIN` of each other, the
+#: Where two starts predict the slices within :data:`AUTO_CLOSE` of each other, the
 #: other one is taken when the first breaks the stack into at least this fraction (and
 #: at least one) more 6-connected bodies (each gap's blend at its middle plane): a vessel
-#: tree drawn every 4th slice is one body by the per-part start and two by the aligned
-#: start, whose predictions score 0.629 and 0.636; the MNI white matter is 80 and 82.
-AUTO_BODIES = 0.1
+#: tree drawn every 4th slice is one body by the per-part start and four by the aligned
+#: start, whose predictions score 0.629 and 0.636; the MNI white matter is 80 and 87
+#: (a quarter more would be 100), the grey matter 207 and 195.
+AUTO_BODIES = 0.25
 
 #: How close two starts' predictions must be for their bodies to decide.
 AUTO_CLOSE = 0.02
@@ -549,6 +554,10 @@ def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
     """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
     nh = 2 if abs(theta - 0.5) < 1e-9 else 8
     plane = min(max(int(round(theta * nh)), 1), nh - 1)
+    if name == "aligned":  # two planes from each slice: a thin part carried faster than
+        # its width per plane would float in the middle one, which cubic cells do not see
+        blend = aligned_blend(bottom, top, nh, end_depth=START_END_DEPTH, drop_floating=False)
+        return blend[plane] > 0
     phases = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
     return STARTS[name](*phases, nh, cell=1.0, eps=1.0, gap=gap)[plane] > 0
 

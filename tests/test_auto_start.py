@@ -124,7 +124,7 @@ def test_run_reports_the_choice(cli, tmp_path):
 
 def test_a_vessel_tree_the_aligned_start_breaks_takes_the_per_part_start():
     # drawn every 4th slice the two starts predict the slices within AUTO_CLOSE of each
-    # other; the aligned start's mid-gap planes break the tree into two bodies
+    # other; the aligned start's mid-gap planes break the tree into several bodies
     import sys
     from pathlib import Path
 
@@ -137,7 +137,7 @@ def test_a_vessel_tree_the_aligned_start_breaks_takes_the_per_part_start():
     stack, _ = kept_stack(make_phantom("vessel_tree", spacing=SPACING, slice_spacing=1.0), 4)
     choice = choose_start(stack.images > 0, stack.positions)
     assert abs(choice.scores["parts"] - choice.scores["aligned"]) <= AUTO_CLOSE
-    assert choice.bodies == {"aligned": 2, "parts": 1} and choice.chosen == "parts"
+    assert choice.bodies["parts"] == 1 < choice.bodies["aligned"] and choice.chosen == "parts"
 
 
 def test_the_aligned_start_holds_no_body_that_neither_slice_holds():
