@@ -301,7 +301,7 @@ def fill_labels(
         return _timed_solve(job, display, jobs=jobs, executor=executor)
 
     fields: dict[int, tuple] = {}
-    solved_jobs, timing, steps, starts = [], {}, {}, {}
+    solved_jobs, info = [], {}
     for lab in fillable:
         sub = stack.take(slices[lab])
         out = outputs(lab) if outputs is not None else Outputs()
@@ -309,7 +309,7 @@ def fill_labels(
         rec = solved.reconstruction
         fields[lab] = (rec, rec.mesh_volume("distance"))
         solved_jobs.append(solved)
-        timing[lab], steps[lab], starts[lab] = seconds, rec.params.nh, rec.params.init
+        info[lab] = (rec.params.nh, seconds, rec.params.init)
     background = np.array(sorted(set().union(*(slices[lab].tolist() for lab in fillable))))
     bg = None
     if len(fillable) > 1:
@@ -319,10 +319,7 @@ def fill_labels(
         bg = (rec, rec.mesh_volume("distance"))
 
     filled = _assemble(images, stack.positions, slices, fields, bg)
-    records = [
-        _record(lab, slices[lab], filled, images, steps[lab], timing[lab], starts[lab])
-        for lab in fillable
-    ]
+    records = [_record(lab, slices[lab], filled, images, *info[lab]) for lab in fillable]
     return FillResult(filled, records, solved_jobs)
 
 
