@@ -200,22 +200,15 @@ class Reconstruction:
         """:func:`fracrecon.redistance.anchor_planes` on every gap the flow solved."""
         params, mask = self.params, _mask_of(self.stack)
         nh = params.nh
-        gy0, gy1, gx0, gx1 = self.window
         scale = math.sqrt(2.0) * float(params.eps) / params.cell  # profile -> pixels
         for i, report in enumerate(self.gaps):
             window = self.gap_windows[i]
             if window is None or report.stopped_by in ("start", "constant"):
                 continue
-            y0, y1, x0, x1 = window
-            bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
-            top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
-            outer = _outer_slices(mask, self.stack.positions, i, window, params)
-            gap = float(self.stack.positions[i + 1] - self.stack.positions[i])
-            start = initial_phase(bottom, top, nh, params, outer, gap / min(self.stack.spacing))
-            ya, yb, xa, xb = max(y0, gy0), min(y1, gy1), max(x0, gx0), min(x1, gx1)
-            start = start[1:nh, ya - y0 : yb - y0, xa - x0 : xb - x0]
-            region = (slice(i * nh + 1, (i + 1) * nh), slice(ya - gy0, yb - gy0),
-                      slice(xa - gx0, xb - gx0))  # fmt: skip
+            bottom, top, outer, gap = _gap_inputs(mask, self.stack, i, window, params, "fch")
+            into, out_of = _overlap(window, self.window)
+            start = initial_phase(bottom, top, nh, params, outer, gap)[(slice(1, nh), *out_of)]
+            region = (slice(i * nh + 1, (i + 1) * nh), *into)
             distance = scale * np.arctanh(np.clip(start, -1 + 1e-12, 1 - 1e-12))
             anchor_planes(volume[region], self.window_phase[region], start, distance)
 
@@ -512,12 +505,38 @@ def _gap_tasks(
             reports[i] = _direct_report(-np.ones((params.nh + 1, 1, 1)), "constant", 0.0)
             done(i, reports[i])
             continue
-        y0, y1, x0, x1 = window
-        bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
-        top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
-        outer = _outer_slices(mask, stack.positions, i, window, params) if method == "fch" else None
-        gap = float(stack.positions[i + 1] - stack.positions[i]) / min(stack.spacing)
+        bottom, top, outer, gap = _gap_inputs(mask, stack, i, window, params, method)
         yield i, bottom, top, params, method, stack.spacing, outer, gap
+
+
+def _gap_inputs(
+    mask: np.ndarray,
+    stack: SliceStack,
+    i: int,
+    window: tuple,
+    params: SolverParameters,
+    method: str,
+) -> tuple:
+    """``(bottom, top, outer, gap)`` of gap ``i`` in its window: the two slices' +1/-1
+    phases, the four-slice start's outer slices (the fch solve only) and the gap's length
+    in pixels, as the solve takes them (and ``--mesh-field anchored`` again)."""
+    y0, y1, x0, x1 = window
+    bottom = np.where(mask[i, y0:y1, x0:x1], 1.0, -1.0)
+    top = np.where(mask[i + 1, y0:y1, x0:x1], 1.0, -1.0)
+    outer = _outer_slices(mask, stack.positions, i, window, params) if method == "fch" else None
+    gap = float(stack.positions[i + 1] - stack.positions[i]) / min(stack.spacing)
+    return bottom, top, outer, gap
+
+
+def _overlap(inner: tuple, outer: tuple) -> tuple[tuple, tuple]:
+    """``(into, out_of)``: the (rows, columns) slices of the box ``inner`` clipped to the
+    box ``outer`` (both ``(y0, y1, x0, x1)`` in slice pixels), in ``outer``'s frame and in
+    ``inner``'s."""
+    y0, y1, x0, x1 = inner
+    gy0, gy1, gx0, gx1 = outer
+    ya, yb, xa, xb = max(y0, gy0), min(y1, gy1), max(x0, gx0), min(x1, gx1)
+    into = (slice(ya - gy0, yb - gy0), slice(xa - gx0, xb - gx0))
+    return into, (slice(ya - y0, yb - y0), slice(xa - x0, xb - x0))
 
 
 def _run_here(tasks, on_result, *, workers, progress: Progress | None, count: int) -> None:
@@ -624,8 +643,8 @@ def reconstruct(
     window = crop_window(mask, margin, fast=False)
     if window is None:
         raise InputError("the slice masks hold no foreground: nothing to reconstruct")
-    (gy0, gy1, gx0, gx1), size = window, (window[1] - window[0], window[3] - window[2])
-    _check_memory_limit(masks, params, memory_limit, memory_held, jobs, size)
+    gy0, gy1, gx0, gx1 = window
+    _check_memory_limit(masks, params, memory_limit, memory_held, jobs, (gy1 - gy0, gx1 - gx0))
     # inside a border of -1 planes, rows and columns: meshing uses it as its padding
     padded = np.full((count * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32)
     volume = padded[1:-1, 1:-1, 1:-1]
@@ -634,11 +653,8 @@ def reconstruct(
     pooled = executor is not None or (jobs > 1 and count > 1)
 
     def paste(i: int, planes: np.ndarray, report: GapReport) -> None:
-        y0, y1, x0, x1 = gap_windows[i]  # type: ignore[misc]
-        ya, yb, xa, xb = max(y0, gy0), min(y1, gy1), max(x0, gx0), min(x1, gx1)
-        volume[i * nh + 1 : (i + 1) * nh, ya - gy0 : yb - gy0, xa - gx0 : xb - gx0] = planes[
-            1:-1, ya - y0 : yb - y0, xa - x0 : xb - x0
-        ]
+        into, out_of = _overlap(gap_windows[i], window)  # type: ignore[arg-type]
+        volume[(slice(i * nh + 1, (i + 1) * nh), *into)] = planes[(slice(1, -1), *out_of)]
         reports[i] = report
         done(i, report)
 
