@@ -65,6 +65,17 @@ def _oblique_vessels(n: int = 64) -> np.ndarray:
     return vol
 
 
+def _moving_sections(n: int = 64) -> np.ndarray:
+    """Two rib-like sections (1), 7-px disks moving 1.6 px a slice in opposite directions
+    (8 px between drawn slices at K = 5, more than their width), beside a ball (2)."""
+    z, y, x = np.mgrid[:n, :n, :n]
+    vol = np.zeros((n, n, n), np.uint8)
+    vol[(x - 32) ** 2 + (y - 32) ** 2 + ((z - 32) / 2.5) ** 2 <= 14**2] = 2
+    for cy, x0, step in ((12, 6, 0.8), (52, 58, -0.8)):
+        vol[(x - x0 - step * z) ** 2 + (y - cy) ** 2 <= 9] = 1
+    return vol
+
+
 _MNI: dict = {}
 
 
@@ -95,6 +106,7 @@ CASES = {
     "organ and lesion": _two_organs,
     "three tiling labels": _tiled,
     "two oblique vessels": _oblique_vessels,
+    "two moving sections beside a ball": _moving_sections,
 }
 METHODS = ("fch", "sdf", "nearest", "mci")
 #: the command's defaults (``fracrecon fill`` with no solver flags); nh is chosen per label
@@ -171,6 +183,13 @@ def _labels(truth: np.ndarray) -> list[int]:
     return [int(v) for v in np.unique(truth) if v]
 
 
+def _behind(rows: list[str]) -> str:
+    """The "Not yet" line of the rows where MCI is ahead of the default."""
+    if not rows:
+        return "- No row of the table above where MCI is ahead of the default."
+    return f"- {len(rows)} row(s) where MCI is ahead of the default: {'; '.join(rows)}."
+
+
 def main(quick: bool) -> str:
     lines = [
         "# Fill between slices: `fracrecon fill`",
@@ -209,11 +228,14 @@ def main(quick: bool) -> str:
         "about each slice. The cost is that of `run` on the same slices: one solve per gap "
         "per label.",
         "- **One label per voxel.** A voxel that is 0 in the input takes the label whose "
-        "field is largest there, the background counted as one more label (its own "
-        "reconstruction from the background of the annotated slices), so labels that touch "
-        "in the drawing do not come apart: between them the background's field is low. A "
-        "tie goes to the background, then to the smaller label value. With one label no "
-        "background is solved and the fill is `run`'s inside.",
+        "field is largest there (a tie to the smaller label value). Where a label's own "
+        "field is > 0 the voxel is that label's, as `run` alone would have it, so a thin "
+        "part that moves its own way (a rib section) is not holed mid-gap by the other "
+        "labels. Where every label's field is <= 0, the background counts as one more label "
+        "(its own reconstruction from the background of the annotated slices; a tie is "
+        "its), so labels that touch in the drawing do not come apart: between them the "
+        "background's field is low too. With one label no background is solved and the "
+        "fill is `run`'s inside.",
         "- **Overlapping segments.** A `.seg.nrrd` of several layers is filled layer by "
         "layer and written back as layers, each segment keeping its name, value, colour "
         "and terminology (read back with Slicer's own reader, `slicerio`, in the tests).",
@@ -227,12 +249,13 @@ def main(quick: bool) -> str:
         "maps 145x181x155 axial, labels GM 1, WM 2, CSF 3), the others filled; Dice per label "
         "on the filled slices (for the MNI cortex also per hemisphere, split at the middle "
         "column), and the time of the whole fill (`--jobs 2`, the workers' start "
-        "included) on this machine.",
+        "included) on this machine. Every column goes through the same arbitration (one "
+        "label per voxel, above): they differ only in how each label's field is made.",
         "",
         "| case | K | label | fch (default) | sdf | nearest | mci |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    timing = []
+    timing, behind = [], []
     cases = list(CASES.items())[:1] if quick else list(CASES.items())
     if not quick and mni_tissues() is not None:
         cases.append(("MNI ICBM152 GM/WM/CSF (real anatomy)", lambda: _MNI["tissues"]))
@@ -240,7 +263,9 @@ def main(quick: bool) -> str:
         truth = make()
         for k in (4,) if quick else ((4,) if name.startswith("MNI") else (3, 5)):
             results = {m: _score(truth, k, m) for m in METHODS}
-            for label in results["fch"][0]:
+            for label, score in results["fch"][0].items():
+                if results["mci"] is not None and results["mci"][0][label] > score:
+                    behind.append(f"{name} at K = {k}, label {label}")
                 cells = []
                 for m in METHODS:
                     r = results[m]
@@ -275,11 +300,7 @@ def main(quick: bool) -> str:
         "",
         "- A real 3D Slicer segmentation in this table (the MNI tissue maps are the real "
         "anatomy here).",
-        "- Two code-made rows where MCI is ahead: the oblique vessels at K = 5, label 1 "
-        "(the short flow keeps less of the tube mid-gap than the steady state did: 0.9087 "
-        "with the steady flow and the two-slice start), and the tiling labels at K = 5, "
-        "label 1. `--init parts` (each part carried its own way) is the start for "
-        "separate thin parts such as ribs (docs/flow-study.md).",
+        _behind(behind),
         "",
     ]
     return "\n".join(lines)

@@ -25,11 +25,14 @@ For each label ``L``:
 
 Then every voxel that is 0 in the input and lies on a slice between a label's first and
 last annotated slice, not annotated for it, takes the label whose field is largest
-there, with the background as one more label (its own reconstruction, from the
-background of every annotated slice), so two labels that touch in the drawing do not
-come apart in the fill: between them the background's field is low. A tie goes to the
-background, then to the smaller label value. With one label, no background is solved:
-the label takes the voxels where its field is > 0, which is ``run``'s inside.
+there (a tie to the smaller label value). Where that field is > 0 the voxel is the
+label's own inside, as ``run`` has it, and the label takes it: a thin part that moves
+its own way keeps its fill beside other labels. Where every label's field is <= 0, the
+background is one more label (its own reconstruction, from the background of every
+annotated slice; a tie is its), so two labels that touch in the drawing do not come
+apart in the fill: between them the background's field is low too. With one label, no
+background is solved: the label takes the voxels where its field is > 0, which is
+``run``'s inside.
 
 Voxels that are not 0 in the input are never changed, and a label never enters a slice
 annotated for it (its 0 voxels there say "not this label"), so the drawing is kept bit
@@ -360,8 +363,9 @@ def _timed_solve(job: Job, display, *, jobs: int, executor) -> tuple[Solved, flo
 
 def _assemble(images, positions, slices: dict, fields: dict, bg) -> np.ndarray:
     """The filled images: every free voxel of a slice between a label's first and last
-    annotated slice, not annotated for it, to the label of the largest field (the
-    background first, then the labels by value, so a tie keeps the earlier)."""
+    annotated slice, not annotated for it, to the label of the largest field (a tie to
+    the smaller value); the background takes it only where every label's field is <= 0
+    and the background's is at least the largest."""
     fillable = list(fields)
     filled = images.copy()
     annotated_for = {lab: set(slices[lab].tolist()) for lab in fillable}
@@ -384,14 +388,14 @@ def _assemble(images, positions, slices: dict, fields: dict, bg) -> np.ndarray:
             claim = free & (_field_at(rec, volume, position, shape) > 0)
             filled[s][claim] = lab
             continue
-        # the background first, then the labels by value: argmax keeps the first of a tie
-        order = [None, *sorted(candidates)]
-        stacked = np.stack(
-            [_field_at(*(bg if lab is None else fields[lab]), position, shape) for lab in order]
-        )
-        winner = np.argmax(stacked, axis=0)
-        for k, lab in enumerate(order[1:], start=1):
-            filled[s][free & (winner == k)] = lab
+        order = sorted(candidates)  # by value: argmax keeps the smaller of a tie
+        stacked = np.stack([_field_at(*fields[lab], position, shape) for lab in order])
+        winner, deepest = np.argmax(stacked, axis=0), np.max(stacked, axis=0)
+        # a label's own inside is never the background's; outside every label, the
+        # background is one more label (a tie is its), so touching labels keep no crack
+        labelled = free & ((deepest > 0) | (deepest > _field_at(*bg, position, shape)))
+        for k, lab in enumerate(order):
+            filled[s][labelled & (winner == k)] = lab
     return filled
 
 

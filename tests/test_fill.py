@@ -179,6 +179,45 @@ def test_the_deeper_label_takes_a_voxel_two_claim_and_labels_do_not_come_apart()
         assert dice(filled[inner] == label, vol[inner] == label) > 0.9
 
 
+def _moving_disks_beside_a_ball(n: int = 29, size: int = 64) -> np.ndarray:
+    """(slices, rows, columns): label 1, two 7-px disks moving 2 px a slice in opposite
+    directions (8 px between drawn slices, more than their width: rib sections); label
+    2, a ball between them."""
+    vol = np.zeros((n, size, size), np.uint8)
+    yy, xx = np.mgrid[:size, :size]
+    for s in range(n):
+        r2 = 110 - (s - n // 2) ** 2 / 3.0
+        vol[s][(yy - 32) ** 2 + (xx - 32) ** 2 <= r2] = 2
+        for cy, cx in ((14, 4 + 2 * s), (50, 60 - 2 * s)):
+            vol[s][(yy - cy) ** 2 + (xx - cx) ** 2 <= 9] = 1
+    return vol
+
+
+def test_a_thin_moving_label_keeps_its_own_fill_beside_other_labels():
+    """The background never takes a voxel a label's own reconstruction puts inside: the
+    moving disks fill as they do alone (each slice holds them), not holed mid-gap."""
+    from fracrecon.presets import DEFAULTS, solver_values
+    from fracrecon.solver import SolverParameters
+
+    truth = _moving_disks_beside_a_ball()
+    drawn = np.zeros_like(truth)
+    drawn[::K] = truth[::K]
+    params = SolverParameters(**solver_values(DEFAULTS, nh=K))
+    held = np.setdiff1d(np.arange(len(truth)), np.arange(0, len(truth), K))
+    alone = np.where(drawn == 1, 1, 0).astype(np.uint8)
+    fills = {}
+    for name, images in (("beside", drawn), ("alone", alone)):
+        stack = SliceStack(images, positions=np.arange(len(truth)) * 2.5, spacing=(0.8, 0.8))
+        fills[name] = fill_labels(stack, params=params, memory_limit=None).images
+    for name, filled in fills.items():
+        counts = [(filled[s] == 1).sum() for s in held]
+        assert min(counts) > 0.5 * (truth[0] == 1).sum(), (name, counts)
+    beside = dice(fills["beside"][held] == 1, truth[held] == 1)
+    assert beside > 0.9
+    assert beside > dice(fills["alone"][held] == 1, truth[held] == 1) - 0.02
+    assert dice(fills["beside"][held] == 2, truth[held] == 2) > 0.95
+
+
 def test_a_label_fills_the_free_voxels_of_another_label_s_slice(tmp_path):
     """A slice annotated for one label only is not annotated for the others (the
     per-label rule): they fill its free voxels, never its drawn ones."""
