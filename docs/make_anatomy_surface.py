@@ -91,6 +91,10 @@ def variants() -> list[Variant]:
         Variant("two-slice start, steady flow (the old default)",
                 options={"start_slices": 2, "flow_time": None}),
         Variant("--init parts", options={"init": "parts"}),
+        Variant("--init fold", options={"init": "fold"}),
+        Variant("--init fold --mesh-field anchored",
+                options={"init": "fold", "mesh_field": "anchored"}),
+        Variant("--init fold, its start (0 steps)", options={"init": "fold", "max_iter": 0}),
     ]  # fmt: skip
     for method in ("sdf", "mci", "nearest"):
         if method in BASELINES:

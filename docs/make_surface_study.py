@@ -113,6 +113,8 @@ def variants() -> list[Variant]:
                 options={"start_slices": 2, "flow_time": None}),
         Variant("default with the aligned start (--init aligned)", options={"init": "aligned"}),
         Variant("default with the per-part start (--init parts)", options={"init": "parts"}),
+        Variant("default with the fold start (--init fold)", options={"init": "fold"}),
+        Variant("the fold start (--init fold, 0 steps)", options={"init": "fold", "max_iter": 0}),
         Variant("default with the plain sdf start", options={"init": "sdf"}),
         Variant("default with the linear start", options={"init": "linear"}),
         Variant("default with hard slice planes", options={"slice_profile": "hard"}),

@@ -556,8 +556,10 @@ RECONSTRUCTION = (
         "of their signed distance maps, that blend carried along the shift that lays one "
         "slice onto the other (oblique vessels stay joined), each connected part carried "
         "along its own shift (ribs, vessels that move their own way; parts with no partner "
-        "end in the gap as domes), or auto: aligned or parts, whichever predicts the "
-        "stack's own slices from their neighbours better (reported in --json as 'start').",
+        "end in the gap as domes), auto: aligned or parts, whichever predicts the "
+        "stack's own slices from their neighbours better (reported in --json as 'start'), "
+        "or fold: aligned, of distances clipped to 3/4 of the gap, for folded anatomy "
+        "(cortex; with --mesh-field anchored, docs/method.md).",
     ),
     click.option(
         "--flow-time",

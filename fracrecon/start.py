@@ -53,6 +53,7 @@ __all__ = [
     "AUTO_CLOSE",
     "AUTO_MARGIN",
     "AUTO_TRIPLES",
+    "FOLD_CLAMP",
     "START_END_DEPTH",
     "START_SLICES",
     "STARTS",
@@ -70,6 +71,8 @@ __all__ = [
     "sdf_blend",
     "sdf_start",
     "signed_distance",
+    "fold_blend",
+    "fold_start",
     "start_for",
 ]
 
@@ -81,6 +84,14 @@ START_SLICES = (2, 4)
 #: slice empty): it closes two thirds of the way, as a dome (:func:`sdf_blend`; the
 #: measurement is in docs/surface-study.md).
 START_END_DEPTH = 0.5
+
+#: Gap lengths: the ``fold`` start (:func:`fold_start`) blends the slices' signed
+#: distances clipped to this much of the gap (:func:`sdf_blend`'s ``clamp``). On the MNI
+#: white matter kept every 4th 1 mm slice it takes the start's surface from 0.445 to
+#: 0.373 mm (symmetric RMS; 3D Slicer's 0.428), every 2nd from 0.194 to 0.170; on the
+#: phantoms it costs (the mean start 0.163 -> 0.180 mm at 2 mm gaps), so it is not the
+#: default (docs/method.md).
+FOLD_CLAMP = 0.75
 
 
 def signed_distance(mask: np.ndarray, spacing: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
@@ -115,6 +126,7 @@ def sdf_blend(
     *,
     end_depth: float = 1.0,
     outer: tuple | None = None,
+    clamp: float | None = None,
 ) -> np.ndarray:
     """``(nh + 1, Y, X)`` linear blend of the two masks' signed distances over the gap.
 
@@ -136,6 +148,18 @@ def sdf_blend(
     gap and their positions in gap lengths. When given and none of the four masks is
     empty or full, the blend is :func:`limited_cubic_blend` through the four slices
     instead of the line through two (where one is empty, the end rule above).
+
+    ``clamp`` (in the units of ``spacing``; None: not used): where neither slice is
+    empty or full, the distances blended are clipped to ``[-clamp, clamp]`` (far from
+    the blend's surface the full blend is kept, :func:`_merged`). A part of one slice
+    that the other does not hold (a branch, a gyrus) is then no longer pulled shut by
+    the other slice's distance from it, which grows with how far away that slice's
+    contour lies: it ends at ``r / (r + clamp)`` of the gap at the latest for a
+    half-width ``r``, not ``r / (r + D)`` with ``D`` that distance; a gap between parts
+    (a sulcus) opens the same way. A contour that moves by more than ``clamp`` between
+    the slices no longer moves evenly: it stays nearer each slice and crosses faster
+    mid-gap (the ``fold`` start, :func:`fold_blend`, docs/method.md). The end rule's
+    dome (one slice empty) is not clipped.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
@@ -144,13 +168,39 @@ def sdf_blend(
     if outer is not None and not any(_uniform(m) for m in (outer[0], bottom, top, outer[1])):
         d_below = signed_distance(np.asarray(outer[0], dtype=bool), spacing)
         d_above = signed_distance(np.asarray(outer[1], dtype=bool), spacing)
-        return limited_cubic_blend(d_below, d_bottom, d_top, d_above, nh, outer[2], outer[3])
+        four = (d_below, d_bottom, d_top, d_above)
+        full = limited_cubic_blend(*four, nh, outer[2], outer[3])
+        if clamp is None:
+            return full
+        clipped = limited_cubic_blend(*(_clipped(d, clamp) for d in four), nh, outer[2], outer[3])
+        return _merged(clipped, full, clamp)
     d_bottom, d_top = (
         _end_distance(bottom, d_bottom, d_top, end_depth),
         _end_distance(top, d_top, d_bottom, end_depth),
     )
     theta = (np.arange(nh + 1, dtype=np.float64) / nh)[:, None, None]
-    return (1.0 - theta) * d_bottom[None] + theta * d_top[None]
+    full = (1.0 - theta) * d_bottom[None] + theta * d_top[None]
+    if clamp is None or _uniform(bottom) or _uniform(top):
+        return full
+    clipped = (1.0 - theta) * _clipped(d_bottom, clamp)[None] + theta * _clipped(d_top, clamp)[None]
+    return _merged(clipped, full, clamp)
+
+
+def _clipped(distance: np.ndarray, clamp: float) -> np.ndarray:
+    """``distance`` clipped to ``[-clamp, clamp]``."""
+    return np.clip(distance, -clamp, clamp)
+
+
+def _merged(clipped: np.ndarray, full: np.ndarray, clamp: float) -> np.ndarray:
+    """The blend of clipped distances where it is within ``clamp`` of 0 (its zero level
+    and the band round it), the blend of the full ones where every distance it blends
+    was clipped the same way (there the full blend has that sign and at least that
+    size): one field with the clipped blend's surface and a distance's size away from
+    it, so a flow starts from a saturated phase. Planes 0 and ``nh`` are ``full``'s,
+    the slices' own distances."""
+    out = np.where(np.abs(clipped) >= clamp * (1.0 - 1e-9), full, clipped)
+    out[0], out[-1] = full[0], full[-1]
+    return out
 
 
 def _uniform(mask: np.ndarray) -> bool:
@@ -287,16 +337,44 @@ def aligned_blend(
     plain = out.copy()
     d_bottom, d_top = out[0], out[nh]
     for k in range(1, nh):
-        theta = k / nh
-        moved_bottom = ndimage.shift(d_bottom, (theta * dy, theta * dx), order=1, mode="nearest")
-        moved_top = ndimage.shift(
-            d_top, (-(1 - theta) * dy, -(1 - theta) * dx), order=1, mode="nearest"
-        )
-        np.maximum(out[k], (1.0 - theta) * moved_bottom + theta * moved_top, out=out[k])
+        np.maximum(out[k], _moved(d_bottom, d_top, k / nh, dy, dx), out=out[k])
     if drop_floating:
         floating = _floating(out > 0)
         out[floating] = plain[floating]
     return out
+
+
+#: Pixels: a slice that the overlap shift moves by more than this keeps the aligned
+#: blend in the ``fold`` start (:func:`fold_blend`).
+FOLD_STILL = 1.0
+
+
+def fold_blend(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    spacing: tuple[float, float] = (1.0, 1.0),
+    *,
+    end_depth: float = 1.0,
+    outer: tuple | None = None,
+    clamp: float | None = None,
+) -> np.ndarray:
+    """:func:`sdf_blend` with ``clamp`` (thin parts and thin gaps end later) where the
+    slices do not slide (:func:`overlap_shift` at most :data:`FOLD_STILL` pixels),
+    else :func:`aligned_blend` (a section that slides is carried along as before)."""
+    bottom = np.asarray(bottom, dtype=bool)
+    top = np.asarray(top, dtype=bool)
+    if math.hypot(*overlap_shift(bottom, top)) > FOLD_STILL:
+        return aligned_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer)
+    return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer, clamp=clamp)
+
+
+def _moved(d_bottom, d_top, theta: float, dy: float, dx: float) -> np.ndarray:
+    """Plane ``theta`` of two distance maps blended along the shift ``(dy, dx)``."""
+    moved_bottom = ndimage.shift(d_bottom, (theta * dy, theta * dx), order=1, mode="nearest")
+    back = (-(1 - theta) * dy, -(1 - theta) * dx)
+    moved_top = ndimage.shift(d_top, back, order=1, mode="nearest")
+    return (1.0 - theta) * moved_bottom + theta * moved_top
 
 
 def _floating(inside: np.ndarray) -> np.ndarray:
@@ -426,6 +504,32 @@ def aligned_start(
     return _profile(distance, cell, eps)
 
 
+def fold_start(
+    bottom: np.ndarray,
+    top: np.ndarray,
+    nh: int,
+    *,
+    cell: float,
+    eps: float,
+    outer: tuple | None = None,
+    gap: float | None = None,
+) -> np.ndarray:
+    """:func:`aligned_start` of the slices' signed distances clipped to
+    :data:`FOLD_CLAMP` of the gap's length ``gap`` in pixels (:func:`sdf_blend`'s
+    ``clamp``; no ``gap``: not clipped): for folded anatomy, where a fold or a gyrus
+    that ends in the gap is otherwise pulled shut early by the other slice."""
+    clamp = None if gap is None else FOLD_CLAMP * float(gap)
+    distance = fold_blend(
+        bottom > 0,
+        top > 0,
+        nh,
+        end_depth=START_END_DEPTH,
+        outer=_outer_masks(outer),
+        clamp=clamp,
+    )
+    return _profile(distance, cell, eps)
+
+
 def parts_start(
     bottom: np.ndarray,
     top: np.ndarray,
@@ -468,6 +572,7 @@ STARTS: dict[str, Start] = {
     "aligned": aligned_start,
     "parts": parts_start,
     "auto": auto_start,
+    "fold": fold_start,
 }
 
 #: What ``init='auto'`` chooses between, the first unless another wins by

@@ -18,9 +18,11 @@ from fracrecon.parts import part_blend
 from fracrecon.presets import DEFAULTS, PRESETS
 from fracrecon.solver import INITS, SolverParameters, initial_phase, solve_gap
 from fracrecon.start import (
+    FOLD_CLAMP,
     START_END_DEPTH,
     STARTS,
     aligned_blend,
+    fold_blend,
     overlap_shift,
     sdf_blend,
     signed_distance,
@@ -62,7 +64,7 @@ def _call(name, params, outer=OUTER):
 
 
 def test_the_registry_holds_every_init_the_solver_and_the_command_line_accept():
-    assert list(STARTS) == ["linear", "sdf", "aligned", "parts", "auto"]
+    assert list(STARTS) == ["linear", "sdf", "aligned", "parts", "auto", "fold"]
     assert INITS == tuple(STARTS)
     for name in STARTS:
         assert SolverParameters(init=name).init == name
@@ -78,9 +80,11 @@ def test_the_registry_holds_every_init_the_solver_and_the_command_line_accept():
 
 
 def test_an_unknown_start_is_refused_with_the_choices():
-    with pytest.raises(ParameterError, match="'linear' or 'sdf' or 'aligned' or 'parts' or 'auto'"):
+    with pytest.raises(
+        ParameterError, match="'linear' or 'sdf' or 'aligned' or 'parts' or 'auto' or 'fold'"
+    ):
         SolverParameters(init="spline")
-    choices = "'linear', 'sdf', 'aligned', 'parts', 'auto'"
+    choices = "'linear', 'sdf', 'aligned', 'parts', 'auto', 'fold'"
     with pytest.raises(ParameterError, match=f"{choices}, got 'spline'"):
         start_for("spline")
     assert start_for("aligned") is STARTS["aligned"]
@@ -117,6 +121,9 @@ def test_each_row_is_its_formula(ending):
         "linear": (1.0 - theta) * BOTTOM + theta * top,
         "sdf": sdf_blend(b, t, NH, outer=masks),
         "aligned": aligned_blend(b, t, NH, end_depth=START_END_DEPTH, outer=masks),
+        "fold": fold_blend(
+            b, t, NH, end_depth=START_END_DEPTH, outer=masks, clamp=FOLD_CLAMP * GAP
+        ),
         "parts": part_blend(b, t, NH, end_depth=START_END_DEPTH, gap=GAP, outer=masks),
     }
     for name, field in expected.items():
@@ -130,12 +137,44 @@ def test_each_row_is_its_formula(ending):
 
 
 def test_the_rows_differ_on_a_sliding_section():
-    # 'auto' on one gap alone is 'aligned' (tests/test_auto_start.py); a stack chooses
-    fields = {name: _call(name, _params(name)) for name in STARTS if name != "auto"}
+    # 'auto' on one gap alone is 'aligned' (tests/test_auto_start.py); a stack chooses.
+    # 'fold' is 'aligned' on a section that slides (below)
+    fields = {name: _call(name, _params(name)) for name in STARTS if name not in ("auto", "fold")}
     names = list(fields)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
             assert not np.array_equal(fields[a], fields[b]), (a, b)
+    assert np.array_equal(_call("fold", _params("fold")), fields["aligned"])
+
+
+def test_the_clamp_ends_a_part_the_other_slice_lacks_later_by_its_formula():
+    """A big disk in both slices and a small one (radius 2.5, 2.8 pixels deep at its
+    centre) in the bottom slice only, far from the big disk: at the small disk's centre
+    the plain blend is (1 - t) d_b + t d_t with d_t about -17, so the disk closes before
+    t = 1/5; with the
+    distances clipped to c = 3 it is (1 - t) d_b - t c, so it closes at d_b / (d_b + c),
+    past 2/5. Far from every contour (both distances past c, the same sign) the blend is
+    the full one, so a flow starts from a saturated phase; the big disk, the same in both
+    slices, is untouched; the end planes are the slices' own distances."""
+    big = _disk(N, (30.0, 24.0), 10.0)
+    bottom = big | _disk(N, (8.0, 8.0), 2.5)
+    top = big.copy()
+    nh, c = 10, 3.0
+    plain = sdf_blend(bottom, top, nh)
+    clamped = fold_blend(bottom, top, nh, clamp=c)
+    d_b, d_t = signed_distance(bottom), signed_distance(top)
+    centre = (8, 8)
+    assert d_t[centre] < -10 and 2.0 < d_b[centre] < 3.0
+    theta = np.arange(nh + 1) / nh
+    np.testing.assert_allclose(plain[:, 8, 8], (1 - theta) * d_b[centre] + theta * d_t[centre])
+    np.testing.assert_allclose(clamped[1:-1, 8, 8], ((1 - theta) * d_b[centre] - theta * c)[1:-1])
+    end_plain = np.flatnonzero(plain[:, 8, 8] <= 0)[0] / nh
+    end_clamped = np.flatnonzero(clamped[:, 8, 8] <= 0)[0] / nh
+    assert end_plain <= 0.2 and end_clamped >= d_b[centre] / (d_b[centre] + c) > 0.4
+    far = (np.abs(d_b) > c) & (np.abs(d_t) > c) & (np.sign(d_b) == np.sign(d_t))
+    np.testing.assert_array_equal(clamped[:, far], plain[:, far])
+    np.testing.assert_array_equal(clamped[:, big], plain[:, big])
+    np.testing.assert_array_equal(clamped[[0, nh]], np.stack([d_b, d_t]))
 
 
 def test_only_the_signed_distance_rows_take_the_outer_slices():
