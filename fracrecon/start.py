@@ -358,14 +358,18 @@ def fold_blend(
     end_depth: float = 1.0,
     outer: tuple | None = None,
     clamp: float | None = None,
+    drop_floating: bool = True,
 ) -> np.ndarray:
-    """:func:`sdf_blend` with ``clamp`` (thin parts and thin gaps end later) where the
+    """:func:`sdf_blend` with ``clamp`` (a part or a gap the other slice lacks ends later) where the
     slices do not slide (:func:`overlap_shift` at most :data:`FOLD_STILL` pixels),
-    else :func:`aligned_blend` (a section that slides is carried along as before)."""
+    else :func:`aligned_blend` (a section that slides is carried along as before, with
+    its ``drop_floating``)."""
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
     if math.hypot(*overlap_shift(bottom, top)) > FOLD_STILL:
-        return aligned_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer)
+        return aligned_blend(
+            bottom, top, nh, spacing, end_depth=end_depth, outer=outer, drop_floating=drop_floating
+        )
     return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer, clamp=clamp)
 
 
@@ -659,9 +663,20 @@ def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
     """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
     nh = 2 if abs(theta - 0.5) < 1e-9 else 8
     plane = min(max(int(round(theta * nh)), 1), nh - 1)
-    if name == "aligned":  # two planes from each slice: a thin part carried faster than
-        # its width per plane would float in the middle one, which cubic cells do not see
-        blend = aligned_blend(bottom, top, nh, end_depth=START_END_DEPTH, drop_floating=False)
+    if name in ("aligned", "fold"):  # two planes from each slice: a thin part carried
+        # faster than its width per plane would float in the middle one, which cubic
+        # cells do not see
+        if name == "aligned":
+            blend = aligned_blend(bottom, top, nh, end_depth=START_END_DEPTH, drop_floating=False)
+        else:
+            blend = fold_blend(
+                bottom,
+                top,
+                nh,
+                end_depth=START_END_DEPTH,
+                clamp=FOLD_CLAMP * gap,
+                drop_floating=False,
+            )
         return blend[plane] > 0
     phases = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
     return STARTS[name](*phases, nh, cell=1.0, eps=1.0, gap=gap)[plane] > 0

@@ -175,3 +175,12 @@ def test_fill_chooses_the_start_per_label():
     starts = {record.label: record.start for record in result.labels}
     assert starts == {1: "parts", 2: "aligned"}
     assert result.labels[0].to_dict()["start"] == "parts"
+
+
+def test_the_fold_start_predicts_a_sliding_section_as_the_aligned_one():
+    # a disk carried 8 px a slice (more than its width): fold is aligned there, and its
+    # predictions keep the disk in the middle plane as aligned's do (no floating drop)
+    masks = np.stack([_disk((32, 12 + 8 * k), 3) for k in range(5)])
+    aligned = choose_start(masks, np.arange(5.0))
+    fold = choose_start(masks, np.arange(5.0), choices=("fold", "parts"))
+    assert fold.scores["fold"] == aligned.scores["aligned"] > 0.5
