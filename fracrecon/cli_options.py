@@ -558,8 +558,9 @@ RECONSTRUCTION = (
         "along its own shift (ribs, vessels that move their own way; parts with no partner "
         "end in the gap as domes), auto: aligned or parts, whichever predicts the "
         "stack's own slices from their neighbours better (reported in --json as 'start'), "
-        "or fold: aligned, of distances clipped to 3/4 of the gap, for folded anatomy "
-        "(cortex; with --mesh-field anchored, docs/method.md).",
+        "or fold: the signed-distance blend of distances clipped to 3/4 of the gap where "
+        "the slices do not slide (aligned where they do), for folded anatomy (cortex; "
+        "with --mesh-field anchored, docs/method.md).",
     ),
     click.option(
         "--flow-time",

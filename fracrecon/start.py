@@ -89,8 +89,8 @@ START_END_DEPTH = 0.5
 #: distances clipped to this much of the gap (:func:`sdf_blend`'s ``clamp``). On the MNI
 #: white matter kept every 4th 1 mm slice it takes the start's surface from 0.445 to
 #: 0.373 mm (symmetric RMS; 3D Slicer's 0.428), every 2nd from 0.194 to 0.170; on the
-#: phantoms it costs (the mean start 0.163 -> 0.180 mm at 2 mm gaps), so it is not the
-#: default (docs/method.md).
+#: 8 phantoms the default's mean RMS is 0.166 / 0.377 / 1.099 mm with it forced, against
+#: 0.168 / 0.376 / 1.099. Not the default yet (docs/method.md).
 FOLD_CLAMP = 0.75
 
 
@@ -299,6 +299,7 @@ def aligned_blend(
     end_depth: float = 1.0,
     outer: tuple | None = None,
     drop_floating: bool = True,
+    shift: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """:func:`sdf_blend` along the shift that lays one slice onto the other.
 
@@ -326,12 +327,12 @@ def aligned_blend(
     predictions of the slices from 0.636 to 0.645 (:func:`choose_start` keeps them:
     with two planes across a double gap they are mostly parts carried faster than their
     width); on the MNI fill it moves CSF's Dice by 0.0001. ``drop_floating=False`` keeps
-    them.
+    them. ``shift``: the masks' :func:`overlap_shift` when the caller has it already.
     """
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
     out = sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer)
-    dy, dx = overlap_shift(bottom, top)
+    dy, dx = overlap_shift(bottom, top) if shift is None else shift
     if dy == 0.0 and dx == 0.0:
         return out
     plain = out.copy()
@@ -360,15 +361,23 @@ def fold_blend(
     clamp: float | None = None,
     drop_floating: bool = True,
 ) -> np.ndarray:
-    """:func:`sdf_blend` with ``clamp`` (a part or a gap the other slice lacks ends later) where the
-    slices do not slide (:func:`overlap_shift` at most :data:`FOLD_STILL` pixels),
-    else :func:`aligned_blend` (a section that slides is carried along as before, with
-    its ``drop_floating``)."""
+    """:func:`sdf_blend` with ``clamp`` (a part or a gap the other slice lacks ends
+    later) where the slices do not slide (:func:`overlap_shift` at most
+    :data:`FOLD_STILL` pixels), else :func:`aligned_blend` (a section that slides is
+    carried along as before, with its ``drop_floating``)."""
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
-    if math.hypot(*overlap_shift(bottom, top)) > FOLD_STILL:
+    shift = overlap_shift(bottom, top)
+    if math.hypot(*shift) > FOLD_STILL:
         return aligned_blend(
-            bottom, top, nh, spacing, end_depth=end_depth, outer=outer, drop_floating=drop_floating
+            bottom,
+            top,
+            nh,
+            spacing,
+            end_depth=end_depth,
+            outer=outer,
+            drop_floating=drop_floating,
+            shift=shift,
         )
     return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer, clamp=clamp)
 
@@ -518,10 +527,10 @@ def fold_start(
     outer: tuple | None = None,
     gap: float | None = None,
 ) -> np.ndarray:
-    """:func:`aligned_start` of the slices' signed distances clipped to
-    :data:`FOLD_CLAMP` of the gap's length ``gap`` in pixels (:func:`sdf_blend`'s
-    ``clamp``; no ``gap``: not clipped): for folded anatomy, where a fold or a gyrus
-    that ends in the gap is otherwise pulled shut early by the other slice."""
+    """The interface profile of :func:`fold_blend` of the two masks, with
+    :data:`START_END_DEPTH` and the distances clipped to :data:`FOLD_CLAMP` of the gap's
+    length ``gap`` in pixels (no ``gap``: not clipped): for folded anatomy, where a fold
+    or a gyrus that ends in the gap is otherwise pulled shut early by the other slice."""
     clamp = None if gap is None else FOLD_CLAMP * float(gap)
     distance = fold_blend(
         bottom > 0,
@@ -663,21 +672,14 @@ def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
     """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
     nh = 2 if abs(theta - 0.5) < 1e-9 else 8
     plane = min(max(int(round(theta * nh)), 1), nh - 1)
-    if name in ("aligned", "fold"):  # two planes from each slice: a thin part carried
-        # faster than its width per plane would float in the middle one, which cubic
-        # cells do not see
-        if name == "aligned":
-            blend = aligned_blend(bottom, top, nh, end_depth=START_END_DEPTH, drop_floating=False)
-        else:
-            blend = fold_blend(
-                bottom,
-                top,
-                nh,
-                end_depth=START_END_DEPTH,
-                clamp=FOLD_CLAMP * gap,
-                drop_floating=False,
-            )
-        return blend[plane] > 0
+    # aligned and fold keep floating pieces: with two planes from each slice a thin part
+    # carried faster than its width per plane would float in the middle one, which
+    # cubic cells do not see
+    kept = {"end_depth": START_END_DEPTH, "drop_floating": False}
+    if name == "aligned":
+        return aligned_blend(bottom, top, nh, **kept)[plane] > 0
+    if name == "fold":
+        return fold_blend(bottom, top, nh, clamp=FOLD_CLAMP * gap, **kept)[plane] > 0
     phases = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
     return STARTS[name](*phases, nh, cell=1.0, eps=1.0, gap=gap)[plane] > 0
 
