@@ -17,11 +17,13 @@ None for two slices) and the gap's length in pixels ``gap``. Each returns the
   :data:`START_END_DEPTH` where it ends in the gap.
 - ``parts``: the same profile of :func:`fracrecon.parts.part_blend` (each connected part
   carried along its own shift).
-- ``auto``: ``aligned`` or ``parts``, chosen once for a whole stack by
+- ``fold``: :func:`fold_blend`, the aligned blend with the signed distances clipped to
+  :data:`FOLD_CLAMP` of the gap where the slices do not slide (folded anatomy).
+- ``auto``: ``fold``, ``aligned`` or ``parts``, chosen once for a whole stack by
   :func:`choose_start` (:func:`fracrecon.pipeline.reconstruct` does it before the
-  gaps are solved): whichever predicts each of the stack's own slices better from its
-  two neighbours, ``parts`` only when it wins by :data:`AUTO_MARGIN`. Called on one gap
-  alone, with no neighbours to choose by, it is ``aligned``.
+  gaps are solved): whichever predicts each of the stack's own slices best from its
+  two neighbours, ``fold`` unless another wins by :data:`AUTO_MARGIN`. Called on one gap
+  alone, with no neighbours to choose by, it is ``fold``.
 
 With ``outer`` given, the three signed-distance starts interpolate in z through four
 slices (:func:`limited_cubic_blend`) where none of the four is empty or full.
@@ -573,9 +575,9 @@ def auto_start(
     outer: tuple | None = None,
     gap: float | None = None,
 ) -> np.ndarray:
-    """``init='auto'`` on one gap alone: :func:`aligned_start` (a stack chooses between
-    ``aligned`` and ``parts`` by :func:`choose_start` before its gaps are solved)."""
-    return aligned_start(bottom, top, nh, cell=cell, eps=eps, outer=outer, gap=gap)
+    """``init='auto'`` on one gap alone: :func:`fold_start` (a stack chooses between
+    :data:`AUTO_CHOICES` by :func:`choose_start` before its gaps are solved)."""
+    return fold_start(bottom, top, nh, cell=cell, eps=eps, outer=outer, gap=gap)
 
 
 #: The starts by name (``SolverParameters.init``, ``--init``): adding a start adds a row.
@@ -589,10 +591,15 @@ STARTS: dict[str, Start] = {
 }
 
 #: What ``init='auto'`` chooses between, the first unless another wins by
-#: :data:`AUTO_MARGIN`.
-AUTO_CHOICES = ("aligned", "parts")
+#: :data:`AUTO_MARGIN`. ``fold`` first: on the MNI white matter at 4 mm gaps its mesh is
+#: 0.403 mm (symmetric RMS) from the truth against aligned's 0.469 (3D Slicer's 0.429),
+#: and its predictions of the slices are within 0.004 of aligned's; ``aligned`` wins
+#: where a surface nearly parallel to the slices moves farther than the clip (a ball
+#: that grows fast), ``parts`` where thin parts move their own way (docs/method.md,
+#: "The defaults, and why").
+AUTO_CHOICES = ("fold", "aligned", "parts")
 
-#: Leave-one-slice-out Dice a start must win by to replace ``aligned``. On the MNI tissue
+#: Leave-one-slice-out Dice a start must win by to replace the first choice. On the MNI tissue
 #: maps drawn every 4th slice aligned wins for every tissue (GM 0.804 against 0.803, WM
 #: 0.793 against 0.789, CSF 0.408 against 0.381); on the code-made rib cage parts wins by
 #: 0.11 to 0.23 (docs/method.md, "The defaults, and why").

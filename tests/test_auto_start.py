@@ -1,5 +1,6 @@
-"""``init='auto'``: a stack chooses between the aligned and the per-part start by how well
-each predicts the stack's own slices from their neighbours (fracrecon.start.choose_start)."""
+"""``init='auto'``: a stack chooses between the fold, the aligned and the per-part start by
+how well each predicts the stack's own slices from their neighbours
+(fracrecon.start.choose_start)."""
 
 import dataclasses
 import json
@@ -18,9 +19,9 @@ from fracrecon.start import (
     AUTO_TRIPLES,
     STARTS,
     StartChoice,
-    aligned_start,
     auto_start,
     choose_start,
+    fold_start,
 )
 
 N = 64
@@ -41,13 +42,25 @@ def _ball(count=7):
     return np.stack([_disk((32, 32), 6 + 2 * min(k, count - 1 - k)) for k in range(count)])
 
 
-def test_ribs_choose_parts_and_a_ball_keeps_aligned():
+def _still(count=7):
+    """A disk whose radius grows 1 px every other slice: nothing moves farther than
+    fold's clip, so every start predicts the same slices."""
+    return np.stack([_disk((32, 32), 8 + min(k, count - 1 - k) // 2) for k in range(count)])
+
+
+def test_ribs_choose_parts_a_fast_ball_aligned_and_a_still_shape_keeps_fold():
     ribs = choose_start(_ribs(), np.arange(5.0))
     assert ribs.chosen == "parts" and ribs.slices == 3
-    assert ribs.scores["parts"] > ribs.scores["aligned"] + AUTO_MARGIN
+    assert ribs.scores["parts"] > ribs.scores["fold"] + AUTO_MARGIN
+    # the ball's radius grows 2 px a slice, its rim nearly parallel to the slices: the
+    # clip of fold bends it, and aligned predicts it by more than the margin
     ball = choose_start(_ball(), np.arange(7.0))
-    assert ball.chosen == "aligned" == AUTO_CHOICES[0]
+    assert ball.chosen == "aligned"
+    assert ball.scores["aligned"] > ball.scores["fold"] + AUTO_MARGIN
     assert abs(ball.scores["parts"] - ball.scores["aligned"]) <= AUTO_MARGIN
+    still = choose_start(_still(), np.arange(7.0))
+    assert AUTO_CHOICES[0] == "fold" == still.chosen
+    assert still.scores["fold"] == still.scores["aligned"] == still.scores["parts"]
 
 
 def test_scores_are_the_dice_of_the_middle_plane():
@@ -58,8 +71,8 @@ def test_scores_are_the_dice_of_the_middle_plane():
     middle = np.roll(square, 3, axis=1)
     choice = choose_start(np.stack([square, middle, square]), np.array([0.0, 1.0, 2.0]))
     expected = 2 * 70 / (100 + 100)
-    assert choice.scores == {"aligned": pytest.approx(expected), "parts": pytest.approx(expected)}
-    assert choice.chosen == "aligned" and choice.slices == 1
+    assert choice.scores == dict.fromkeys(AUTO_CHOICES, pytest.approx(expected))
+    assert choice.chosen == "fold" and choice.slices == 1
 
 
 def test_uneven_positions_predict_at_the_slice_position():
@@ -73,9 +86,9 @@ def test_uneven_positions_predict_at_the_slice_position():
 
 
 def test_too_few_slices_or_nothing_to_try_keep_the_first_choice():
-    assert choose_start(_ribs(2), np.arange(2.0)) == StartChoice("aligned")
+    assert choose_start(_ribs(2), np.arange(2.0)) == StartChoice("fold")
     empty = np.zeros((4, N, N), bool)
-    assert choose_start(empty, np.arange(4.0)) == StartChoice("aligned")
+    assert choose_start(empty, np.arange(4.0)) == StartChoice("fold")
 
 
 def test_at_most_auto_triples_slices_are_tried():
@@ -84,16 +97,18 @@ def test_at_most_auto_triples_slices_are_tried():
     assert choice.slices == AUTO_TRIPLES < len(many) - 2
 
 
-def test_auto_on_one_gap_alone_is_aligned():
-    bottom, top = (np.where(m, 1.0, -1.0) for m in _ribs(2))
+def test_auto_on_one_gap_alone_is_fold():
+    bottom, top = (np.where(m, 1.0, -1.0) for m in _ball(2))
     args = dict(cell=1.0, eps=0.5, gap=8.0)
-    assert np.array_equal(auto_start(bottom, top, 4, **args), aligned_start(bottom, top, 4, **args))
+    assert np.array_equal(auto_start(bottom, top, 4, **args), fold_start(bottom, top, 4, **args))
     assert "auto" in STARTS
 
 
-@pytest.mark.parametrize("masks, chosen", [(_ribs(), "parts"), (_ball(), "aligned")])
+@pytest.mark.parametrize(
+    "masks, chosen", [(_ribs(), "parts"), (_ball(), "aligned"), (_still(), "fold")]
+)
 def test_reconstruct_with_auto_is_the_chosen_start_exactly(masks, chosen):
-    stack = SliceStack(masks.astype(np.uint8), positions=np.arange(float(len(masks))) * 4)
+    stack = SliceStack(masks.astype(np.uint8), positions=np.arange(float(len(masks))))
     params = SolverParameters(nh=4, s=0.5, interface=0.75, init="auto", max_iter=10)
     auto = reconstruct(stack, params)
     assert auto.start_choice is not None and auto.start_choice.chosen == chosen
@@ -136,8 +151,8 @@ def test_a_vessel_tree_the_aligned_start_breaks_takes_the_per_part_start():
 
     stack, _ = kept_stack(make_phantom("vessel_tree", spacing=SPACING, slice_spacing=1.0), 4)
     choice = choose_start(stack.images > 0, stack.positions)
-    assert abs(choice.scores["parts"] - choice.scores["aligned"]) <= AUTO_CLOSE
-    assert choice.bodies["parts"] == 1 < choice.bodies["aligned"] and choice.chosen == "parts"
+    assert abs(choice.scores["parts"] - choice.scores["fold"]) <= AUTO_CLOSE
+    assert choice.bodies["parts"] == 1 < choice.bodies["fold"] and choice.chosen == "parts"
 
 
 def test_the_aligned_start_holds_no_body_that_neither_slice_holds():
@@ -173,7 +188,7 @@ def test_fill_chooses_the_start_per_label():
     params = SolverParameters(**solver_values(DEFAULTS, nh=4))
     result = fill_labels(stack, params=params, memory_limit=None)
     starts = {record.label: record.start for record in result.labels}
-    assert starts == {1: "parts", 2: "aligned"}
+    assert starts == {1: "parts", 2: "fold"}
     assert result.labels[0].to_dict()["start"] == "parts"
 
 
@@ -181,6 +196,5 @@ def test_the_fold_start_predicts_a_sliding_section_as_the_aligned_one():
     # a disk carried 8 px a slice (more than its width): fold is aligned there, and its
     # predictions keep the disk in the middle plane as aligned's do (no floating drop)
     masks = np.stack([_disk((32, 12 + 8 * k), 3) for k in range(5)])
-    aligned = choose_start(masks, np.arange(5.0))
-    fold = choose_start(masks, np.arange(5.0), choices=("fold", "parts"))
-    assert fold.scores["fold"] == aligned.scores["aligned"] > 0.5
+    choice = choose_start(masks, np.arange(5.0))
+    assert choice.scores["fold"] == choice.scores["aligned"] > 0.5
