@@ -556,11 +556,11 @@ RECONSTRUCTION = (
         "of their signed distance maps, that blend carried along the shift that lays one "
         "slice onto the other (oblique vessels stay joined), each connected part carried "
         "along its own shift (ribs, vessels that move their own way; parts with no partner "
-        "end in the gap as domes), auto: aligned or parts, whichever predicts the "
-        "stack's own slices from their neighbours better (reported in --json as 'start'), "
-        "or fold: the signed-distance blend of distances clipped to 3/4 of the gap where "
-        "the slices do not slide (aligned where they do), for folded anatomy (cortex; "
-        "with --mesh-field anchored, docs/method.md).",
+        "end in the gap as domes), fold: the signed-distance blend of distances clipped "
+        "to 3/4 of the gap where the slices do not slide (aligned where they do), for "
+        "folded anatomy (cortex), or auto: fold, aligned or parts, whichever predicts the "
+        "stack's own slices from their neighbours best (reported in --json as 'start'; "
+        "docs/method.md).",
     ),
     click.option(
         "--flow-time",
@@ -666,7 +666,8 @@ RECONSTRUCTION = (
         type=click.Choice(MESH_FIELDS),
         default=DEFAULTS["mesh_field"],
         show_default=True,
-        help="What marching cubes meshes: every plane as a signed distance (one profile "
+        help="What marching cubes meshes, and --label-map holds the inside of: every "
+        "plane as a signed distance (one profile "
         "across slice and solved planes, sub-pixel contours); that distance held to the "
         "start's own surface wherever the flow moved it by less than half a pixel "
         "(anchored: the flow's contour is pinned to the pixel grid there); or the phase "
@@ -787,6 +788,7 @@ JSON_REPORT = click.option(
     metavar="PATH|-",
     help="Write the report as JSON to PATH, or to stdout with '-'.",
 )
+
 
 def stdout_mesh(
     output, mesh_format: str | None, *, json_path: str | None, label, terminal: bool

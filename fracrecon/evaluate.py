@@ -29,8 +29,9 @@ solve of ``fracrecon fill`` too, through the same :func:`fracrecon.job.solve_job
 and, with ``auto_nh``, the cubic steps of the kept stack
 (:func:`fracrecon.pipeline.resolve_steps`, as :meth:`Settings.params_for
 <fracrecon.cli_options.Settings.params_for>` resolves ``--nh auto``). Its ``nh`` is never
-rounded, so its scores are those of ``run``'s ``--label-map`` (``phase > 0``) of the kept
-slices at the removed ones; a removed slice between two planes is read as above. The
+rounded, so its scores are those of ``run``'s ``--label-map`` (the inside of the mesh
+field, ``mesh_field``) of the kept slices at the removed ones; a removed slice between
+two planes is read as above. The
 other rows are that same job with their method (and start) in its place; with
 ``round_nh`` (the library's default, not the command's) their ``nh`` is rounded up to a
 multiple of ``K`` as above.
@@ -329,10 +330,9 @@ def evaluate(
 
     Parameters
     ----------
-    stack : SliceStack
-        The full truth: every slice of a mask or label volume.
-    keep_every : int
-        ``K >= 2``: slices ``0, K, 2K, ...`` are kept.
+    stack, keep_every : SliceStack, int
+        The full truth (every slice of a mask or label volume); ``K >= 2``: slices ``0,
+        K, 2K, ...`` are kept.
     methods : str or sequence of str
         Names from :data:`EVALUATION_METHODS` (a comma-separated string is accepted).
     s : float or sequence of float
@@ -358,7 +358,8 @@ def evaluate(
         true surface (a phantom's :meth:`~fracrecon.phantoms.Phantom.truth_distance`).
         When given, every record also scores its mesh (made from ``mesh_field``,
         smoothed by ``smooth`` Taubin passes) against it, and its area (mm^2) against
-        ``true_area``.
+        ``true_area``. The records' Dice is of ``mesh_field``'s inside, as ``run
+        --label-map`` writes it.
     auto_nh : bool
         ``--nh auto``: ``nh`` from the kept stack's spacing, as ``run`` resolves it.
     round_nh : bool
@@ -386,15 +387,13 @@ def evaluate(
     base = _base_parameters(exact, keep_every, nz, rounded=round_nh)
     own = _base_parameters(exact, keep_every, nz, rounded=False)
     s_values, checked = _checked_runs(method_names, s, base, own)
-    segmentation, _ = resolve_segment(segmentation, stack)  # a segment name: its label value
-    truth = segment(stack.images, segmentation).mask
-    kept_stack = _kept_masks(stack, truth, kept, keep_every)
-    scored_truth = (truth[scored], stack.positions[scored], stack.spacing)
+    kept_stack, scored_truth = _split(stack, segmentation, kept, scored, keep_every)
     job = {"crop_margin": crop_margin, "memory_limit": memory_limit, "space": space}
     surface = {"truth_surface": truth_surface, "true_area": true_area, "smooth": smooth,
                "field": mesh_field} if truth_surface is not None else None  # fmt: skip
     runs = [(*run, checked[run[:2]]) for run in _runs(method_names, s_values, own.init)]
-    solve = {"jobs": jobs, "job": job, "progress": progress, "surface": surface}
+    solve = {"jobs": jobs, "job": job, "progress": progress, "surface": surface,
+             "field": mesh_field}  # fmt: skip
     records = _score_runs(kept_stack, runs, scored_truth, keep_every, **solve)
     return Evaluation(
         records=tuple(records),
@@ -407,10 +406,11 @@ def evaluate(
 
 
 def _score_runs(
-    kept_stack, runs, scored_truth, keep_every, *, jobs, job, progress, surface
+    kept_stack, runs, scored_truth, keep_every, *, field, jobs, job, progress, surface
 ) -> list[EvaluationRecord]:
     """The record of every ``(method, s, init, params)`` of ``runs``, in order: one
-    worker pool serves them all; ``surface``: the keywords of :func:`_with_surface`."""
+    worker pool serves them all; ``field``: the mesh field whose inside is scored, as
+    ``run --label-map`` writes it; ``surface``: the keywords of :func:`_with_surface`."""
     records = []
     with contextlib.ExitStack() as keep:
         pool = keep.enter_context(gap_pool(jobs)) if jobs > 1 else None
@@ -418,7 +418,7 @@ def _score_runs(
             if progress is not None:
                 progress(method, s_value)
             run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
-            solve = {"jobs": jobs, "executor": pool, "job": job}
+            solve = {"jobs": jobs, "executor": pool, "job": job, "field": field}
             record, rec = _run_and_score(kept_stack, params, run, solve, scored_truth)
             if surface is not None:
                 record = _with_surface(record, rec, **surface)
@@ -442,6 +442,14 @@ def _checked_runs(
         start = own if m == DEFAULT_METHOD else base
         checked[(m, v)] = dataclasses.replace(start, s=v, init=i) if i is not None else base
     return s_values, checked
+
+
+def _split(stack: SliceStack, segmentation, kept, scored, keep_every: int) -> tuple:
+    """The kept slices' mask stack, and the removed ones' (masks, positions, spacing)."""
+    segmentation, _ = resolve_segment(segmentation, stack)  # a segment name: its label value
+    truth = segment(stack.images, segmentation).mask
+    scored_truth = (truth[scored], stack.positions[scored], stack.spacing)
+    return _kept_masks(stack, truth, kept, keep_every), scored_truth
 
 
 def _kept_masks(
@@ -474,11 +482,19 @@ def _base_parameters(
 
 
 def _record(
-    rec, truth: np.ndarray, positions: np.ndarray, spacing, *, run: dict, wall_time: float
+    rec,
+    truth: np.ndarray,
+    positions: np.ndarray,
+    spacing,
+    *,
+    run: dict,
+    wall_time: float,
+    field: str = "phase",
 ) -> EvaluationRecord:
     """Score one reconstruction on the removed slices: their ``truth`` masks at
-    ``positions``; ``run`` holds the record's method, s, init and keep_every."""
-    planes, on_planes = phase_at(rec.phase, rec.plane_positions, positions)
+    ``positions``; ``run`` holds the record's method, s, init and keep_every; the inside
+    of its ``field`` is scored (:meth:`~fracrecon.pipeline.Reconstruction.full_field`)."""
+    planes, on_planes = phase_at(rec.full_field(field), rec.plane_positions, positions)
     scores = score(planes > 0, truth, spacing=spacing, positions=positions)
     logger.info(
         "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
@@ -517,7 +533,8 @@ def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
     started = time.perf_counter()
     rec = solve_job(job, jobs=solve["jobs"], executor=solve["executor"]).reconstruction
     wall_time = time.perf_counter() - started
-    return _record(rec, *scored_truth, run=run, wall_time=wall_time), rec
+    record = _record(rec, *scored_truth, run=run, wall_time=wall_time, field=solve["field"])
+    return record, rec
 
 
 def _with_surface(

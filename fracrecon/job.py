@@ -518,7 +518,10 @@ def finish_job(solved: Solved) -> Finished:
     """Mesh a solved job and write every output it asks for, all or none."""
     rec, job = solved.reconstruction, solved.job
     out = job.outputs
-    mesh = smooth_mesh(rec.to_mesh(space=job.space, field=job.mesh_field), job.smooth)
+    # the label maps are the inside of the very field the mesh is made of: one shape
+    field = rec.mesh_volume(job.mesh_field)
+    mesh = rec.to_mesh(space=job.space, field=job.mesh_field, volume=field)
+    mesh = smooth_mesh(mesh, job.smooth)
     mesh = settle_mesh(mesh, min_volume=job.min_volume)
     summary = summarize(mesh)
     if not summary.watertight:
@@ -536,12 +539,12 @@ def finish_job(solved: Solved) -> Finished:
                 out.volume, rec.window_phase, rec.plane_positions, rec.stack, offset=rec.offset
             )
         if out.label_maps is not None:
-            out.label_maps.add(solved)  # the last label writes the map of them all
+            out.label_maps.add(solved, field)  # the last label writes the map of them all
         elif out.label_map is not None:
             value = label_value(solved.masks)
             write_volume(
                 out.label_map,
-                rec.window_phase,
+                field,
                 rec.plane_positions,
                 rec.stack,
                 offset=rec.offset,
@@ -598,7 +601,8 @@ class LabelMaps:
     """The one label map of ``--label each``: every label's value in one file.
 
     Each label's reconstruction is added as its job finishes (:func:`finish_job`); a
-    voxel takes the label whose phase is largest there, of those whose phase is > 0
+    voxel takes the label whose field (the one its mesh is made of, ``--mesh-field``) is
+    largest there, of those whose field is > 0
     (a tie: the smaller label value). The planes are those of the reconstructions (the
     same for every label of one stack), held as the largest phase (float32) and its
     label: 5 bytes a voxel (uint8 labels; 6 for uint16) of the whole slices. When the
@@ -625,9 +629,14 @@ class LabelMaps:
         self._positions: np.ndarray | None = None
         self._stack: SliceStack | None = None
 
-    def add(self, solved: Solved) -> Path | None:
-        """Add one label's reconstruction; the written file once every label is in."""
+    def add(self, solved: Solved, field: np.ndarray | None = None) -> Path | None:
+        """Add one label's reconstruction; the written file once every label is in.
+
+        ``field``: the reconstruction's mesh field
+        (:meth:`fracrecon.pipeline.Reconstruction.mesh_volume`), compared in place of its
+        phase, so that each label's voxels are the inside of its mesh's field."""
         rec, value = solved.reconstruction, label_value(solved.masks)
+        field = rec.window_phase if field is None else field
         if self._positions is None:
             shape = (rec.window_phase.shape[0], *rec.stack.shape[1:])
             self._best, self._label = np.zeros(shape, np.float32), np.zeros(shape, self.dtype)
@@ -640,7 +649,7 @@ class LabelMaps:
                 f"{min(self._added)}; the labels of one label map need the same --nh"
             )
         y0, y1, x0, x1 = rec.window
-        for k, phase in enumerate(rec.window_phase):  # a plane at a time: no full temporaries
+        for k, phase in enumerate(field):  # a plane at a time: no full temporaries
             best, label = self._best[k, y0:y1, x0:x1], self._label[k, y0:y1, x0:x1]
             wins = (phase > best) | ((phase == best) & (phase > 0) & (value < label))
             best[wins], label[wins] = phase[wins], value

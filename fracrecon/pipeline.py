@@ -147,7 +147,12 @@ class Reconstruction:
         return _mask_of(self.stack)
 
     def to_mesh(
-        self, *, level: float = 0.0, space: str | None = None, field: str = "phase"
+        self,
+        *,
+        level: float = 0.0,
+        space: str | None = None,
+        field: str = "phase",
+        volume: np.ndarray | None = None,
     ) -> trimesh.Trimesh:
         """The closed surface ``phase == level`` in world mm.
 
@@ -156,7 +161,9 @@ class Reconstruction:
         ``field='distance'`` meshes :func:`fracrecon.redistance.distance_field` of the
         phase instead, on the planes the flow or a baseline filled (the slice planes and
         the gaps that kept their start hold the slice profile already): the same inside
-        in every plane, one profile across the planes; only for ``level`` 0.
+        in every plane, one profile across the planes; only for ``level`` 0. ``volume``:
+        :meth:`mesh_volume` of ``field`` when the caller has it already (the label map
+        is its inside, :func:`fracrecon.job.finish_job`).
         """
         from .mesh import phase_to_mesh
 
@@ -164,7 +171,7 @@ class Reconstruction:
         if field != "phase" and level != 0:
             raise ParameterError(f"a {field} field is meshed at level 0, got {level}")
         return phase_to_mesh(
-            self.mesh_volume(field),
+            self.mesh_volume(field) if volume is None else volume,
             self.plane_positions,
             self.stack,
             level=level,
@@ -221,6 +228,16 @@ class Reconstruction:
             if report.stopped_by not in ("start", "constant"):
                 filled[i * nh + 1 : (i + 1) * nh] = True
         return filled
+
+    def full_field(self, field: str = "phase", dtype=np.float64) -> np.ndarray:
+        """:meth:`mesh_volume` of ``field`` on the whole slice area, -1 outside the window:
+        the field whose inside ``--label-map`` writes (``'phase'``: :meth:`full_phase`)."""
+        if check_mesh_field(field) == "phase":
+            return self.full_phase(dtype)
+        y0, y1, x0, x1 = self.window
+        full = np.full((self.window_phase.shape[0], *self.stack.shape[1:]), -1.0, dtype=dtype)
+        full[:, y0:y1, x0:x1] = self.mesh_volume(field)
+        return full
 
     def full_phase(self, dtype=np.float64) -> np.ndarray:
         """The phase on the whole slice area, -1 outside the window."""

@@ -38,7 +38,7 @@ DEFAULTS = {
     "ends": "start",
     "smooth": 150,
     "min_volume": 0.0,
-    "mesh_field": "distance",
+    "mesh_field": "anchored",
     "iteration": "plain",
     "dtype": "float32",
 }

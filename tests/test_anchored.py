@@ -82,4 +82,32 @@ def test_the_anchored_mesh_is_closed_and_an_option():
     with pytest.raises(ParameterError, match="anchored field is meshed at level 0"):
         rec.to_mesh(field="anchored", level=0.5)
     assert "anchored" in MESH_FIELDS
-    assert DEFAULTS["mesh_field"] == "distance" and PRESETS["paper"]["mesh_field"] == "phase"
+    assert DEFAULTS["mesh_field"] == "anchored" and PRESETS["paper"]["mesh_field"] == "phase"
+
+
+def test_the_default_label_map_is_the_inside_of_the_anchored_field(cli, tmp_path):
+    # the label map is the inside of the field the mesh is made of, not of the phase:
+    # where the flow moved a voxel centre across the start's surface from less than half
+    # a pixel, the mesh (anchored) and the label map both keep the start's side
+    import nibabel as nib
+
+    from fracrecon.io import read_stack
+    from fracrecon.pipeline import cubic_steps
+    from fracrecon.presets import solver_values
+
+    source = tmp_path / "ball.nii.gz"
+    data = _stack().images.transpose(2, 1, 0)  # (x, y, z), 1 mm pixels, 4 mm slices
+    nib.save(nib.Nifti1Image(data, np.diag([1.0, 1.0, 4.0, 1.0])), source)
+    maps = {field: tmp_path / f"{field}.nii.gz" for field in ("anchored", "distance")}
+    for field, path in maps.items():
+        result = cli("run", source, "--jobs", "1", "-o", tmp_path / f"{field}.stl",
+                     "--mesh-field", field, "--label-map", path)  # fmt: skip
+        assert result.exit_code == 0, result.output
+    stack = read_stack(source)
+    assert DEFAULTS["mesh_field"] == "anchored"
+    rec = reconstruct(stack, SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(stack))))
+    y0, y1, x0, x1 = rec.window
+    written = {f: read_stack(p).images[:, y0:y1, x0:x1] > 0 for f, p in maps.items()}
+    np.testing.assert_array_equal(written["anchored"], rec.mesh_volume("anchored") > 0)
+    np.testing.assert_array_equal(written["distance"], rec.window_phase > 0)
+    assert (written["anchored"] != written["distance"]).any()  # the anchoring shows

@@ -398,7 +398,9 @@ def liver(tmp_path):
 def test_run_reads_nrrd_and_writes_volume_segmentation_and_label_map(cli, tmp_path, liver):
     source, directions = liver
     out = {n: tmp_path / n for n in ("m.stl", "v.nrrd", "l.seg.nrrd", "v.seg.nrrd", "l.nii.gz")}
-    common = ("run", source, "--label", "2", *FAST, "--force")
+    # --mesh-field distance: its inside is the phase's, so the label map is the phase > 0
+    # (the default anchored field's inside is the mesh's: test_anchored)
+    common = ("run", source, "--label", "2", *FAST, "--force", "--mesh-field", "distance")
     result = cli(*common, "-o", out["m.stl"], "--volume", out["v.nrrd"], "--label-map",
                  out["l.seg.nrrd"], "--json", tmp_path / "r.json")  # fmt: skip
     assert result.exit_code == 0, result.output
