@@ -10,10 +10,11 @@ offline; 1 mm), each normalised to a maximum of 1:
 
 - **Truth**: the 0.5 iso-surface of the map, brought to 0.25 mm by its cubic spline
   (``scipy.ndimage.zoom``, order 3) and meshed by skimage's marching cubes at 0.5.
-- **Masks**: the map above 0.5 on its own 1 mm grid, in a crop of :data:`BLOCK` mm of a
-  hemisphere's cortex (folded) grown by :data:`MARGIN` mm on every side; every K-th
-  axial slice is kept (K = 2, 4: 2 and 4 mm gaps). The stack has 1 mm pixels and its
-  positions are z in mm, so every mesh is in the crop's index mm, the truth's frame.
+- **Masks**: the map above 0.5 on its own 1 mm grid, in a crop of :data:`BLOCK` mm of
+  each hemisphere's cortex (folded; :data:`CORNERS`) grown by :data:`MARGIN` mm on every
+  side; every K-th axial slice is kept (K = 2, 4: 2 and 4 mm gaps). The stack has 1 mm
+  pixels and its positions are z in mm, so every mesh is in the crop's index mm, the
+  truth's frame.
 - **Meshes**: fracrecon's own pipeline as ``fracrecon run`` goes through it with the
   defaults (:data:`fracrecon.presets.DEFAULTS`): :func:`fracrecon.pipeline.reconstruct`,
   the mesh of the default's mesh field, its Taubin passes, and
@@ -27,8 +28,9 @@ offline; 1 mm), each normalised to a maximum of 1:
   0.25 mm lattice) to the truth, and the truth's vertices (weighted by a third of their
   triangles' area) to the mesh; each distance is the exact point-to-triangle distance to
   the triangles of the 4 nearest samples of the other surface (a k-d tree). RMS and
-  95th percentile (area-weighted) of each direction; the area error is the mesh's area
-  inside the block against the truth's. (:func:`fracrecon.metrics.surface_error` takes a
+  95th percentile (area-weighted) of each direction, and their symmetric RMS (the root
+  mean square of the two); the area error is the mesh's area inside the block against
+  the truth's. (:func:`fracrecon.metrics.surface_error` takes a
   distance callable but scores the whole mesh and one direction only, so the crop
   exclusion and the reverse direction are done here.)
 """
@@ -62,9 +64,10 @@ from fracrecon.presets import DEFAULTS, solver_values  # noqa: E402
 from fracrecon.solver import SolverParameters  # noqa: E402
 from fracrecon.stack import SliceStack  # noqa: E402
 
-#: the scored block's low corner, MNI voxel indices (x, y, z) of the 1 mm maps: the left
-#: hemisphere's lateral and superior cortex (x 20-84 is left of the midline at 98)
-CORNER = (20, 80, 90)
+#: each scored block's low corner, MNI voxel indices (x, y, z) of the 1 mm maps: a
+#: hemisphere's lateral and superior cortex (x 20-84 is left of the midline at 98, x
+#: 112-176 its mirror on the right)
+CORNERS = {"left hemisphere": (20, 80, 90), "right hemisphere": (112, 80, 90)}
 #: the scored block's side, mm
 BLOCK = 64
 #: mm of map round the block in the masks (the solve's FFT box would otherwise wrap the
@@ -83,18 +86,14 @@ def variants() -> list[Variant]:
     rows = [
         Variant("fch default"),
         Variant("default's start (0 steps)", options={"max_iter": 0}),
-        Variant("default meshed anchored (--mesh-field anchored)",
-                options={"mesh_field": "anchored"}),
+        Variant("default meshed by distance (--mesh-field distance)",
+                options={"mesh_field": "distance"}),
         Variant("default with --init aligned", options={"init": "aligned"}),
+        Variant("--init aligned --mesh-field distance (the default before issue 23's fold)",
+                options={"init": "aligned", "mesh_field": "distance"}),
         Variant("default with the steady flow", options={"flow_time": None}),
         Variant("default with the two-slice start", options={"start_slices": 2}),
-        Variant("two-slice start, steady flow (the old default)",
-                options={"start_slices": 2, "flow_time": None}),
-        Variant("--init parts", options={"init": "parts"}),
-        Variant("--init fold", options={"init": "fold"}),
-        Variant("--init fold --mesh-field anchored",
-                options={"init": "fold", "mesh_field": "anchored"}),
-        Variant("--init fold, its start (0 steps)", options={"init": "fold", "max_iter": 0}),
+        Variant("default with --init parts", options={"init": "parts"}),
     ]  # fmt: skip
     for method in ("sdf", "mci", "nearest"):
         if method in BASELINES:
@@ -118,26 +117,26 @@ def load_maps() -> dict[str, np.ndarray]:
     return maps
 
 
-def crop_origin() -> np.ndarray:
+def crop_origin(corner: tuple) -> np.ndarray:
     """MNI voxel (x, y, z) of the masks' crop's index 0: the frame of every mesh."""
-    return np.asarray(CORNER) - MARGIN
+    return np.asarray(corner) - MARGIN
 
 
-def masks_of(prob: np.ndarray) -> np.ndarray:
+def masks_of(prob: np.ndarray, corner: tuple) -> np.ndarray:
     """(z, y, x) uint8: the map above 0.5 in the masks' crop, 1 mm."""
-    lo = crop_origin()
+    lo = crop_origin(corner)
     n = BLOCK + 2 * MARGIN + 1
     crop = prob[lo[0] : lo[0] + n, lo[1] : lo[1] + n, lo[2] : lo[2] + n]
     return np.ascontiguousarray((crop > 0.5).astype(np.uint8).transpose(2, 1, 0))
 
 
-def truth_mesh(prob: np.ndarray):
+def truth_mesh(prob: np.ndarray, corner: tuple):
     """The 0.5 iso-surface of the map's cubic spline at STEP mm, in the crop's frame."""
     import trimesh
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
-    lo = crop_origin() - SPLINE_PAD
+    lo = crop_origin(corner) - SPLINE_PAD
     n = BLOCK + 2 * MARGIN + 2 * SPLINE_PAD + 1
     region = prob[lo[0] : lo[0] + n, lo[1] : lo[1] + n, lo[2] : lo[2] + n]
     fine = round((n - 1) / STEP) + 1  # output i at input i * STEP exactly
@@ -186,8 +185,8 @@ def vertex_weights(mesh) -> np.ndarray:
 class Truth:
     """A tissue's true surface, ready to score meshes against."""
 
-    def __init__(self, prob: np.ndarray) -> None:
-        mesh = truth_mesh(prob)
+    def __init__(self, prob: np.ndarray, corner: tuple) -> None:
+        mesh = truth_mesh(prob, corner)
         self.faces = len(mesh.faces)
         self.target = Target(mesh, mesh.triangles_center, np.arange(len(mesh.faces)))
         keep = inside(mesh.vertices)
@@ -261,6 +260,70 @@ def machine() -> str:
     return f"{cpu}, {cores} cores; CPython {platform.python_version()}, numpy {np.__version__}"
 
 
+DEFAULT, START = "fch default", "default's start (0 steps)"
+
+
+def symmetric(r: dict) -> float:
+    """The root mean square of the two directions' RMS (a dropped fold counts as a bump)."""
+    return math.sqrt((r["rms"] ** 2 + r["back_rms"] ** 2) / 2.0)
+
+
+def measure(maps: dict, ks: tuple, rows: list[Variant], started: float) -> tuple[dict, dict]:
+    """Every row's scores, keyed (row, region, tissue, K), and the truths' areas."""
+    results: dict[tuple[str, str, str, int], dict] = {}
+    areas: dict[tuple[str, str], float] = {}
+    with shared_pool(JOBS) as pool:
+        for region, corner in CORNERS.items():
+            for tissue, prob in maps.items():
+                truth = Truth(prob, corner)
+                areas[(region, tissue)] = truth.area
+                masks = masks_of(prob, corner)
+                if not results:
+                    warm_up(masks, rows, pool)
+                print(f"{region}, {tissue}: truth {truth.faces} triangles, {truth.area:.0f} "
+                      f"mm^2 ({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+                for k in ks:
+                    stack = kept(masks, k)
+                    for variant in rows:
+                        mesh, seconds = run_variant(variant, stack, pool)
+                        key = (variant.name, region, tissue, k)
+                        results[key] = {**truth.score(mesh), "seconds": seconds}
+                        print(f"  K={k} {variant.name}: sym {symmetric(results[key]):.3f} "
+                              f"({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+                    mesh, seconds = slicer_mesh(stack)
+                    if mesh is not None:
+                        key = (SLICER, region, tissue, k)
+                        results[key] = {**truth.score(mesh), "seconds": seconds}
+    return results, areas
+
+
+def summary(results: dict, ks: tuple) -> list[str]:
+    """The default against its start and Slicer, symmetric RMS, every block and gap."""
+    body, checks = [], []
+    for region in CORNERS:
+        for tissue in ("white matter", "grey matter"):
+            for k in ks:
+                got = {n: results.get((n, region, tissue, k)) for n in (DEFAULT, START, SLICER)}
+                if got[DEFAULT] is None:
+                    continue
+                d, st = symmetric(got[DEFAULT]), symmetric(got[START])
+                sl = symmetric(got[SLICER]) if got[SLICER] else math.nan
+                body.append([region, tissue, f"{k} mm", f"{d:.3f}", f"{st:.3f}", f"{sl:.3f}",
+                             f"{d / sl:.2f}x", f"{d - st:+.3f}"])  # fmt: skip
+                checks.append((d / sl, d - st))
+    headers = ["block", "tissue", "gap", "default", "its start", "Slicer", "default / Slicer",
+               "default - start"]  # fmt: skip
+    out = ["## Summary: symmetric RMS, mm", ""]
+    out += ["The root mean square of the two directions' RMS (mesh → truth and truth → "
+            "mesh), as the rows below give them.", ""]  # fmt: skip
+    out += table(headers, body) + [""]
+    if checks:
+        worst = max(c[0] for c in checks)
+        out += [f"- Worst default / Slicer: {worst:.2f}x.",
+                f"- Largest default − start: {max(c[1] for c in checks):+.3f} mm.", ""]  # fmt: skip
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
@@ -273,30 +336,12 @@ def main() -> None:
         maps = {"white matter": maps["white matter"]}
     ks = (4,) if args.quick else KS
     rows = variants()
-    results: dict[tuple[str, str, int], dict] = {}
-    truths: dict[str, Truth] = {}
-    with shared_pool(JOBS) as pool:
-        for tissue, prob in maps.items():
-            truth = truths[tissue] = Truth(prob)
-            masks = masks_of(prob)
-            if not results:
-                warm_up(masks, rows, pool)
-            print(f"{tissue}: truth {truth.faces} triangles, {truth.area:.0f} mm^2 in the "
-                  f"block ({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
-            for k in ks:
-                stack = kept(masks, k)
-                for variant in rows:
-                    mesh, seconds = run_variant(variant, stack, pool)
-                    results[(variant.name, tissue, k)] = {**truth.score(mesh), "seconds": seconds}
-                    print(f"  K={k} {variant.name}: {results[(variant.name, tissue, k)]} "
-                          f"({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
-                mesh, seconds = slicer_mesh(stack)
-                if mesh is not None:
-                    results[(SLICER, tissue, k)] = {**truth.score(mesh), "seconds": seconds}
-                print(f"{tissue} K={k} done ({time.perf_counter() - started:.0f} s)", flush=True)
+    results, areas = measure(maps, ks, rows, started)
     total = time.perf_counter() - started
-    lo = np.asarray(CORNER)
-    hi = lo + BLOCK
+    blocks = "; ".join(
+        f"{region}: x {c[0]}-{c[0] + BLOCK}, y {c[1]}-{c[1] + BLOCK}, z {c[2]}-{c[2] + BLOCK}"
+        for region, c in CORNERS.items()
+    )
     out = [
         "# Real folded anatomy against its true surface",
         "",
@@ -311,45 +356,55 @@ def main() -> None:
         "lever changed per row), by the baselines with the default's mesh field and "
         "smoothing, and by 3D Slicer's surface of the raw label map (VTK).",
         "",
-        f"**Crop**: the {BLOCK} mm block of MNI voxels x {lo[0]}-{hi[0]}, y {lo[1]}-{hi[1]}, "
-        f"z {lo[2]}-{hi[2]} (the left hemisphere's lateral and superior cortex: folded "
-        f"gyri and sulci); the masks hold {MARGIN} mm more map on every side, and only "
-        "the block is scored, so nothing within "
-        f"{MARGIN} mm of the crop's faces (where the meshes close the crop and the truth "
-        "does not) counts. True area in the block: "
-        + ", ".join(f"{t} {truths[t].area:.0f} mm²" for t in truths)
+        f"**Crops**: two {BLOCK} mm blocks of MNI voxels ({blocks}), each a hemisphere's "
+        "lateral and superior cortex: folded gyri and sulci; the masks hold "
+        f"{MARGIN} mm more map on every side, and only the block is scored, so nothing "
+        f"within {MARGIN} mm of the crop's faces (where the meshes close the crop and the "
+        "truth does not) counts. True area in each block: "
+        + ", ".join(f"{r}, {t} {a:.0f} mm²" for (r, t), a in areas.items())
         + ".",
         "",
         "**Scores**: mesh → truth is over area-weighted samples of the mesh (0.25 mm "
         "lattice), truth → mesh over the truth's vertices weighted by area (a dropped "
         "fold costs there). Each distance, in mm, is the point-to-triangle distance to the "
         "triangles of the 4 nearest samples of the other surface (exact in practice). "
-        "RMS and p95 (area-weighted 95th percentile), the mesh's area in the block "
+        "RMS and p95 (area-weighted 95th percentile) of each direction, their symmetric "
+        "RMS (the root mean square of the two RMS), the mesh's area in the block "
         "against the truth's, the mesh's bodies (connected pieces, over the whole crop), "
         f"and the seconds of the solve and mesh (`--jobs {JOBS}`; the pool and the baselines' "
         "imports warmed up first).",
         "",
     ]
-    names = [v.name for v in rows] + [SLICER]
-    headers = ["method", "mesh→truth RMS mm", "p95 mm", "truth→mesh RMS mm", "p95 mm",
-               "area %", "bodies", "s"]  # fmt: skip
-    for tissue in truths:
-        for k in ks:
-            body = []
-            for name in names:
-                r = results.get((name, tissue, k))
-                if r is None:
-                    continue
-                body.append([
-                    name, fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"), fmt(r["back_rms"], ".3f"),
-                    fmt(r["back_p95"], ".3f"), fmt(r["area"], "+.1f"), r["bodies"],
-                    fmt(r["seconds"], ".1f"),
-                ])  # fmt: skip
-            out += [f"## {tissue}, K = {k} (gaps of {k} mm)", ""]
-            out += table(headers, body)
-            out += [""]
+    out += summary(results, ks)
+    out += tables(results, rows, ks)
     args.out.write_text("\n".join(out) + "\n")
     print(f"wrote {args.out} ({total:.0f} s)")
+
+
+def tables(results: dict, rows: list[Variant], ks: tuple) -> list[str]:
+    """One table of every row per block, tissue and gap."""
+    names = [v.name for v in rows] + [SLICER]
+    headers = ["method", "mesh→truth RMS mm", "p95 mm", "truth→mesh RMS mm", "p95 mm",
+               "symmetric RMS mm", "area %", "bodies", "s"]  # fmt: skip
+    out = []
+    for region in CORNERS:
+        for tissue in ("white matter", "grey matter"):
+            for k in ks:
+                body = []
+                for name in names:
+                    r = results.get((name, region, tissue, k))
+                    if r is None:
+                        continue
+                    body.append([
+                        name, fmt(r["rms"], ".3f"), fmt(r["p95"], ".3f"),
+                        fmt(r["back_rms"], ".3f"), fmt(r["back_p95"], ".3f"),
+                        fmt(symmetric(r), ".3f"), fmt(r["area"], "+.1f"), r["bodies"],
+                        fmt(r["seconds"], ".1f"),
+                    ])  # fmt: skip
+                if body:
+                    out += [f"## {region}, {tissue}, K = {k} (gaps of {k} mm)", ""]
+                    out += table(headers, body) + [""]
+    return out
 
 
 if __name__ == "__main__":

@@ -101,8 +101,8 @@ def variants() -> list[Variant]:
         Variant("default's start (0 steps)", options={"max_iter": 0}),
         Variant("default, unsmoothed", options={"smooth": 0}),
         Variant("default's start, unsmoothed", options={"max_iter": 0, "smooth": 0}),
-        Variant("default meshed anchored (--mesh-field anchored)",
-                options={"mesh_field": "anchored"}),  # fmt: skip
+        Variant("default meshed by distance (--mesh-field distance)",
+                options={"mesh_field": "distance"}),  # fmt: skip
         Variant("default meshed from the phase", options=phase),
         Variant("default's start meshed from the phase", options={"max_iter": 0, **phase}),
         Variant("default with upsample 2", options={"upsample": 2}),
@@ -112,6 +112,8 @@ def variants() -> list[Variant]:
         Variant("two-slice start, steady flow (the old default)",
                 options={"start_slices": 2, "flow_time": None}),
         Variant("default with the aligned start (--init aligned)", options={"init": "aligned"}),
+        Variant("aligned start meshed by distance (--init aligned --mesh-field distance)",
+                options={"init": "aligned", "mesh_field": "distance"}),  # fmt: skip
         Variant("default with the per-part start (--init parts)", options={"init": "parts"}),
         Variant("default with the fold start (--init fold)", options={"init": "fold"}),
         Variant("the fold start (--init fold, 0 steps)", options={"init": "fold", "max_iter": 0}),
@@ -161,8 +163,10 @@ def kept_stack(phantom, keep_every: int):
     return stack.take(kept, images=(stack.images[kept] > 0).astype(np.uint8)), removed
 
 
-def held_out_dice(rec, phantom, removed: np.ndarray, upsample: int = 1) -> float:
-    planes, _ = phase_at(rec.phase, rec.plane_positions, padded(phantom.stack).positions[removed])
+def held_out_dice(rec, phantom, removed: np.ndarray, upsample: int = 1, field="phase") -> float:
+    """Dice at the removed slices of the inside of ``field``, as ``run --label-map``."""
+    positions = padded(phantom.stack).positions[removed]
+    planes, _ = phase_at(rec.full_field(field), rec.plane_positions, positions)
     if upsample > 1:  # the fine pixels of each original pixel, averaged
         z, y, x = planes.shape
         planes = planes.reshape(z, y // upsample, upsample, x // upsample, upsample)
@@ -289,11 +293,12 @@ def score_variant(variant: Variant, phantom, keep_every: int) -> dict:
     masks = upsample_masks(masks, upsample)
     params = SolverParameters(**solver_values(options, nh=cubic_steps(masks)))
     rec = reconstruct(masks, params, method=variant.method)
-    mesh = rec.to_mesh(field=options.get("mesh_field", "phase"))
+    field = options.get("mesh_field", "phase")
+    mesh = rec.to_mesh(field=field)
     mesh = smooth_mesh(mesh, options.get("smooth", 0) * upsample**2)  # the same length in mm
     seconds = time.perf_counter() - started
     steps = int(sum(g.iterations for g in rec.gaps))
-    dice = held_out_dice(rec, phantom, removed, upsample)
+    dice = held_out_dice(rec, phantom, removed, upsample, field)
     return _scores(mesh, phantom, dice=dice, seconds=seconds, iterations=steps)
 
 
