@@ -53,8 +53,9 @@ SIZE_FACTOR = {"rib_cage": 1.5}
 
 _OPTIONS: dict = {}
 
-#: the row of ``fracrecon run``'s defaults (the aligned start, sdf slice planes, cubic
-#: cells, a 0.75-cell interface, the start kept where a shape ends, 150 Taubin passes)
+#: the row of ``fracrecon run``'s defaults (the start chosen by ``--init auto``, sdf slice
+#: planes, cubic cells, a 0.75-cell interface, the start kept where a shape ends, the
+#: anchored mesh field, 150 Taubin passes)
 DEFAULT_ROW = "fch default"
 
 
@@ -101,9 +102,12 @@ def _task(task: tuple) -> list[dict]:
     records = [(record, None) for record in result.records]
     if study == "main":  # and fracrecon run's defaults, smoothed as run smooths them
         kept = phantom.stack.take(np.arange(0, len(phantom.stack), keep_every))
-        defaults = SolverParameters(**solver_values(DEFAULTS, nh=cubic_steps(kept)))
+        # run's defaults (init auto among them), nh rounded up to a multiple of K as the
+        # other rows are, so that the removed slices fall on solved planes
+        nh = gap_steps(cubic_steps(kept), keep_every)
+        defaults = SolverParameters(**solver_values(DEFAULTS, nh=nh))
         default = evaluate(
-            phantom.stack, keep_every=keep_every, methods=["fch-aligned"], s=DEFAULTS["s"],
+            phantom.stack, keep_every=keep_every, methods=["default"], s=DEFAULTS["s"],
             params=defaults, segmentation=seg, smooth=DEFAULTS["smooth"],
             mesh_field=DEFAULTS["mesh_field"], **truth,
         )  # fmt: skip
@@ -463,9 +467,11 @@ def _write(path: Path, rows: list[dict], elapsed: float, options: dict) -> None:
         'docs/method.md ("The defaults, and why") says what each was worth.',
         "",
         "`fch default` is `fracrecon run` with no solver flags (`fracrecon.presets.DEFAULTS`:",
-        "the aligned start, sdf slice planes, cubic cells, a 0.75-cell interface at s = 0.5, the",
-        "start kept where a shape ends, the solved planes meshed as signed distances, 150",
-        "Taubin passes, a float32 solve; nh rounded up to a multiple of K).",
+        "the start `--init auto` chooses (fold, aligned or parts), sdf slice planes, cubic cells,",
+        "a 0.75-cell interface at s = 0.5, the start kept where a shape ends, the solved planes",
+        "meshed as signed distances held to the start's surface where the flow moved it within",
+        "half a pixel, the Dice of that field's inside, 150 Taubin passes, a float32 solve; nh",
+        "rounded up to a multiple of K).",
         "",
         "Solver of the other fch rows: the paper's scheme (dt 0.1, alpha 0.5, the paper's eps, tol",
         f"1e-12, max_iter 20000), nh = {DEFAULT_NH} rounded up to a multiple of K "

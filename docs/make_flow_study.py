@@ -47,7 +47,8 @@ K = 4
 #: (row name, start slices, flow time: 0 the start, None the steady state, method; an
 #: ``init`` other than the default's after a colon)
 ROWS = [
-    ("the default (--init auto: the aligned four-slice start here), flow time 1", 4, 1.0, "fch"),
+    ("the default (--init auto: the fold four-slice start here), flow time 1", 4, 1.0, "fch"),
+    ("--init aligned (the default's start before issue 23's fold)", 4, 1.0, "fch:aligned"),
     ("parts start (--init parts), flow time 1", 2, 1.0, "fch:parts"),
     ("parts start alone", 2, 0, "fch:parts"),
     ("four-slice start alone (--max-iter 0)", 4, 0, "fch"),
@@ -91,7 +92,7 @@ def score(truth: np.ndarray, slices: int, flow_time, method: str) -> tuple[dict,
 
 RIB_ROWS = [
     ("the default (--init auto: it chooses parts here)", 4, 1.0, "fch"),
-    ("--init aligned (the default before --init auto)", 4, 1.0, "fch:aligned"),
+    ("--init aligned (the default's start before --init auto)", 4, 1.0, "fch:aligned"),
     ("--init parts", 4, 1.0, "fch:parts"),
     ("--init parts, its start alone", 4, 0, "fch:parts"),
     ("sdf", 2, None, "sdf"),
