@@ -488,9 +488,15 @@ def main() -> None:
         "as a bump: RMS and 95th percentile (mm) of the distance from area-weighted mesh "
         "samples to the true surface (RMS, p95) and from area-weighted samples of the true "
         "surface to the mesh (truth→mesh); area and volume error %; the phase at the "
-        "removed slices against their truth (held-out Dice); the mesh's bodies against the "
+        "removed slices against their truth (held-out Dice; the inside of each row's mesh "
+        "field, as `run --label-map` writes it); the mesh's bodies against the "
         "solid's. Means over the shapes: " + ", ".join(averaged or ["none run"]) + "; "
         + (", ".join(others) if others else "no other shapes") + " in tables of their own.",
+        "",
+        "Real folded anatomy (the MNI ICBM152 white and grey matter, a 64 mm block of "
+        "each hemisphere, 2 and 4 mm gaps, scored both ways against the maps' spline "
+        "surfaces, with 3D Slicer's surface of the raw slices) is in "
+        "[anatomy-surface.md](anatomy-surface.md) (`python docs/make_anatomy_surface.py`).",
         "",
     ]  # fmt: skip
     for k in ks:
