@@ -92,7 +92,8 @@ START_END_DEPTH = 0.5
 #: white matter kept every 4th 1 mm slice it takes the start's surface from 0.445 to
 #: 0.373 mm (symmetric RMS; 3D Slicer's 0.428), every 2nd from 0.194 to 0.170; on the
 #: 8 phantoms the default's mean RMS is 0.166 / 0.377 / 1.099 mm with it forced, against
-#: 0.168 / 0.376 / 1.099. Not the default yet (docs/method.md).
+#: 0.168 / 0.376 / 1.099 (meshed by distance). ``init='auto'`` takes it first
+#: (:data:`AUTO_CHOICES`, docs/method.md).
 FOLD_CLAMP = 0.75
 
 
@@ -599,10 +600,11 @@ STARTS: dict[str, Start] = {
 #: "The defaults, and why").
 AUTO_CHOICES = ("fold", "aligned", "parts")
 
-#: Leave-one-slice-out Dice a start must win by to replace the first choice. On the MNI tissue
-#: maps drawn every 4th slice aligned wins for every tissue (GM 0.804 against 0.803, WM
-#: 0.793 against 0.789, CSF 0.408 against 0.381); on the code-made rib cage parts wins by
-#: 0.11 to 0.23 (docs/method.md, "The defaults, and why").
+#: Leave-one-slice-out Dice a start must win by to replace the first choice. On the MNI
+#: tissue maps drawn every 4th slice fold predicts as well as the others or better (GM
+#: 0.7984 against aligned's 0.7984 and parts' 0.7981, WM 0.7871 against 0.7871 and 0.7798,
+#: CSF 0.3868 against 0.3891 and 0.3687); on the code-made rib cage parts wins by 0.11 to
+#: 0.23 (docs/method.md, "The defaults, and why").
 AUTO_MARGIN = 0.01
 
 #: At most this many slices (evenly spread over the stack) are predicted from their
