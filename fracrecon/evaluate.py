@@ -419,9 +419,9 @@ def _score_runs(
                 progress(method, s_value)
             run = {"method": method, "s": s_value, "init": init, "keep_every": int(keep_every)}
             solve = {"jobs": jobs, "executor": pool, "job": job, "field": field}
-            record, rec = _run_and_score(kept_stack, params, run, solve, scored_truth)
+            record, rec, volume = _run_and_score(kept_stack, params, run, solve, scored_truth)
             if surface is not None:
-                record = _with_surface(record, rec, **surface)
+                record = _with_surface(record, rec, volume=volume, **surface)
             records.append(record)
     return records
 
@@ -490,11 +490,14 @@ def _record(
     run: dict,
     wall_time: float,
     field: str = "phase",
+    volume: np.ndarray | None = None,
 ) -> EvaluationRecord:
     """Score one reconstruction on the removed slices: their ``truth`` masks at
     ``positions``; ``run`` holds the record's method, s, init and keep_every; the inside
-    of its ``field`` is scored (:meth:`~fracrecon.pipeline.Reconstruction.full_field`)."""
-    planes, on_planes = phase_at(rec.full_field(field), rec.plane_positions, positions)
+    of its ``field`` is scored (:meth:`~fracrecon.pipeline.Reconstruction.full_field`;
+    ``volume``: its ``mesh_volume`` when the caller has it)."""
+    full = rec.full_field(field, volume=volume)
+    planes, on_planes = phase_at(full, rec.plane_positions, positions)
     scores = score(planes > 0, truth, spacing=spacing, positions=positions)
     logger.info(
         "%s s=%s: dice %.4f, hd95 %.3g mm, %.2f s",
@@ -523,8 +526,9 @@ def _record(
 
 
 def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
-    """Reconstruct the kept slices with one method and score the removed ones: the record
-    and the reconstruction. The reconstruction is ``fracrecon run``'s: a
+    """Reconstruct the kept slices with one method and score the removed ones: the record,
+    the reconstruction and its mesh field's volume (computed once, for the record's Dice
+    and :func:`_with_surface`'s mesh). The reconstruction is ``fracrecon run``'s: a
     :class:`~fracrecon.job.Job` of the kept masks through :func:`~fracrecon.job.solve_job`
     (``solve``: its jobs and executor, and the job's crop_margin, memory_limit, space)."""
     fch = run["method"] in FCH_METHODS or run["method"] == DEFAULT_METHOD
@@ -533,18 +537,21 @@ def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
     started = time.perf_counter()
     rec = solve_job(job, jobs=solve["jobs"], executor=solve["executor"]).reconstruction
     wall_time = time.perf_counter() - started
-    record = _record(rec, *scored_truth, run=run, wall_time=wall_time, field=solve["field"])
-    return record, rec
+    volume = rec.mesh_volume(solve["field"])  # once: the record's Dice and its mesh
+    record = _record(
+        rec, *scored_truth, run=run, wall_time=wall_time, field=solve["field"], volume=volume
+    )
+    return record, rec, volume
 
 
 def _with_surface(
-    record, rec, *, truth_surface, true_area, smooth: int, field: str
+    record, rec, *, truth_surface, true_area, smooth: int, field: str, volume=None
 ) -> EvaluationRecord:
     """``record`` with its reconstruction's mesh scored against the true surface."""
     from .mesh import smooth_mesh
     from .metrics import surface_error
 
-    mesh = smooth_mesh(rec.to_mesh(field=field), smooth)
+    mesh = smooth_mesh(rec.to_mesh(field=field, volume=volume), smooth)
     error = surface_error(mesh, truth_surface, true_area=true_area)
     return dataclasses.replace(
         record, surface_rms=error.rms, surface_p95=error.p95, area_error=error.area_error

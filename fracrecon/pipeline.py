@@ -229,14 +229,17 @@ class Reconstruction:
                 filled[i * nh + 1 : (i + 1) * nh] = True
         return filled
 
-    def full_field(self, field: str = "phase", dtype=np.float64) -> np.ndarray:
+    def full_field(
+        self, field: str = "phase", dtype=np.float64, volume: np.ndarray | None = None
+    ) -> np.ndarray:
         """:meth:`mesh_volume` of ``field`` on the whole slice area, -1 outside the window:
-        the field whose inside ``--label-map`` writes (``'phase'``: :meth:`full_phase`)."""
+        the field whose inside ``--label-map`` writes (``'phase'``: :meth:`full_phase`).
+        ``volume``: that :meth:`mesh_volume` when the caller has it already."""
         if check_mesh_field(field) == "phase":
             return self.full_phase(dtype)
         y0, y1, x0, x1 = self.window
         full = np.full((self.window_phase.shape[0], *self.stack.shape[1:]), -1.0, dtype=dtype)
-        full[:, y0:y1, x0:x1] = self.mesh_volume(field)
+        full[:, y0:y1, x0:x1] = self.mesh_volume(field) if volume is None else volume
         return full
 
     def full_phase(self, dtype=np.float64) -> np.ndarray:
