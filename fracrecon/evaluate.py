@@ -532,8 +532,14 @@ def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
     :class:`~fracrecon.job.Job` of the kept masks through :func:`~fracrecon.job.solve_job`
     (``solve``: its jobs and executor, and the job's crop_margin, memory_limit, space)."""
     fch = run["method"] in FCH_METHODS or run["method"] == DEFAULT_METHOD
-    job = Job(kept_stack, params=params, segmentation=_MASKS,
-              method="fch" if fch else run["method"], **solve["job"])  # fmt: skip
+    job = Job(
+        kept_stack,
+        params=params,
+        segmentation=_MASKS,
+        method="fch" if fch else run["method"],
+        mesh_field=solve["field"],
+        **solve["job"],
+    )  # fmt: skip (run's: keeps the starts)
     started = time.perf_counter()
     rec = solve_job(job, jobs=solve["jobs"], executor=solve["executor"]).reconstruction
     wall_time = time.perf_counter() - started

@@ -424,9 +424,11 @@ class Job:
     min_volume : float
         Bodies of the mesh smaller than this (mm^3) are left out
         (:func:`fracrecon.mesh.settle_mesh`); 0: none.
-    mesh_field : {'phase', 'distance'}
+    mesh_field : {'phase', 'distance', 'anchored'}
         What is meshed (:meth:`fracrecon.pipeline.Reconstruction.to_mesh`): the phase,
-        or every plane as a signed distance (:mod:`fracrecon.redistance`).
+        every plane as a signed distance, or that held to the start
+        (:mod:`fracrecon.redistance`); with ``'anchored'`` the solve keeps each gap's
+        start for it (``reconstruct(keep_starts=True)``).
     space : {'LPS', 'RAS'}
         World frame of the mesh (and of the preview); a stack without one (plain images)
         is taken to be in it (:func:`fracrecon.mesh.in_space`).
@@ -492,6 +494,7 @@ def solve_job(
         memory_limit=job.memory_limit,
         memory_held=(resident_memory() or 0) if isinstance(job.memory_limit, int) else 0,
         executor=executor,
+        keep_starts=job.mesh_field == "anchored",  # the mesh is held to them: not again
     )
     return Solved(job, rec, segmented, time.perf_counter() - started)
 

@@ -75,12 +75,15 @@ def _stages(
     gap = solve_memory((wy, wx), params)
     planes = max(z - 1, 1) * params.nh + 1
     volume = planes * wy * wx * 4
+    starts = volume // 2  # the float16 starts kept for the anchored mesh field (the default)
     slices = _MASK_BYTES * z * y * x + 2 * wy * wx * 8
     parallel = max(1, min(int(jobs), z - 1))
     workers = parallel * _WORKER_BYTES if parallel > 1 else 0
-    solve = volume + slices + parallel * gap + workers
-    mesh = int(_MESH_VOLUMES * volume) + _MESH_BYTES_PER_FACE * mesh_faces(
-        stack_shape, params, window
+    solve = volume + starts + slices + parallel * gap + workers
+    mesh = (
+        int(_MESH_VOLUMES * volume)
+        + starts
+        + _MESH_BYTES_PER_FACE * mesh_faces(stack_shape, params, window)
     )
     return int(solve), int(mesh + z * y * x)
 

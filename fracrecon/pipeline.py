@@ -27,8 +27,15 @@ from .baselines import BASELINES, interpolate_gap
 from .errors import InputError, ParameterError
 from .memory import check_memory
 from .pool import run_tasks
-from .redistance import anchor_planes, check_mesh_field, distance_field
-from .solver import GapReport, SolverParameters, initial_phase, slice_phase, solve_gap
+from .redistance import anchor_planes, check_mesh_field, distance_field, moved_across
+from .solver import (
+    GapReport,
+    SolverParameters,
+    initial_phase,
+    slice_phase,
+    solve_gap,
+    start_distance,
+)
 from .stack import SliceStack
 from .start import StartChoice, choose_start
 
@@ -114,6 +121,10 @@ class Reconstruction:
     start_choice : StartChoice or None
         With ``init='auto'``: the start :func:`fracrecon.start.choose_start` chose for
         the stack (``params.init`` is then that start) and its scores; None otherwise.
+    start_distances : tuple or None
+        With ``reconstruct(keep_starts=True)``: per gap, the start's signed distance
+        (float16, ``(nh - 1, gy, gx)`` on the gap's window) or None (a gap not solved
+        by the flow); None: not kept (``mesh_volume('anchored')`` computes them again).
     """
 
     window_phase: np.ndarray
@@ -126,6 +137,7 @@ class Reconstruction:
     wall_time: float
     method: str = "fch"
     start_choice: StartChoice | None = None
+    start_distances: tuple | None = field(default=None, repr=False)
 
     @property
     def converged(self) -> bool:
@@ -188,36 +200,54 @@ class Reconstruction:
         every plane and for every reconstruction, so two labels' fields compare;
         ``'anchored'``: that field held to each flowed gap's start where the flow moved
         the surface by less than :data:`fracrecon.redistance.ANCHOR` pixels
-        (:func:`fracrecon.redistance.anchor_planes`; the starts are computed again here,
-        from the slices, as the solve computed them). The linear start (the paper's) is
-        no signed distance to hold to: with it, and for the baselines, ``'anchored'`` is
-        ``'distance'``.
+        (:func:`fracrecon.redistance.anchor_planes`; the starts the solve kept,
+        :attr:`start_distances`, or else computed again here from the slices as the
+        solve computed them; the flow's distance is computed only on the planes where
+        it moved a voxel that far, the others are the start's). The linear start (the
+        paper's) is no signed distance to hold to: with it, and for the baselines,
+        ``'anchored'`` is ``'distance'``.
         """
         check_mesh_field(field)
         volume = self.window_phase
-        if field != "phase":
-            filled = self._filled_planes()
-            if filled.any():  # else the field is the phase itself: no copy to make
-                volume = distance_field(volume, filled)
-                if field == "anchored" and self.method == "fch" and self.params.init != "linear":
-                    self._anchor(volume)
+        if field == "phase":
+            return volume
+        filled = self._filled_planes()
+        if not filled.any():  # the field is the phase itself: no copy to make
+            return volume
+        anchors = []
+        if field == "anchored" and self.method == "fch" and self.params.init != "linear":
+            anchors = list(self._anchors())
+            # a plane where the flow moved no voxel far enough is the start's all over
+            # the gap's window: no distance of the flow's to compute there
+            needed = np.zeros_like(filled)
+            for region, _, moved in anchors:
+                needed[region[0]] |= moved.any(axis=(1, 2))
+            filled &= needed
+        volume = distance_field(volume, filled)
+        for region, start, moved in anchors:
+            anchor_planes(volume[region], start, moved)
         return volume
 
-    def _anchor(self, volume: np.ndarray) -> None:
-        """:func:`fracrecon.redistance.anchor_planes` on every gap the flow solved."""
+    def _anchors(self) -> Iterator[tuple]:
+        """``(region, start_distance, moved)`` of every gap the flow solved: its inner
+        planes in the window, the start's signed distance there (kept by the solve, or
+        computed again from the slices as the solve computed it) and where the flow moved
+        a voxel across it from :data:`fracrecon.redistance.ANCHOR` pixels or more."""
         params, mask = self.params, _mask_of(self.stack)
         nh = params.nh
-        scale = math.sqrt(2.0) * float(params.eps) / params.cell  # profile -> pixels
         for i, report in enumerate(self.gaps):
             window = self.gap_windows[i]
             if window is None or report.stopped_by in ("start", "constant"):
                 continue
-            bottom, top, outer, gap = _gap_inputs(mask, self.stack, i, window, params, "fch")
             into, out_of = _overlap(window, self.window)
-            start = initial_phase(bottom, top, nh, params, outer, gap)[(slice(1, nh), *out_of)]
+            kept = None if self.start_distances is None else self.start_distances[i]
+            if kept is None:
+                bottom, top, outer, gap = _gap_inputs(mask, self.stack, i, window, params, "fch")
+                start = initial_phase(bottom, top, nh, params, outer, gap)[1:-1]
+                kept = start_distance(start, params)
+            start = kept[(slice(None), *out_of)]
             region = (slice(i * nh + 1, (i + 1) * nh), *into)
-            distance = scale * np.arctanh(np.clip(start, -1 + 1e-12, 1 - 1e-12))
-            anchor_planes(volume[region], self.window_phase[region], start, distance)
+            yield region, start, moved_across(self.window_phase[region], start)
 
     def _filled_planes(self) -> np.ndarray:
         """(P,) bool: the planes inside a gap the flow or a baseline filled (not one that
@@ -426,11 +456,27 @@ def _solve_task(
     spacing: tuple[float, float],
     outer: tuple | None = None,
     gap: float | None = None,
+    keep_start: bool = False,
     workers: int | None = 1,
     progress: Callable[[int, float], None] | None = None,
-) -> tuple[int, np.ndarray, GapReport]:
-    """One gap: ``(index, planes, report)``. Module level, so a worker process runs it too
-    (with one FFT thread); the serial path calls it in this process."""
+) -> tuple[int, np.ndarray, GapReport, np.ndarray | None]:
+    """One gap: ``(index, planes, report, start_distance)``. Module level, so a worker
+    process runs it too (with one FFT thread); the serial path calls it in this process.
+    ``start_distance``: with ``keep_start``, the fch solve's
+    :attr:`fracrecon.solver.GapSolution.start_distance` (None for a baseline or a
+    constant gap)."""
+    if keep_start and method == "fch" and not _is_constant_gap(bottom, top):
+        solution = solve_gap(
+            bottom,
+            top,
+            params,
+            workers=workers,
+            progress=progress,
+            outer=outer,
+            gap=gap,
+            keep_start=True,
+        )
+        return index, solution.phase, solution.report, solution.start_distance
     planes, report = solve_one_gap(
         bottom,
         top,
@@ -442,7 +488,7 @@ def _solve_task(
         outer=outer,
         gap=gap,
     )
-    return index, np.ascontiguousarray(planes), report
+    return index, np.ascontiguousarray(planes), report, None
 
 
 def _mask_of(masks: SliceStack) -> np.ndarray:
@@ -514,6 +560,7 @@ def _gap_tasks(
     stack: SliceStack,
     reports: list,
     done: Callable[[int, GapReport], None],
+    keep_start: bool = False,
 ) -> Iterator[tuple]:
     """The arguments of :func:`_solve_task` for every gap with something to solve.
 
@@ -526,7 +573,7 @@ def _gap_tasks(
             done(i, reports[i])
             continue
         bottom, top, outer, gap = _gap_inputs(mask, stack, i, window, params, method)
-        yield i, bottom, top, params, method, stack.spacing, outer, gap
+        yield i, bottom, top, params, method, stack.spacing, outer, gap, keep_start
 
 
 def _gap_inputs(
@@ -602,6 +649,22 @@ def _check_memory_limit(masks, params, memory_limit, held: int, jobs: int, windo
         check_memory(masks.shape, params, limit=limit, jobs=jobs, window=window, held=held)
 
 
+def _foreground_window(mask: np.ndarray, margin: int | None) -> tuple[int, int, int, int]:
+    """:func:`crop_window` of every slice; an InputError when none holds foreground."""
+    window = crop_window(mask, margin, fast=False)
+    if window is None:
+        raise InputError("the slice masks hold no foreground: nothing to reconstruct")
+    return window
+
+
+def _new_volume(planes: int, window: tuple) -> np.ndarray:
+    """A float32 volume of -1 over ``window``, inside a border of -1 planes, rows and
+    columns (meshing uses it as its padding, so it makes no copy)."""
+    y0, y1, x0, x1 = window
+    padded = np.full((planes + 2, y1 - y0 + 2, x1 - x0 + 2), -1.0, dtype=np.float32)
+    return padded[1:-1, 1:-1, 1:-1]
+
+
 def reconstruct(
     masks: SliceStack,
     params: SolverParameters | None = None,
@@ -614,6 +677,7 @@ def reconstruct(
     memory_limit: int | str | None = None,
     memory_held: int = 0,
     executor=None,
+    keep_starts: bool = False,
 ) -> Reconstruction:
     """Reconstruct every gap between the slice masks of ``masks``.
 
@@ -649,6 +713,10 @@ def reconstruct(
         :func:`fracrecon.pool.gap_pool` kept over several calls, or
         ``distributed.Client(address).get_executor()`` for a Dask cluster. The same task
         function runs, so the results are the same.
+    keep_starts : bool
+        Keep each solved gap's start (its signed distance, float16, in the gap's window:
+        :attr:`Reconstruction.start_distances`), so that ``mesh_volume('anchored')`` need
+        not compute the starts again; about half the volume's memory more.
 
     Returns
     -------
@@ -660,26 +728,23 @@ def reconstruct(
     params, choice = _resolve_start(params or SolverParameters(), method, mask, masks)
     nh, count = params.nh, len(masks) - 1
     margin = None if crop_margin is None else crop_cells(params, crop_margin)
-    window = crop_window(mask, margin, fast=False)
-    if window is None:
-        raise InputError("the slice masks hold no foreground: nothing to reconstruct")
+    window = _foreground_window(mask, margin)
     gy0, gy1, gx0, gx1 = window
     _check_memory_limit(masks, params, memory_limit, memory_held, jobs, (gy1 - gy0, gx1 - gx0))
-    # inside a border of -1 planes, rows and columns: meshing uses it as its padding
-    padded = np.full((count * nh + 3, gy1 - gy0 + 2, gx1 - gx0 + 2), -1.0, dtype=np.float32)
-    volume = padded[1:-1, 1:-1, 1:-1]
+    volume = _new_volume(count * nh + 1, window)
     gap_windows = [crop_window(mask[i : i + 2], margin) for i in range(count)]
     reports: list[GapReport | None] = [None] * count
+    starts: list[np.ndarray | None] = [None] * count
     pooled = executor is not None or (jobs > 1 and count > 1)
 
-    def paste(i: int, planes: np.ndarray, report: GapReport) -> None:
+    def paste(i: int, planes: np.ndarray, report: GapReport, start=None) -> None:
         into, out_of = _overlap(gap_windows[i], window)  # type: ignore[arg-type]
         volume[(slice(i * nh + 1, (i + 1) * nh), *into)] = planes[(slice(1, -1), *out_of)]
-        reports[i] = report
+        reports[i], starts[i] = report, start
         done(i, report)
 
     done = _gap_done(progress, count, pooled)
-    tasks = _gap_tasks(mask, gap_windows, params, method, masks, reports, done)
+    tasks = _gap_tasks(mask, gap_windows, params, method, masks, reports, done, keep_starts)
     if pooled:
         run_tasks(_solve_task, tasks, jobs=jobs, on_result=paste, executor=executor)
     else:
@@ -698,4 +763,5 @@ def reconstruct(
         wall_time=time.perf_counter() - started,
         method=method,
         start_choice=choice,
+        start_distances=tuple(starts) if keep_starts else None,
     )

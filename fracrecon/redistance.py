@@ -44,6 +44,7 @@ __all__ = [
     "DISTANCE_SCALE",
     "MESH_FIELDS",
     "anchor_planes",
+    "moved_across",
     "check_mesh_field",
     "distance_field",
     "plane_distance",
@@ -140,31 +141,40 @@ def distance_field(phase: np.ndarray, planes: np.ndarray | None = None) -> np.nd
     return field
 
 
-def anchor_planes(
-    field: np.ndarray, phase: np.ndarray, start: np.ndarray, start_distance: np.ndarray
-) -> None:
+def moved_across(phase: np.ndarray, start_distance: np.ndarray) -> np.ndarray:
+    """Where the flow put a voxel on the other side of the start's surface from
+    :data:`ANCHOR` pixels or more (bool, the shape of ``phase``).
+
+    Parameters
+    ----------
+    phase : (K, Y, X) ndarray
+        The flow's phase on a gap's inner planes (> 0 inside).
+    start_distance : (K, Y, X) ndarray
+        The start's signed distance there, in pixels (> 0 inside).
+    """
+    return ((phase > 0) != (start_distance > 0)) & (np.abs(start_distance) >= ANCHOR)
+
+
+def anchor_planes(field: np.ndarray, start_distance: np.ndarray, moved: np.ndarray) -> None:
     """Hold a gap's mesh field to its start where the flow moved the surface only a little.
 
     Parameters
     ----------
     field : (K, Y, X) float32 ndarray
-        The gap's inner planes of :func:`distance_field` of the flow's phase; changed in
-        place.
-    phase : (K, Y, X) ndarray
-        The flow's phase on those planes (> 0 inside).
-    start : (K, Y, X) ndarray
-        The start's phase on them (> 0 inside).
+        The gap's inner planes of :func:`distance_field` of the flow's phase (needed
+        only where ``moved``); changed in place.
     start_distance : (K, Y, X) ndarray
         The start's signed distance there, in pixels.
+    moved : (K, Y, X) bool ndarray
+        :func:`moved_across` of the flow's phase and ``start_distance``.
 
     Every voxel takes ``tanh(start_distance / DISTANCE_SCALE)`` (the start's surface, to
     a fraction of a pixel, in the profile of :func:`distance_field`) unless the flow put
-    it on the other side of the start's surface from :data:`ANCHOR` pixels or more: the
-    flow decides where the start is wrong by more than that (a waist it closes, a thin
-    part it keeps), and the start keeps its sub-pixel surface where the flow's
-    narrow interface would pin it to the pixel grid. The inside of the field is the
-    flow's everywhere but at the voxels it moved less than :data:`ANCHOR` across.
+    it on the other side of the start's surface from :data:`ANCHOR` pixels or more
+    (``moved``): the flow decides where the start is wrong by more than that (a waist it
+    closes, a thin part it keeps), and the start keeps its sub-pixel surface where the
+    flow's narrow interface would pin it to the pixel grid. The inside of the field is
+    the flow's everywhere but at the voxels it moved less than :data:`ANCHOR` across.
     """
-    moved = ((phase > 0) != (start > 0)) & (np.abs(start_distance) >= ANCHOR)
-    kept = np.tanh(start_distance / DISTANCE_SCALE)
+    kept = np.tanh(np.asarray(start_distance, dtype=np.float64) / DISTANCE_SCALE)
     np.copyto(field, kept.astype(field.dtype), where=~moved)

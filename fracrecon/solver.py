@@ -66,6 +66,7 @@ __all__ = [
     "free_energy",
     "initial_phase",
     "slice_phase",
+    "start_distance",
     "AndersonMixer",
     "solve_gap",
     "solve_memory",
@@ -412,10 +413,14 @@ class GapSolution:
         Planes from the bottom slice (index 0) to the top slice (index nh), as the
         solver left them (slice planes after the weighted-average reset).
     report : GapReport
+    start_distance : (nh - 1, Y, X) float16 ndarray or None
+        With ``keep_start``: :func:`start_distance` of the start on the gap's inner
+        planes (what ``--mesh-field anchored`` holds the flow to); None otherwise.
     """
 
     phase: np.ndarray
     report: GapReport = field(repr=False)
+    start_distance: np.ndarray | None = field(default=None, repr=False)
 
 
 def wavenumbers_squared(shape: tuple[int, ...], cell: float, dtype=np.float64) -> np.ndarray:
@@ -654,6 +659,40 @@ def initial_phase(
     )
 
 
+def start_distance(start: np.ndarray, params: SolverParameters) -> np.ndarray:
+    """The signed distance in pixels (float64, > 0 inside) of a start's interface
+    profile ``tanh(d h / (sqrt(2) eps))`` (:func:`initial_phase`): ``d`` back, with a
+    saturated +-1 taken as ``1 - 1e-12``."""
+    scale = math.sqrt(2.0) * float(params.eps) / params.cell  # profile -> pixels
+    return scale * np.arctanh(np.clip(start, -1 + 1e-12, 1 - 1e-12))
+
+
+def _start_box(shape, dtype, slab: tuple[int, int], inputs: tuple, keep: bool) -> tuple:
+    """``(phi, kept)``: the solve's box with the start (:func:`initial_phase` of
+    ``inputs``, ``(bottom, top, params, outer, gap)``) on the slab ``(kb, kt)`` and
+    copies of its end planes beyond, and with ``keep`` the start's
+    :func:`start_distance` on the inner planes, float16 (else None)."""
+    bottom, top, params, outer, gap = inputs
+    kb, kt = slab
+    start = initial_phase(bottom, top, kt - kb, params, outer, gap)
+    kept = _half(start_distance(start[1:-1], params)) if keep else None
+    phi = np.empty(shape, dtype=dtype)
+    phi[kb : kt + 1] = start
+    del start
+    phi[:kb] = phi[kb]
+    phi[kt + 1 :] = phi[kt]
+    return phi, kept
+
+
+def _half(distance: np.ndarray) -> np.ndarray:
+    """``distance`` in float16, a distance too small for it keeping its sign (the
+    smallest subnormal): a voxel on the start's surface stays on its side."""
+    out = distance.astype(np.float16)
+    tiny = (out == 0) & (distance != 0)
+    out[tiny] = np.copysign(np.finfo(np.float16).smallest_subnormal, distance[tiny])
+    return out
+
+
 #: The arrays :func:`solve_gap` holds at its peak, by kind (calibrated with tracemalloc:
 #: 5.1-6.1 boxes plus a slab measured at 96x96..512x512, nz 15..128, this count 0.97-1.06
 #: of it). Real ``(nz, Y, X)`` boxes in the solve dtype: ``phi``, the array the step
@@ -804,6 +843,7 @@ def solve_gap(
     progress_every: int = 50,
     outer: tuple | None = None,
     gap: float | None = None,
+    keep_start: bool = False,
 ) -> GapSolution:
     """Reconstruct the gap between two slice phases.
 
@@ -820,6 +860,9 @@ def solve_gap(
         the end; it must not raise.
     outer, gap : optional
         For the start (:func:`initial_phase`).
+    keep_start : bool
+        Also return the start's :func:`start_distance` on the inner planes, float16
+        (``GapSolution.start_distance``, for the anchored mesh field).
 
     Returns
     -------
@@ -843,11 +886,7 @@ def solve_gap(
     if workers is None:
         workers = 1 if math.prod(shape) < 2**20 else -1
     ch = SpectralCH(shape, params, workers=workers)  # type: ignore[arg-type]
-
-    phi = np.empty(shape, dtype=dtype)
-    phi[kb : kt + 1] = initial_phase(bottom, top, nh, params, outer, gap)
-    phi[:kb] = phi[kb]
-    phi[kt + 1 :] = phi[kt]
+    phi, kept = _start_box(shape, dtype, (kb, kt), (bottom, top, params, outer, gap), keep_start)
     data_bottom = (params.alpha * bottom).astype(dtype)
     data_top = (params.alpha * top).astype(dtype)
     beta = dtype.type(1.0 - params.alpha)
@@ -893,7 +932,7 @@ def solve_gap(
     seconds = time.perf_counter() - started
     change = stopping.change
     report = GapReport(iterations, stopped_by, update, change, seconds, shape, _thinnest(slab))
-    return GapSolution(phase=slab, report=report)
+    return GapSolution(phase=slab, report=report, start_distance=kept)
 
 
 def _flow_steps(params: SolverParameters) -> int | None:

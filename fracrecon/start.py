@@ -363,15 +363,17 @@ def fold_blend(
     outer: tuple | None = None,
     clamp: float | None = None,
     drop_floating: bool = True,
+    shift: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """:func:`sdf_blend` with ``clamp`` (a part or a gap the other slice lacks ends
     later) where the slices do not slide (:func:`overlap_shift` at most
     :data:`FOLD_STILL` pixels), else :func:`aligned_blend` (a section that slides is
-    carried along as before, with its ``drop_floating``)."""
+    carried along as before, with its ``drop_floating``). ``shift``: the masks'
+    :func:`overlap_shift` when the caller has it already."""
     bottom = np.asarray(bottom, dtype=bool)
     top = np.asarray(top, dtype=bool)
-    shift = overlap_shift(bottom, top)
-    if math.hypot(*shift) > FOLD_STILL:
+    shift = overlap_shift(bottom, top) if shift is None else shift
+    if _slides(shift):
         return aligned_blend(
             bottom,
             top,
@@ -383,6 +385,11 @@ def fold_blend(
             shift=shift,
         )
     return sdf_blend(bottom, top, nh, spacing, end_depth=end_depth, outer=outer, clamp=clamp)
+
+
+def _slides(shift: tuple[float, float]) -> bool:
+    """Whether an :func:`overlap_shift` makes :func:`fold_blend` the aligned blend."""
+    return math.hypot(*shift) > FOLD_STILL
 
 
 def _moved(d_bottom, d_top, theta: float, dy: float, dx: float) -> np.ndarray:
@@ -677,20 +684,34 @@ def _box(masks: np.ndarray) -> tuple[slice, slice]:
     )
 
 
-def _predicted(name: str, bottom, top, theta: float, gap: float) -> np.ndarray:
-    """Inside of the plane at ``theta`` of start ``name``'s blend across a gap."""
+def _predicted(name: str, bottom, top, theta: float, gap: float, shift=None) -> np.ndarray:
+    """Inside of the plane at ``theta`` of start ``name``'s blend across a gap (``shift``:
+    the masks' :func:`overlap_shift`, for aligned and fold, when the caller has it)."""
     nh = 2 if abs(theta - 0.5) < 1e-9 else 8
     plane = min(max(int(round(theta * nh)), 1), nh - 1)
     # aligned and fold keep floating pieces: with two planes from each slice a thin part
     # carried faster than its width per plane would float in the middle one, which
     # cubic cells do not see
-    kept = {"end_depth": START_END_DEPTH, "drop_floating": False}
+    kept = {"end_depth": START_END_DEPTH, "drop_floating": False, "shift": shift}
     if name == "aligned":
         return aligned_blend(bottom, top, nh, **kept)[plane] > 0
     if name == "fold":
         return fold_blend(bottom, top, nh, clamp=FOLD_CLAMP * gap, **kept)[plane] > 0
     phases = np.where(bottom, 1.0, -1.0), np.where(top, 1.0, -1.0)
     return STARTS[name](*phases, nh, cell=1.0, eps=1.0, gap=gap)[plane] > 0
+
+
+def _predictions(choices, bottom, top, theta: float, gap: float) -> dict:
+    """Start name -> :func:`_predicted` of each of ``choices``; the overlap shift found
+    once, and fold's prediction where it slides is aligned's (the same blend)."""
+    shift = overlap_shift(bottom, top) if {"aligned", "fold"} & set(choices) else None
+    got: dict = {}
+    for name in choices:
+        same = "aligned" if name == "fold" and _slides(shift) else name
+        if same not in got:
+            got[same] = _predicted(same, bottom, top, theta, gap, shift)
+        got[name] = got[same]
+    return {name: got[name] for name in choices}
 
 
 def choose_start(
@@ -737,8 +758,8 @@ def choose_start(
         bottom, middle, top = (m[box] for m in three)
         span = positions[i + 1] - positions[i - 1]
         theta = (positions[i] - positions[i - 1]) / span
-        for name in choices:
-            got = _predicted(name, bottom, top, theta, span / min(spacing))
+        predicted = _predictions(choices, bottom, top, theta, span / min(spacing))
+        for name, got in predicted.items():
             hits[name] += 2 * int(np.count_nonzero(got & middle))
             totals[name] += int(np.count_nonzero(got)) + int(np.count_nonzero(middle))
     scores = {n: (hits[n] / totals[n] if totals[n] else 1.0) for n in choices}

@@ -9,7 +9,13 @@ import pytest
 from fracrecon.errors import ParameterError
 from fracrecon.pipeline import reconstruct
 from fracrecon.presets import DEFAULTS, PRESETS
-from fracrecon.redistance import ANCHOR, DISTANCE_SCALE, MESH_FIELDS, anchor_planes
+from fracrecon.redistance import (
+    ANCHOR,
+    DISTANCE_SCALE,
+    MESH_FIELDS,
+    anchor_planes,
+    moved_across,
+)
 from fracrecon.solver import SolverParameters
 from fracrecon.stack import SliceStack
 
@@ -17,9 +23,10 @@ from fracrecon.stack import SliceStack
 def test_anchor_planes_keeps_the_start_but_where_the_flow_moved_far():
     field = np.full((1, 1, 5), 0.3, dtype=np.float32)
     start_distance = np.array([[[-2.0, -0.4, 0.2, 0.6, 3.0]]])
-    start = np.tanh(start_distance / 2.0)  # any profile: only its sign is read
     flow = np.array([[[-1.0, 0.5, -0.5, -0.7, 1.0]]])
-    anchor_planes(field, flow, start, start_distance)
+    moved = moved_across(flow, start_distance)
+    np.testing.assert_array_equal(moved, [[[False, False, False, True, False]]])
+    anchor_planes(field, start_distance, moved)
     kept = np.tanh(start_distance / DISTANCE_SCALE).astype(np.float32)
     # voxels 0 and 4: the flow agrees; 1 and 2: it crossed from 0.4 and 0.2 px (kept);
     # 3: it crossed from 0.6 px >= ANCHOR, so the flow's own field stays there
@@ -65,6 +72,29 @@ def test_the_anchored_field_is_the_start_where_the_flow_only_moved_a_little():
     assert ((flow.window_phase > 0) != (s > 0))[gaps].any()
     # a start kept as it is (no flow) is its own anchored field
     np.testing.assert_array_equal(start.mesh_volume("anchored"), start.mesh_volume("distance"))
+
+
+def test_the_starts_the_solve_keeps_give_the_anchored_field_of_starts_made_again():
+    # keep_starts: each gap's start comes back from the solve (here from worker
+    # processes) as float16 distances, and the anchored field need not make it again
+    stack = _stack()
+    kept = reconstruct(stack, _params(), keep_starts=True, jobs=2)
+    again = reconstruct(stack, _params())
+    assert again.start_distances is None and len(kept.start_distances) == len(stack) - 1
+    start = reconstruct(stack, _params(max_iter=0)).window_phase.astype(np.float64)
+    scale = math.sqrt(2.0) * kept.params.eps / kept.params.cell
+    for i, distance in enumerate(kept.start_distances):
+        y0, y1, x0, x1 = kept.gap_windows[i]
+        assert distance.dtype == np.float16 and distance.shape == (3, y1 - y0, x1 - x0)
+        gy0, _, gx0, _ = kept.window
+        own = start[i * 4 + 1 : i * 4 + 4, y0 - gy0 : y1 - gy0, x0 - gx0 : x1 - gx0]
+        near = np.abs(own) < 0.99  # within the profile, where the distance is resolved
+        d_own = scale * np.arctanh(own[near])
+        np.testing.assert_allclose(distance[near], d_own, rtol=2e-3, atol=1e-3)
+    np.testing.assert_array_equal(kept.window_phase, again.window_phase)
+    a, b = kept.mesh_volume("anchored"), again.mesh_volume("anchored")
+    np.testing.assert_array_equal(a > 0, b > 0)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
 
 
 def test_the_linear_start_and_the_baselines_have_nothing_to_hold_to():

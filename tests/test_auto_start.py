@@ -198,3 +198,18 @@ def test_the_fold_start_predicts_a_sliding_section_as_the_aligned_one():
     masks = np.stack([_disk((32, 12 + 8 * k), 3) for k in range(5)])
     choice = choose_start(masks, np.arange(5.0))
     assert choice.scores["fold"] == choice.scores["aligned"] > 0.5
+
+
+def test_predictions_share_the_shift_and_equal_each_start_predicted_alone():
+    # choose_start finds each triple's overlap shift once and takes aligned's prediction
+    # for fold's where fold slides: the same planes as each start predicted on its own
+    from fracrecon.start import _predicted, _predictions
+
+    still = _disk((32, 16), 6), _disk((32, 16), 6) | _disk((32, 44), 5)  # a part begins
+    sliding = _disk((32, 20), 3), _disk((32, 28), 3)
+    for (bottom, top), slides in ((still, False), (sliding, True)):
+        shared = _predictions(AUTO_CHOICES, bottom, top, 0.75, 4.0)
+        for name in AUTO_CHOICES:
+            np.testing.assert_array_equal(shared[name], _predicted(name, bottom, top, 0.75, 4.0))
+        # still: fold's clip keeps the new part 3/4 of the way up, aligned's has closed it
+        assert (shared["fold"] == shared["aligned"]).all() == slides

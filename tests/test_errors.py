@@ -811,8 +811,9 @@ def test_memory_estimate_matches_a_measured_solve():
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    # the float32 volume, 2 bytes a stack pixel for the masks, a gap's two float64 slices
-    volume_and_slices = (1 * 6 + 1) * 96 * 96 * 4 + 2 * 2 * 96 * 96 + 2 * 96 * 96 * 8
+    # the float32 volume and its float16 starts, 2 bytes a stack pixel for the masks, a
+    # gap's two float64 slices
+    volume_and_slices = (1 * 6 + 1) * 96 * 96 * (4 + 2) + 2 * 2 * 96 * 96 + 2 * 96 * 96 * 8
     solver = estimate_memory((2, 96, 96), params) - volume_and_slices
     assert 0.9 < solver / peak < 1.15, (solver, peak)
     f32 = estimate_memory((2, 96, 96), SolverParameters(nh=6, nz=64, dtype="float32"))

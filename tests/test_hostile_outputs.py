@@ -321,7 +321,12 @@ def test_two_runs_at_once_onto_the_same_outputs_one_wins(tmp_path, sample_pair):
     outcomes = sorted((run.wait(timeout=120), run.stderr.read()) for run in runs)
     (ok, _), (failed, message) = outcomes
     assert (ok, failed) == (0, 1), outcomes
-    assert f"{str(mesh)!r} appeared while this run was working" in message
+    # the loser is refused in one line: as a rule when its write finds the winner's file
+    # (the race); on a loaded machine it can start so late that the winner has written
+    # before its checks, which then refuse it (the same outcome for the user)
+    raced = f"{str(mesh)!r} appeared while this run was working" in message
+    late = "exists; pass --force to replace it" in message
+    assert raced or late, message
     assert len(message.strip().splitlines()) == 1
     faces = json.loads(report.read_text())["results"][0]["mesh"]["faces"]
     surviving = trimesh.load(mesh, force="mesh")

@@ -41,7 +41,7 @@ def test_the_pipeline_gives_each_gap_its_length_in_pixels():
     windows = [(0, 20, 0, 20), (0, 20, 0, 20)]
     tasks = list(_gap_tasks(masks.astype(bool), windows, params, "fch", stack, [None] * 2,
                             lambda i, r: None))  # fmt: skip
-    assert [t[-1] for t in tasks] == [4.0, 6.0]  # 6 mm and 9 mm over 1.5 mm pixels
+    assert [t[7] for t in tasks] == [4.0, 6.0]  # 6 mm and 9 mm over 1.5 mm pixels
 
 
 def test_two_sections_moving_apart_stay_two_tubes():
