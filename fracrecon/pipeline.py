@@ -32,9 +32,9 @@ from .solver import (
     GapReport,
     SolverParameters,
     initial_phase,
+    kept_start_distance,
     slice_phase,
     solve_gap,
-    start_distance,
 )
 from .stack import SliceStack
 from .start import StartChoice, choose_start
@@ -231,7 +231,8 @@ class Reconstruction:
     def _anchors(self) -> Iterator[tuple]:
         """``(region, start_distance, moved)`` of every gap the flow solved: its inner
         planes in the window, the start's signed distance there (kept by the solve, or
-        computed again from the slices as the solve computed it) and where the flow moved
+        computed again from the slices as the solve computed and keeps it, float16) and
+        where the flow moved
         a voxel across it from :data:`fracrecon.redistance.ANCHOR` pixels or more."""
         params, mask = self.params, _mask_of(self.stack)
         nh = params.nh
@@ -244,7 +245,7 @@ class Reconstruction:
             if kept is None:
                 bottom, top, outer, gap = _gap_inputs(mask, self.stack, i, window, params, "fch")
                 start = initial_phase(bottom, top, nh, params, outer, gap)[1:-1]
-                kept = start_distance(start, params)
+                kept = kept_start_distance(start, params)  # as the solve keeps it
             start = kept[(slice(None), *out_of)]
             region = (slice(i * nh + 1, (i + 1) * nh), *into)
             yield region, start, moved_across(self.window_phase[region], start)

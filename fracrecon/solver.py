@@ -67,6 +67,7 @@ __all__ = [
     "initial_phase",
     "slice_phase",
     "start_distance",
+    "kept_start_distance",
     "AndersonMixer",
     "solve_gap",
     "solve_memory",
@@ -671,11 +672,11 @@ def _start_box(shape, dtype, slab: tuple[int, int], inputs: tuple, keep: bool) -
     """``(phi, kept)``: the solve's box with the start (:func:`initial_phase` of
     ``inputs``, ``(bottom, top, params, outer, gap)``) on the slab ``(kb, kt)`` and
     copies of its end planes beyond, and with ``keep`` the start's
-    :func:`start_distance` on the inner planes, float16 (else None)."""
+    :func:`kept_start_distance` on the inner planes (else None)."""
     bottom, top, params, outer, gap = inputs
     kb, kt = slab
     start = initial_phase(bottom, top, kt - kb, params, outer, gap)
-    kept = _half(start_distance(start[1:-1], params)) if keep else None
+    kept = kept_start_distance(start[1:-1], params) if keep else None
     phi = np.empty(shape, dtype=dtype)
     phi[kb : kt + 1] = start
     del start
@@ -684,9 +685,11 @@ def _start_box(shape, dtype, slab: tuple[int, int], inputs: tuple, keep: bool) -
     return phi, kept
 
 
-def _half(distance: np.ndarray) -> np.ndarray:
-    """``distance`` in float16, a distance too small for it keeping its sign (the
-    smallest subnormal): a voxel on the start's surface stays on its side."""
+def kept_start_distance(start: np.ndarray, params: SolverParameters) -> np.ndarray:
+    """:func:`start_distance` as a solve keeps it (``keep_start``): float16, a distance
+    too small for it keeping its sign (the smallest subnormal), so a voxel on the
+    start's surface stays on its side."""
+    distance = start_distance(start, params)
     out = distance.astype(np.float16)
     tiny = (out == 0) & (distance != 0)
     out[tiny] = np.copysign(np.finfo(np.float16).smallest_subnormal, distance[tiny])
@@ -861,7 +864,7 @@ def solve_gap(
     outer, gap : optional
         For the start (:func:`initial_phase`).
     keep_start : bool
-        Also return the start's :func:`start_distance` on the inner planes, float16
+        Also return the start's :func:`kept_start_distance` on the inner planes
         (``GapSolution.start_distance``, for the anchored mesh field).
 
     Returns

@@ -61,8 +61,9 @@ def test_the_anchored_field_is_the_start_where_the_flow_only_moved_a_little():
         gaps[i * 4 + 1 : (i + 1) * 4] = True
     moved = ((flow.window_phase > 0) != (s > 0)) & (np.abs(d_start) >= ANCHOR)
     inner = gaps[:, None, None] & ~moved
+    # the starts are held as float16 distances: 2**-11 of a distance's size
     np.testing.assert_allclose(
-        anchored[inner], np.tanh(d_start / DISTANCE_SCALE)[inner], rtol=0, atol=2e-6
+        anchored[inner], np.tanh(d_start / DISTANCE_SCALE)[inner], rtol=0, atol=5e-4
     )
     np.testing.assert_array_equal(
         anchored[gaps[:, None, None] & moved], distance[gaps[:, None, None] & moved]
@@ -92,9 +93,8 @@ def test_the_starts_the_solve_keeps_give_the_anchored_field_of_starts_made_again
         d_own = scale * np.arctanh(own[near])
         np.testing.assert_allclose(distance[near], d_own, rtol=2e-3, atol=1e-3)
     np.testing.assert_array_equal(kept.window_phase, again.window_phase)
-    a, b = kept.mesh_volume("anchored"), again.mesh_volume("anchored")
-    np.testing.assert_array_equal(a > 0, b > 0)
-    np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+    # the starts made again are the kept ones exactly (float16 both)
+    np.testing.assert_array_equal(kept.mesh_volume("anchored"), again.mesh_volume("anchored"))
 
 
 def test_the_linear_start_and_the_baselines_have_nothing_to_hold_to():
