@@ -40,6 +40,11 @@ from fracrecon.solver import SolverParameters, box_planes, solve_gap  # noqa: E4
 # ----------------------------------------------------------------------------- helpers
 
 
+def _duration(seconds: float) -> str:
+    """``seconds`` as a reader says them: seconds below two minutes, else minutes."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
+
+
 def median_time(fn, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -428,7 +433,7 @@ def bench_series(quick: bool) -> dict:
         f"per gap cropped (box {uncropped['cropped']['box'][0]}, iterations "
         f"{uncropped['cropped']['iterations']}): {per_gap_uncropped / per_gap_cropped:.0f}x per "
         f"gap. The whole {full['gaps']}-gap series uncropped would take about "
-        f"{estimate_uncropped / 60:.0f} min (extrapolated from those gaps), "
+        f"{_duration(estimate_uncropped)} (extrapolated from those gaps), "
         f"{estimate_uncropped / full['wall_s']:.0f}x the cropped `--jobs 1` run and "
         f"{estimate_uncropped / records[1]['wall_s']:.0f}x the cropped `--jobs 2` run."
     )
