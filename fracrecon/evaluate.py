@@ -537,9 +537,9 @@ def _run_and_score(kept_stack, params, run: dict, solve: dict, scored_truth):
         params=params,
         segmentation=_MASKS,
         method="fch" if fch else run["method"],
-        mesh_field=solve["field"],
+        mesh_field=solve["field"],  # as run's: an anchored field keeps the solve's starts
         **solve["job"],
-    )  # fmt: skip (run's: keeps the starts)
+    )
     started = time.perf_counter()
     rec = solve_job(job, jobs=solve["jobs"], executor=solve["executor"]).reconstruction
     wall_time = time.perf_counter() - started

@@ -232,8 +232,8 @@ class Reconstruction:
         """``(region, start_distance, moved)`` of every gap the flow solved: its inner
         planes in the window, the start's signed distance there (kept by the solve, or
         computed again from the slices as the solve computed and keeps it, float16) and
-        where the flow moved
-        a voxel across it from :data:`fracrecon.redistance.ANCHOR` pixels or more."""
+        where the flow moved a voxel across it from :data:`fracrecon.redistance.ANCHOR`
+        pixels or more."""
         params, mask = self.params, _mask_of(self.stack)
         nh = params.nh
         for i, report in enumerate(self.gaps):
@@ -244,8 +244,8 @@ class Reconstruction:
             kept = None if self.start_distances is None else self.start_distances[i]
             if kept is None:
                 bottom, top, outer, gap = _gap_inputs(mask, self.stack, i, window, params, "fch")
-                start = initial_phase(bottom, top, nh, params, outer, gap)[1:-1]
-                kept = kept_start_distance(start, params)  # as the solve keeps it
+                profile = initial_phase(bottom, top, nh, params, outer, gap)[1:-1]
+                kept = kept_start_distance(profile, params)  # as the solve keeps it
             start = kept[(slice(None), *out_of)]
             region = (slice(i * nh + 1, (i + 1) * nh), *into)
             yield region, start, moved_across(self.window_phase[region], start)
@@ -435,17 +435,37 @@ def solve_one_gap(
     start) and ``gap`` (its length in pixels, for the parts start) by the fch solve only
     (:func:`fracrecon.solver.solve_gap`).
     """
+    planes, report, _ = _solve_one(
+        bottom,
+        top,
+        params,
+        method=method,
+        spacing=spacing,
+        workers=workers,
+        progress=progress,
+        outer=outer,
+        gap=gap,
+    )
+    return planes, report
+
+
+def _solve_one(
+    bottom, top, params: SolverParameters, *, method: str, keep_start: bool = False, **given
+) -> tuple[np.ndarray, GapReport, np.ndarray | None]:
+    """:func:`solve_one_gap` (``given``: its spacing, workers, progress, outer and gap),
+    and with ``keep_start`` the fch solve's
+    :attr:`fracrecon.solver.GapSolution.start_distance` (None for a baseline or a
+    constant gap)."""
     started = time.perf_counter()
     if _is_constant_gap(bottom, top):
         planes = np.broadcast_to(bottom, (params.nh + 1, *bottom.shape))
-        return planes, _direct_report(planes, "constant", time.perf_counter() - started)
+        return planes, _direct_report(planes, "constant", time.perf_counter() - started), None
+    spacing = given.pop("spacing")
     if method == "fch":
-        solution = solve_gap(
-            bottom, top, params, workers=workers, progress=progress, outer=outer, gap=gap
-        )
-        return solution.phase, solution.report
+        solution = solve_gap(bottom, top, params, keep_start=keep_start, **given)
+        return solution.phase, solution.report, solution.start_distance
     planes = interpolate_gap(bottom > 0, top > 0, params.nh, method=method, spacing=spacing)
-    return planes, _direct_report(planes, "direct", time.perf_counter() - started)
+    return planes, _direct_report(planes, "direct", time.perf_counter() - started), None
 
 
 def _solve_task(
@@ -461,35 +481,22 @@ def _solve_task(
     workers: int | None = 1,
     progress: Callable[[int, float], None] | None = None,
 ) -> tuple[int, np.ndarray, GapReport, np.ndarray | None]:
-    """One gap: ``(index, planes, report, start_distance)``. Module level, so a worker
-    process runs it too (with one FFT thread); the serial path calls it in this process.
-    ``start_distance``: with ``keep_start``, the fch solve's
-    :attr:`fracrecon.solver.GapSolution.start_distance` (None for a baseline or a
-    constant gap)."""
-    if keep_start and method == "fch" and not _is_constant_gap(bottom, top):
-        solution = solve_gap(
-            bottom,
-            top,
-            params,
-            workers=workers,
-            progress=progress,
-            outer=outer,
-            gap=gap,
-            keep_start=True,
-        )
-        return index, solution.phase, solution.report, solution.start_distance
-    planes, report = solve_one_gap(
+    """One gap: ``(index, planes, report, start_distance)`` (:func:`_solve_one`). Module
+    level, so a worker process runs it too (with one FFT thread); the serial path calls
+    it in this process."""
+    planes, report, start = _solve_one(
         bottom,
         top,
         params,
         method=method,
+        keep_start=keep_start,
         spacing=spacing,
         workers=workers,
         progress=progress,
         outer=outer,
         gap=gap,
     )
-    return index, np.ascontiguousarray(planes), report, None
+    return index, np.ascontiguousarray(planes), report, start
 
 
 def _mask_of(masks: SliceStack) -> np.ndarray:

@@ -774,25 +774,30 @@ def choose_start(
         if n != chosen and scores[chosen] != scores[n] >= scores[chosen] - AUTO_CLOSE
     ]
     if close:  # too close to call by the predictions: the one that breaks fewer bodies
-        bodies = {n: _bodies(masks, positions, spacing, n) for n in (chosen, *close)}
+        bodies = _bodies(masks, positions, spacing, (chosen, *close))
         for name in close:
             if bodies[chosen] >= bodies[name] + max(1, AUTO_BODIES * bodies[name]):
                 chosen = name
     return StartChoice(chosen, scores, len(middles), bodies)
 
 
-def _bodies(masks: np.ndarray, positions: np.ndarray, spacing: tuple, name: str) -> int:
-    """6-connected bodies of start ``name`` over the whole stack, each gap's blend at its
-    middle plane (two slices; on the box round the stack's foreground)."""
+def _bodies(masks: np.ndarray, positions: np.ndarray, spacing: tuple, names) -> dict:
+    """Start name -> 6-connected bodies of that start over the whole stack, for each of
+    ``names``: each gap's blend at its middle plane (two slices, :func:`_predictions`; on
+    the box round the stack's foreground)."""
     box = _box(masks)
-    planes = np.zeros((2 * len(masks) - 1, *masks[0][box].shape), dtype=bool)
+    planes = {n: np.zeros((2 * len(masks) - 1, *masks[0][box].shape), bool) for n in names}
     for i in range(len(masks) - 1):
         bottom, top = masks[i][box], masks[i + 1][box]
-        planes[2 * i], planes[2 * i + 2] = bottom, top
+        middle = {}
         if bottom.any() or top.any():
             gap = (positions[i + 1] - positions[i]) / min(spacing)
-            planes[2 * i + 1] = _predicted(name, bottom, top, 0.5, gap)
-    return int(ndimage.label(planes)[1])
+            middle = _predictions(names, bottom, top, 0.5, gap)
+        for name in names:
+            planes[name][2 * i], planes[name][2 * i + 2] = bottom, top
+            if middle:
+                planes[name][2 * i + 1] = middle[name]
+    return {name: int(ndimage.label(planes[name])[1]) for name in names}
 
 
 def start_for(name: str) -> Start:
